@@ -1,0 +1,88 @@
+"""Read a log in file order, also when it was cut short (power loss, full disk).
+
+A summary section is not needed: schemas, channels, messages, metadata and attachments
+are taken as they appear, and a truncated tail ends the iteration with ``truncated`` set
+instead of an exception, so everything written before the cut is still usable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from sovkit.errors import LogFormatError
+
+
+@dataclass
+class LogContents:
+    """Things other than messages, collected while reading."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: list[Attachment] = field(default_factory=list)
+    truncated: bool = False
+    truncation: str = ""
+    has_footer: bool = False
+
+    def topic_of(self, channel_id: int) -> str:
+        """Topic name of a channel id."""
+        return self.channels[channel_id].topic
+
+    def schema_name(self, channel_id: int) -> str:
+        """Schema name of a channel id ('' when schemaless)."""
+        schema = self.schemas.get(self.channels[channel_id].schema_id)
+        return schema.name if schema else ""
+
+
+class LogReader:
+    """``for channel, message in LogReader(path).messages(): ...`` in file order."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise LogFormatError(f"{self.path}: no such log")
+        self.contents = LogContents()
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[Channel, Message]]:
+        """Messages of ``topics`` (default: all) as (channel, message), file order."""
+        wanted = None if topics is None else set(topics)
+        c = self.contents
+        keep: dict[int, Channel] = {}
+        with self.path.open("rb") as f:
+            reader = StreamReader(f, validate_crcs=False)
+            it = iter(reader.records)
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    return
+                except (McapError, EOFError, ValueError, OSError) as exc:
+                    if not c.schemas and not c.channels and not c.metadata:
+                        raise LogFormatError(f"{self.path}: not a readable MCAP log ({exc})") from exc
+                    c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
+                    return
+                except Exception as exc:  # noqa: BLE001 - a cut inside a chunk raises zstd/struct errors
+                    c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
+                    return
+                if isinstance(rec, Message):
+                    ch = keep.get(rec.channel_id)
+                    if ch is not None:
+                        yield ch, rec
+                elif isinstance(rec, Schema):
+                    c.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    c.channels[rec.id] = rec
+                    if wanted is None or rec.topic in wanted:
+                        keep[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    c.metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    c.attachments.append(rec)
+                elif isinstance(rec, Footer):
+                    c.has_footer = True

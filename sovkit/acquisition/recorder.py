@@ -1,0 +1,215 @@
+"""The recorder: open every device of a rig, stream records into one MCAP log, end cleanly.
+
+Drivers run in their own threads and hand batches of records to a queue; this thread
+is the only one that writes. SIGINT and SIGTERM end the drive the same way the duration
+does: drivers stop and flush, the queue drains, the summary is written.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import queue
+import signal
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from sovkit import __version__
+from sovkit.acquisition.config import RigConfig
+from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
+from sovkit.acquisition.diagnostics import diagnostics_record
+from sovkit.acquisition.writer import LogWriter, WriteError
+from sovkit.configtools import to_dict
+from sovkit.drivers.base import Driver
+from sovkit.drivers.registry import driver_class
+from sovkit.errors import DeviceError
+from sovkit.record import Record
+from sovkit.timebase import HOST, now_ns
+
+log = logging.getLogger(__name__)
+SUMMARY_METADATA = "sov_session_summary"
+SESSION_METADATA = "sov_session"
+
+
+@dataclass
+class RecordingResult:
+    """What happened during one recording."""
+
+    path: Path
+    messages: int
+    seconds: float
+    stopped_by: str
+    devices: dict[str, dict[str, Any]] = field(default_factory=dict)
+    error: str = ""
+
+
+def build_drivers(rig: RigConfig) -> list[Driver]:
+    """One driver per device in the rig."""
+    return [driver_class(cfg.kind)(name, cfg) for name, cfg in rig.devices.items()]
+
+
+class Recorder:
+    """Record a rig to ``out`` until ``duration`` seconds passed or :meth:`request_stop`."""
+
+    def __init__(
+        self,
+        rig: RigConfig,
+        out: str | Path,
+        *,
+        rig_text: str = "",
+        drivers: Sequence[Driver] | None = None,
+        diagnostics_period: float = 1.0,
+    ) -> None:
+        self.rig = rig
+        self.out = Path(out)
+        self.rig_text = rig_text
+        self.drivers = list(drivers) if drivers is not None else build_drivers(rig)
+        self.diagnostics_period_ns = int(diagnostics_period * 1e9)
+        self._queue: queue.SimpleQueue[Sequence[Record]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.stopped_by = ""
+
+    def request_stop(self, reason: str = "request") -> None:
+        """Ask the recording to end (thread- and signal-safe)."""
+        if not self.stopped_by:
+            self.stopped_by = reason
+        self._stop.set()
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        self.request_stop(signal.Signals(signum).name)
+
+    def run(self, duration: float | None = None, on_tick: Callable[[int], None] | None = None) -> RecordingResult:
+        """Record; installs SIGINT/SIGTERM handlers when called from the main thread."""
+        old: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, self._on_signal)
+        try:
+            return self._run(duration, on_tick)
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+
+    def _open_all(self) -> None:
+        opened: list[Driver] = []
+        try:
+            for d in self.drivers:
+                d.open()
+                opened.append(d)
+        except DeviceError:
+            for d in opened:
+                d.stop()
+            raise
+
+    def _run(self, duration: float | None, on_tick: Callable[[int], None] | None) -> RecordingResult:
+        self._open_all()
+        out = self.rig.output
+        try:
+            writer = LogWriter(self.out, compression=out.compression, chunk_size=out.chunk_size, flush_seconds=out.flush_seconds)
+        except Exception:
+            for d in self.drivers:
+                d.stop()
+            raise
+        start = now_ns()
+        self._write_session(writer, start)
+        for d in self.drivers:
+            for spec in d.describe():
+                writer.register(spec)
+        writer.register(DIAG_SPEC)
+        for d in self.drivers:
+            d.start(self._queue.put)
+        error = ""
+        end_at = None if duration is None else start + int(duration * 1e9)
+        previous: dict[str, dict[str, Any]] = {}
+        next_diag = start + self.diagnostics_period_ns
+        diag_seq = 0
+        try:
+            while not self._stop.is_set():
+                self._drain(writer, timeout=0.05)
+                t = now_ns()
+                if t >= next_diag:
+                    stats = self._stats()
+                    writer.write(diagnostics_record(t, stats, previous, diag_seq))
+                    previous, diag_seq = stats, diag_seq + 1
+                    next_diag += self.diagnostics_period_ns
+                    if on_tick is not None:
+                        on_tick(writer.messages)
+                writer.maybe_flush(t)
+                if end_at is not None and t >= end_at:
+                    self.request_stop("duration")
+        except WriteError as exc:
+            error = str(exc)
+            self.request_stop("write error")
+        finally:
+            for d in self.drivers:
+                d.stop()
+        if not error:
+            try:
+                self._drain(writer, timeout=0.0)
+                stats = self._stats()
+                writer.write(diagnostics_record(now_ns(), stats, previous, diag_seq))
+                self._write_summary(writer, start, stats)
+                writer.finish()
+            except WriteError as exc:
+                error = str(exc)
+        if error:
+            writer.finish()  # after a failure: just closes the file
+        stats = self._stats()
+        result = RecordingResult(self.out, writer.messages, (now_ns() - start) / 1e9, self.stopped_by, stats, error)
+        if error:
+            raise WriteError(error)
+        return result
+
+    def _drain(self, writer: LogWriter, timeout: float) -> None:
+        q = self._queue
+        try:
+            batch = q.get(timeout=timeout) if timeout > 0 else q.get_nowait()
+        except queue.Empty:
+            return
+        while True:
+            writer.write_many(batch)
+            try:
+                batch = q.get_nowait()
+            except queue.Empty:
+                return
+
+    def _stats(self) -> dict[str, dict[str, Any]]:
+        return {d.name: dict(d.stats()) for d in self.drivers}
+
+    def _write_session(self, writer: LogWriter, start: int) -> None:
+        rig = self.rig
+        writer.add_metadata(
+            SESSION_METADATA,
+            {
+                "rig": rig.rig,
+                "vehicle": rig.vehicle,
+                "operator": rig.operator,
+                "notes": rig.notes,
+                "start_ns": str(start),
+                "timebase": "realtime anchored once, advanced by CLOCK_MONOTONIC",
+                "timebase_anchor_realtime_ns": str(HOST.anchor_realtime_ns),
+                "timebase_anchor_monotonic_ns": str(HOST.anchor_monotonic_ns),
+                "host": platform.node(),
+                "sovkit_version": __version__,
+                "devices": json.dumps({n: to_dict(c) for n, c in rig.devices.items()}),
+                "geometry": json.dumps(to_dict(rig.geometry)),
+            },
+        )
+        if self.rig_text:
+            writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
+
+    def _write_summary(self, writer: LogWriter, start: int, stats: dict[str, dict[str, Any]]) -> None:
+        writer.add_metadata(
+            SUMMARY_METADATA,
+            {
+                "start_ns": str(start),
+                "end_ns": str(now_ns()),
+                "stopped_by": self.stopped_by,
+                "devices": json.dumps(stats),
+            },
+        )

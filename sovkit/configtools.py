@@ -1,0 +1,143 @@
+"""Build typed, frozen dataclasses from YAML data, with errors that name the field path.
+
+``build(RigConfig, data)`` checks every key against the dataclass: an unknown key, a wrong
+type, a value outside a ``Literal`` or a missing required field raises ConfigError with
+the dotted path (``devices.tire_fr.baud``) and what is allowed there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+from sovkit.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def _describe(tp: Any) -> str:
+    origin = get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if origin in (Union, types.UnionType):
+        return " or ".join(_describe(a) for a in get_args(tp))
+    if origin is list:
+        return f"a list of {_describe(get_args(tp)[0])}"
+    if origin is tuple:
+        return f"a list of {len(get_args(tp))} numbers"
+    if origin is dict:
+        return f"a mapping of names to {_describe(get_args(tp)[1])}"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping with keys " + ", ".join(f.name for f in dataclasses.fields(tp))
+    if tp is type(None):
+        return "null"
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false"}.get(
+        tp, getattr(tp, "__name__", str(tp))
+    )
+
+
+def _fail(path: str, tp: Any, value: Any) -> ConfigError:
+    return ConfigError(f"{path or '<top>'}: expected {_describe(tp)}, got {value!r}")
+
+
+def build(tp: type[T], data: Any, path: str = "") -> T:
+    """Convert ``data`` (parsed YAML) into an instance of ``tp``, validating as it goes."""
+    return typing.cast(T, _build(tp, data, path))
+
+
+def _build(tp: Any, data: Any, path: str) -> Any:
+    origin = get_origin(tp)
+    if tp is Any:
+        return data
+    if origin is Literal:
+        if data not in get_args(tp):
+            raise _fail(path, tp, data)
+        return data
+    if origin in (Union, types.UnionType):
+        options = get_args(tp)
+        if data is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _build(option, data, path)
+            except ConfigError as exc:
+                errors.append(exc)
+        if len(errors) == 1:
+            raise errors[0]
+        raise _fail(path, tp, data)
+    if origin is list:
+        if not isinstance(data, list):
+            raise _fail(path, tp, data)
+        (item,) = get_args(tp)
+        return [_build(item, v, f"{path}[{i}]") for i, v in enumerate(data)]
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(data, list | tuple) or len(data) != len(args):
+            raise _fail(path, tp, data)
+        return tuple(_build(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, data, strict=True)))
+    if origin is dict:
+        key_t, val_t = get_args(tp)
+        if not isinstance(data, dict):
+            raise _fail(path, tp, data)
+        return {_build(key_t, k, path): _build(val_t, v, f"{path}.{k}" if path else str(k)) for k, v in data.items()}
+    if dataclasses.is_dataclass(tp):
+        return build_dataclass(tp, data, path)
+    if tp is bool:
+        if not isinstance(data, bool):
+            raise _fail(path, tp, data)
+        return data
+    if tp is int:
+        if isinstance(data, bool) or not isinstance(data, int):
+            raise _fail(path, tp, data)
+        return data
+    if tp is float:
+        if isinstance(data, bool) or not isinstance(data, int | float):
+            raise _fail(path, tp, data)
+        return float(data)
+    if tp is str:
+        if not isinstance(data, str):
+            raise _fail(path, tp, data)
+        return data
+    raise ConfigError(f"{path}: unsupported field type {tp!r}")  # a bug in a config class
+
+
+def build_dataclass(cls: Any, data: Any, path: str) -> Any:
+    """Build one dataclass; unknown keys and missing required fields are errors."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise _fail(path, cls, data)
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = [k for k in data if k not in fields]
+    if unknown:
+        where = f"{path}.{unknown[0]}" if path else str(unknown[0])
+        raise ConfigError(f"{where}: unknown key; allowed: {', '.join(fields)}")
+    kwargs = {}
+    for name, field in fields.items():
+        sub = f"{path}.{name}" if path else name
+        if name not in data:
+            if field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{sub}: missing; required ({_describe(hints[name])})")
+            continue
+        kwargs[name] = _build(hints[name], data[name], sub)
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:  # __post_init__ checks
+        raise ConfigError(f"{path or '<top>'}: {exc}") from exc
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain data (for YAML/JSON) from a config dataclass tree."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [to_dict(v) for v in obj]
+    return obj

@@ -1,0 +1,110 @@
+"""A serial port that reads what is waiting, stamps it, and reconnects after an unplug."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import serial
+
+from sovkit.errors import DeviceError
+from sovkit.timebase import now_ns
+
+log = logging.getLogger(__name__)
+
+
+class SerialLink:
+    """Transport for serial devices, opened with ``serial.serial_for_url``.
+
+    ``loop://``, ``spy://``, ``socket://`` and plain device paths all work. Reads never wait
+    for a fixed count: one blocking byte (up to ``read_timeout``) then whatever is
+    waiting, so the host receive time is taken as soon as data is there.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        baud: int,
+        *,
+        name: str,
+        read_timeout: float = 0.05,
+        backoff: tuple[float, float] = (0.05, 2.0),
+    ) -> None:
+        self.url = url
+        self.baud = baud
+        self.name = name
+        self.read_timeout = read_timeout
+        self.backoff = backoff
+        self.port: Any = None
+        self.disconnects = 0
+        self.reconnects = 0
+        self.bytes_read = 0
+        self.offline_ns = 0  # time spent unplugged
+        self.events: list[tuple[int, str]] = []  # (host ns, what happened)
+
+    def open(self) -> None:
+        """Open the port or raise DeviceError naming it."""
+        try:
+            self.port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=self.read_timeout)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceError(f"{self.name}: cannot open {self.url}: {exc}") from exc
+
+    def write(self, data: bytes) -> None:
+        """Send bytes to the device (commands, corrections); ignored while unplugged."""
+        if self.port is not None:
+            try:
+                self.port.write(data)
+            except (serial.SerialException, OSError) as exc:
+                log.warning("%s: write failed: %s", self.name, exc)
+
+    def close(self) -> None:
+        """Close the port if open."""
+        if self.port is not None:
+            try:
+                self.port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self.port = None
+
+    def _event(self, text: str) -> None:
+        self.events.append((now_ns(), text))
+        log.warning("%s: %s", self.name, text)
+
+    def run(self, on_data: Callable[[bytes, int], None], stop: threading.Event) -> None:
+        """Read until ``stop``; calls ``on_data(chunk, host_receive_ns)`` per read."""
+        while not stop.is_set():
+            if self.port is None and not self._reopen(stop):
+                return
+            try:
+                data = self.port.read(1)
+                if data:
+                    waiting = self.port.in_waiting
+                    if waiting:
+                        data += self.port.read(waiting)
+            except (serial.SerialException, OSError) as exc:
+                self.disconnects += 1
+                self._event(f"disconnected from {self.url}: {exc}")
+                self.close()
+                continue
+            if data:
+                host = now_ns()
+                self.bytes_read += len(data)
+                on_data(data, host)
+
+    def _reopen(self, stop: threading.Event) -> bool:
+        delay, limit = self.backoff
+        t0 = now_ns()
+        while not stop.is_set():
+            try:
+                self.open()
+            except DeviceError:
+                stop.wait(delay)
+                delay = min(delay * 2, limit)
+                continue
+            self.reconnects += 1
+            self.offline_ns += now_ns() - t0
+            self._event(f"reconnected to {self.url} after {(now_ns() - t0) / 1e9:.2f} s")
+            return True
+        return False

@@ -1,0 +1,107 @@
+"""From decoded tire frames to records: gaps, resets, clock mapping, Imu encoding.
+
+Shared by the serial and CAN tire drivers, so both give the same guarantees. Frames are
+held for ``hold_ns`` before they are stamped, so even the first samples of a drive are
+mapped with a clock model that has seen a second of data.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from sovkit.clock import ClockModel
+from sovkit.drivers.adxl375 import CountScaler, TireCalibration
+from sovkit.record import Record, TopicSpec
+from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
+from sovkit.schemas.imu import ImuCodec
+
+
+@dataclass(slots=True)
+class _Pending:
+    host_ns: int
+    segment: int
+    dev_first_ns: int
+    period_ns: int
+    first_index: int
+    accel: npt.NDArray[np.float64]
+
+
+class TireSampleStream:
+    """Turn (device-timed frames of counts) into ``/tire/<wheel>/accel`` Imu records."""
+
+    def __init__(
+        self,
+        wheel: str,
+        calibration: TireCalibration,
+        clock: ClockModel,
+        *,
+        hold_ns: int = 1_000_000_000,
+        nominal_period_us: int = 0,
+    ) -> None:
+        self.topic = f"/tire/{wheel}/accel"
+        self.codec = ImuCodec(f"tire_{wheel}", [CountScaler.quantisation_variance()] * 3)
+        self.scale = CountScaler(calibration)
+        self.clock = clock
+        self.hold_ns = hold_ns
+        self.nominal_period_us = nominal_period_us
+        self._pending: deque[_Pending] = deque()
+        self._last_dev_ns: int | None = None
+        self._last_period_ns = 0
+        self._index = 0  # sample counter incl. lost samples -> MCAP sequence
+        self.samples = 0
+        self.samples_lost = 0
+        self.gaps = 0
+        self.resets = 0
+        self.gap_log: list[tuple[int, int]] = []  # (host ns, samples lost)
+
+    def describe(self) -> TopicSpec:
+        """The accel topic."""
+        return TopicSpec(self.topic, IMU_SCHEMA)
+
+    def add(self, t_us_first: int, period_us: int, counts: npt.NDArray[np.int16], host_ns: int) -> list[Record]:
+        """One frame of ``n`` samples; returns the records that left the hold queue."""
+        n = len(counts)
+        period_us = period_us or self.nominal_period_us
+        tick = self.clock.tick_ns
+        span_ticks = (n - 1) * period_us * 1000 // tick
+        obs = self.clock.observe(t_us_first * 1000 // tick + span_ticks, host_ns)
+        period_ns = period_us * 1000
+        dev_first = obs.device_ns - (n - 1) * period_ns
+        if obs.reset:
+            self.resets += 1
+        elif self._last_dev_ns is not None and self._last_period_ns:
+            expected = self._last_dev_ns + self._last_period_ns
+            lost = round((dev_first - expected) / self._last_period_ns)
+            if lost > 0:
+                self.gaps += 1
+                self.samples_lost += lost
+                self._index += lost
+                self.gap_log.append((host_ns, lost))
+        self._last_dev_ns = obs.device_ns
+        self._last_period_ns = period_ns
+        self._pending.append(_Pending(host_ns, obs.segment, dev_first, period_ns, self._index, self.scale(counts)))
+        self._index += n
+        self.samples += n
+        return self.release(host_ns)
+
+    def release(self, now_ns: int, *, everything: bool = False) -> list[Record]:
+        """Stamp and encode the frames held longer than ``hold_ns`` (or all of them)."""
+        out: list[Record] = []
+        pending = self._pending
+        while pending and (everything or now_ns - pending[0].host_ns >= self.hold_ns):
+            p = pending.popleft()
+            n = len(p.accel)
+            dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
+            stamps = self.clock.to_host(dev, p.segment)
+            datas = self.codec.encode(stamps, p.accel)
+            topic, host = self.topic, p.host_ns
+            seq0 = p.first_index
+            out.extend(
+                Record(topic, host, int(s), d, (seq0 + i) & 0xFFFFFFFF)
+                for i, (s, d) in enumerate(zip(stamps.tolist(), datas, strict=True))
+            )
+        return out

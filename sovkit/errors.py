@@ -1,0 +1,25 @@
+"""The package's exceptions: one base class, a subclass per situation."""
+
+
+class SovError(Exception):
+    """Base class of every error sovkit raises on purpose."""
+
+
+class ConfigError(SovError):
+    """A rig or scenario file is invalid; the message names the field path."""
+
+
+class DeviceError(SovError):
+    """A device cannot be opened or stopped answering."""
+
+
+class LogExistsError(SovError):
+    """An output log exists already; sovkit never overwrites a drive."""
+
+
+class LogFormatError(SovError):
+    """A log cannot be read (not MCAP, or damaged beyond the readable part)."""
+
+
+class SchemaError(SovError):
+    """A message definition is missing or inconsistent."""

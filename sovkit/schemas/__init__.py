@@ -1,0 +1,1 @@
+"""Message definitions and codecs for every topic."""

@@ -1,0 +1,225 @@
+"""A fake tire MCU: streams frame-v1 (or ascii) through a pty at the device's timing.
+
+Every sample has a true measurement time on the host timeline; the device counter runs
+from it with an offset, a drift in ppm and optional resets, and frames leave the device
+after their last sample plus a random latency. Faults (dropped and corrupted frames,
+garbage, unplugging) are injected on request and all of it goes into the report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sovkit.drivers.adxl375 import COUNT_MAX, G0, LSB_G
+from sovkit.drivers.tire_frame import encode_frame_v1
+from sovkit.sim.pty_link import PtyLink
+from sovkit.timebase import HOST, now_ns
+
+SignalFn = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]  # t [s] -> accel [n,3] m/s²
+
+
+@dataclass
+class TireFaults:
+    """Faults to inject; every count refers to frames."""
+
+    drop_every: int = 0  # drop every Nth frame (0: never)
+    corrupt_every: int = 0  # flip one payload byte of every Nth frame
+    garbage_every: int = 0  # random bytes before every Nth frame
+    jitter_ms: float = 0.0  # extra latency, uniform in [0, jitter_ms]
+    drift_ppm: float = 0.0  # device clock runs fast by this much
+    counter_start_us: int = 0  # device counter at start (near 2**32 to test the wrap)
+    reset_at: float | None = None  # seconds after start: device reboots (seq, counter restart)
+    unplug_at: float | None = None  # seconds after start: cable pulled
+    unplug_for: float = 1.0
+
+
+def wheel_signal(speed: float = 10.0, radius: float = 0.3, seed: int = 0) -> SignalFn:
+    """A simple rotating in-tire accelerometer: centripetal + rotating gravity + noise."""
+    rng = np.random.default_rng(seed)
+    omega = speed / radius
+
+    def signal(t: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        phase = omega * t
+        radial = omega**2 * radius * 0.95 + G0 * np.cos(phase)
+        tangential = G0 * np.sin(phase)
+        lateral = rng.normal(0.0, 2.0, len(t))
+        return np.stack([radial, tangential, lateral], axis=1)
+
+    return signal
+
+
+def to_counts(accel: npt.NDArray[np.float64]) -> npt.NDArray[np.int16]:
+    """m/s² -> ADXL375 counts with 49 mg quantisation and ±200 g saturation."""
+    counts = np.rint(accel / (LSB_G * G0))
+    return np.clip(counts, -COUNT_MAX, COUNT_MAX).astype(np.int16)
+
+
+@dataclass
+class FakeTireReport:
+    """What the fake sent; written as JSON by ``--report``."""
+
+    rate: float
+    frame_samples: int
+    format: str
+    faults: dict[str, Any]
+    timebase_anchor_realtime_ns: int
+    timebase_anchor_monotonic_ns: int
+    frames: int = 0
+    frames_delivered: int = 0
+    frames_dropped: list[int] = field(default_factory=list)  # frame indices
+    frames_corrupted: list[int] = field(default_factory=list)
+    frames_undelivered: list[int] = field(default_factory=list)  # no reader / unplugged
+    garbage_bytes: int = 0
+    resets: list[int] = field(default_factory=list)  # true ns of each reset
+    unplugs: list[list[int]] = field(default_factory=list)  # [unplug ns, replug ns]
+    true_ns: list[int] = field(default_factory=list)  # per sample
+    counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
+    delivered: list[bool] = field(default_factory=list)  # per sample
+
+    def save(self, path: str | Path) -> None:
+        """Write JSON."""
+        Path(path).write_text(json.dumps(asdict(self)))
+
+
+class FakeTire:
+    """Stream a tire MCU's frames to ``link`` in real time."""
+
+    def __init__(
+        self,
+        link: str | Path,
+        *,
+        rate: float = 500.0,
+        frame_samples: int | None = None,
+        fmt: str = "frame-v1",
+        faults: TireFaults | None = None,
+        signal: SignalFn | None = None,
+        seed: int = 0,
+        settle_s: float = 0.2,
+    ) -> None:
+        self.pty = PtyLink(link)
+        self.rate = rate
+        self.n = frame_samples or max(1, min(64, round(rate / 100)))
+        self.fmt = fmt
+        self.faults = faults or TireFaults()
+        self.signal = signal or wheel_signal(seed=seed)
+        self.rng = random.Random(seed)
+        self.settle_ns = int(settle_s * 1e9)
+        self.stop_event = threading.Event()
+        self.report = FakeTireReport(
+            rate, self.n, fmt, asdict(self.faults), HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns
+        )
+
+    def run(self, seconds: float | None = None) -> FakeTireReport:
+        """Plug in, wait for a reader, stream until ``seconds`` or :meth:`stop`; unplug."""
+        f, rep = self.faults, self.report
+        self.pty.plug()
+        start = now_ns()
+        period_ns = 1e9 / self.rate
+        period_us = round(1e6 / self.rate)
+        epoch, counter0, seq = start, f.counter_start_us, 0
+        reset_ns = None if f.reset_at is None else start + int(f.reset_at * 1e9)
+        unplug_ns = None if f.unplug_at is None else start + int(f.unplug_at * 1e9)
+        replug_ns: int | None = None
+        connected_since: int | None = None
+        end_ns = None if seconds is None else start + int(seconds * 1e9)
+        last_send = start
+        k = 0
+        t_stream = start  # sample grid starts at plug-in
+        try:
+            while not self.stop_event.is_set():
+                t_first = t_stream + k * self.n * period_ns
+                t = t_first + np.arange(self.n) * period_ns
+                t_last = int(t[-1])
+                if end_ns is not None and t_last > end_ns:
+                    break
+                if reset_ns is not None and t_first >= reset_ns:
+                    rep.resets.append(reset_ns)
+                    epoch, counter0, seq, reset_ns = reset_ns, 0, 0, None
+                latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
+                send_at = max(last_send, t_last + int(latency))
+                self._sleep_until(send_at)
+                last_send = send_at
+                if unplug_ns is not None and send_at >= unplug_ns:
+                    self.pty.unplug()
+                    replug_ns, unplug_ns = send_at + int(f.unplug_for * 1e9), None
+                    rep.unplugs.append([send_at, replug_ns])
+                    connected_since = None
+                if replug_ns is not None and send_at >= replug_ns:
+                    self.pty.plug()
+                    replug_ns = None
+                present = self.pty.reader_present
+                if not present:
+                    connected_since = None
+                elif connected_since is None:
+                    connected_since = send_at
+                settled = present and send_at - (connected_since or send_at) >= self.settle_ns
+                dev_us = [
+                    counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t
+                ]
+                counts = to_counts(self.signal((t - start) / 1e9))
+                data, corrupted, dropped = self._frame(k, seq, dev_us[0], period_us, counts)
+                ok = settled and not dropped and self.pty.write(data)
+                rep.frames += 1
+                if dropped:
+                    rep.frames_dropped.append(k)
+                elif corrupted:
+                    rep.frames_corrupted.append(k)
+                if ok and not corrupted:
+                    rep.frames_delivered += 1
+                elif not dropped and not corrupted:
+                    rep.frames_undelivered.append(k)
+                good = bool(ok and not corrupted)
+                rep.true_ns.extend(int(x) for x in t)
+                rep.counts.extend(counts.tolist())
+                rep.delivered.extend([good] * self.n)
+                seq = (seq + 1) & 0xFFFF
+                k += 1
+        finally:
+            self.pty.unplug()
+        return rep
+
+    def _frame(self, k: int, seq: int, t_us: int, period_us: int, counts: npt.NDArray[np.int16]) -> tuple[bytes, bool, bool]:
+        f = self.faults
+        dropped = bool(f.drop_every and k % f.drop_every == f.drop_every - 1)
+        corrupted = bool(not dropped and f.corrupt_every and k % f.corrupt_every == f.corrupt_every - 1)
+        if self.fmt == "ascii":
+            lines = [
+                f"{(t_us + i * period_us) & 0xFFFFFFFF},{x},{y},{z}\n"
+                for i, (x, y, z) in enumerate(counts.tolist())
+            ]
+            data = "".join(lines).encode()
+            if corrupted:
+                data = data.replace(b",", b";")
+        else:
+            data = encode_frame_v1(seq, t_us, period_us, counts)
+            if corrupted:
+                b = bytearray(data)
+                b[12 + self.rng.randrange(len(b) - 14)] ^= 0x40
+                data = bytes(b)
+        if f.garbage_every and k % f.garbage_every == 0:
+            junk = bytes(self.rng.choice([b for b in range(256) if b != 0xA5]) for _ in range(self.rng.randint(1, 40)))
+            self.report.garbage_bytes += len(junk)
+            data = junk + data
+        return data, corrupted, dropped
+
+    def stop(self) -> None:
+        """End :meth:`run` from another thread."""
+        self.stop_event.set()
+
+    def _sleep_until(self, t_ns: int) -> None:
+        while not self.stop_event.is_set():
+            remaining = t_ns - now_ns()
+            if remaining <= 0:
+                return
+            time.sleep(min(remaining / 1e9, 0.05))

@@ -1,0 +1,54 @@
+"""``sov record RIG.yaml --out FILE.mcap [--duration S]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+from sovkit.acquisition.config import load_rig
+from sovkit.acquisition.recorder import Recorder
+from sovkit.tools.info import format_info, log_info
+
+
+def default_name(rig: str) -> str:
+    """``<rig>-YYYYmmddTHHMMSSZ.mcap``: one timestamped log per drive."""
+    return f"{rig}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.mcap"
+
+
+def run(args: argparse.Namespace) -> int:
+    """Record until the duration passes or Ctrl-C / SIGTERM."""
+    rig, text = load_rig(args.rig)
+    out = Path(args.out) if args.out else Path(rig.output.directory) / default_name(rig.rig)
+    recorder = Recorder(rig, out, rig_text=text)
+    interactive = sys.stderr.isatty() and not args.quiet
+
+    def tick(messages: int) -> None:
+        if interactive:
+            print(f"\rrecording {out}: {messages} messages", end="", file=sys.stderr, flush=True)
+
+    result = recorder.run(args.duration, on_tick=tick)
+    if interactive:
+        print(file=sys.stderr)
+    if not args.quiet:
+        print(f"recorded {result.messages} messages in {result.seconds:.1f} s to {out} (stopped by {result.stopped_by})")
+        if args.summary:
+            print(format_info(log_info(out)))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "record",
+        help="record a rig into one MCAP log",
+        description="Open every device of RIG.yaml and record until --duration or Ctrl-C/SIGTERM; "
+        "the log is finished cleanly either way and never overwrites an existing file.",
+    )
+    p.add_argument("rig", help="rig file (YAML)")
+    p.add_argument("--out", "-o", help="output log (default: <rig>-<UTC time>.mcap in output.directory)")
+    p.add_argument("--duration", "-d", type=float, help="seconds to record (default: until interrupted)")
+    p.add_argument("--summary", action="store_true", help="print `sov info` of the log at the end")
+    p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
+    p.set_defaults(func=run)
