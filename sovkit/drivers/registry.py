@@ -13,6 +13,9 @@ from sovkit.errors import ConfigError
 
 DEVICE_KINDS: dict[str, tuple[str, str, str]] = {
     "tire-serial": ("sovkit.drivers.tire_serial", "TireSerialConfig", "TireSerialDriver"),
+    "tire-can": ("sovkit.drivers.tire_can", "TireCanConfig", "TireCanDriver"),
+    "nmea-serial": ("sovkit.drivers.nmea_serial", "NmeaSerialConfig", "NmeaSerialDriver"),
+    "camera": ("sovkit.drivers.camera", "CameraConfig", "CameraDriver"),
 }
 
 
@@ -23,6 +26,8 @@ def _load(kind: str, attr_index: int) -> Any:
     try:
         module = importlib.import_module(module_name)
     except ImportError as exc:
+        if exc.name == module_name:
+            raise ConfigError(f"device kind {kind!r} is not available in this sovkit build") from exc
         raise ConfigError(
             f"device kind {kind!r} needs a package that is not installed ({exc.name}); "
             "install it with: pip install 'sovkit[can,gnss,camera]'"

@@ -3,20 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 from sovkit import __version__
 from sovkit.errors import SovError
-from sovkit.tools import cmd_demo, cmd_fake, cmd_info, cmd_record
 
-# Each module has add_parser(subparsers) -> sets defaults(func=...)
-COMMANDS: list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]] = [
-    cmd_record.add_parser,
-    cmd_info.add_parser,
-    cmd_fake.add_parser,
-    cmd_demo.add_parser,
+# One module per command; each has add_parser(subparsers) that sets defaults(func=...).
+COMMANDS = [
+    "sovkit.tools.cmd_demo",
+    "sovkit.tools.cmd_record",
+    "sovkit.tools.cmd_info",
+    "sovkit.tools.cmd_simulate",
+    "sovkit.tools.cmd_align",
+    "sovkit.tools.cmd_dataset",
+    "sovkit.tools.cmd_devices",
+    "sovkit.tools.cmd_fake",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -32,9 +36,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"sovkit {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in COMMANDS:
-        add(sub)
+    for module in iter_modules(COMMANDS):
+        module.add_parser(sub)  # type: ignore[attr-defined]
     return parser
+
+
+def iter_modules(names: Sequence[str]) -> list[object]:
+    """Import the command modules that exist in this installation, in order."""
+    modules = []
+    for name in names:
+        try:
+            modules.append(importlib.import_module(name))
+        except ModuleNotFoundError as exc:
+            if exc.name != name:  # the module exists but needs something missing: say so
+                raise
+    return modules
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,4 +1,8 @@
-"""``sov fake tire ...``: fake devices behind real OS boundaries."""
+"""``sov fake tire ...``: fake devices behind real OS boundaries.
+
+``sov fake tire`` lives here; other fakes are modules listed in FAKE_DEVICES, each with
+``add_parser(devices)`` registering one subcommand under ``sov fake``.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,13 @@ from pathlib import Path
 from types import FrameType
 
 from sovkit.errors import ConfigError
+from sovkit.tools.cli import iter_modules
+
+FAKE_DEVICES = [
+    "sovkit.tools.fake_gnss_cmd",
+    "sovkit.tools.fake_camera_cmd",
+    "sovkit.tools.fake_rig_cmd",
+]
 from sovkit.sim.fake_tire import FakeTire, TireFaults
 
 
@@ -69,3 +80,5 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     t.add_argument("--unplug-for", type=float, default=1.0, help="seconds unplugged (default 1)")
     t.add_argument("--seed", type=int, default=0)
     t.set_defaults(func=run_tire)
+    for module in iter_modules(FAKE_DEVICES):
+        module.add_parser(devices)  # type: ignore[attr-defined]
