@@ -3,8 +3,10 @@
 Host receive times are the device times plus a latency that is never negative and is
 usually small but jittery (USB polling, scheduling). The model therefore fits the *lower
 envelope* of (device time, host receive time): per bucket of device time it keeps the
-observation with the smallest latency, takes the drift from a least-squares line through
-those minima and the offset from the lowest of them. Old buckets leave a sliding window,
+observation with the smallest latency and fits the line under all those minima that is
+closest to them on average (an edge of their lower convex hull, so late buckets cannot
+pull it); the slope is shrunk towards zero while the fit is short and noisy (100 ppm
+prior), and the offset puts the line through the lowest point. Old buckets leave a sliding window,
 so a slowly changing drift is followed. Counters are unwrapped with the host's elapsed
 time as a hint, and a counter that jumps (device reset) starts a new segment.
 """
@@ -18,6 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 MAX_DRIFT = 2e-3  # |drift| above 2000 ppm is not a crystal, it is a bad fit
+DRIFT_PRIOR = 100e-6  # typical crystal tolerance; short fits are shrunk towards zero drift
+NOISE_FLOOR_NS = 20_000.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,9 +159,37 @@ class ClockModel:
         pts = np.array(self._buckets, dtype=np.float64)
         x, y = pts[:, 1], pts[:, 2]
         drift = 0.0
-        if len(pts) >= 4 and x[-1] - x[0] >= 4 * self.bucket_ns:
+        if len(pts) >= 4:
+            slope = _envelope_slope(x, y)
+            excess = y - slope * x
+            excess -= excess.min()
+            noise = max(NOISE_FLOOR_NS, float(np.median(excess)))
             xm = x - x.mean()
-            drift = float(np.dot(xm, y - y.mean()) / np.dot(xm, xm))
+            var_slope = noise**2 / float(np.dot(xm, xm))
+            # shrink a short, noisy slope towards 0 (prior: crystals are within ~100 ppm)
+            drift = slope * DRIFT_PRIOR**2 / (DRIFT_PRIOR**2 + var_slope)
             drift = max(-MAX_DRIFT, min(MAX_DRIFT, drift))
         offset = float(np.min(y - drift * x))
         self._fits[self.segment] = ClockFit(fit.dev_ref, fit.host_ref, offset, drift)
+
+
+def _envelope_slope(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> float:
+    """Slope of the line below all points that is closest to them on average.
+
+    Minimising sum(y - line) subject to y >= line puts the line on the edge of the lower
+    convex hull that spans mean(x); points above the hull (late buckets) cannot move it.
+    """
+    hull: list[int] = []
+    for i in range(len(x)):  # x is increasing: Andrew's monotone chain, lower half
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            if (y[b] - y[a]) * (x[i] - x[a]) >= (y[i] - y[a]) * (x[b] - x[a]):
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    xm = float(x.mean())
+    for a, b in zip(hull, hull[1:], strict=False):
+        if x[a] <= xm <= x[b]:
+            return float((y[b] - y[a]) / (x[b] - x[a]))
+    return 0.0

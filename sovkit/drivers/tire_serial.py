@@ -29,6 +29,7 @@ class TireSerialConfig:
     rate: float = 500.0  # nominal sample rate; used when the format carries no period
     calibration: TireCalibration = field(default_factory=TireCalibration)
     hold_seconds: float = 1.0  # delay before stamping, so the clock model has settled
+    link_latency_us: float = 0.0  # known fixed delay from measurement to host read, subtracted
 
     def __post_init__(self) -> None:
         if not self.wheel.isidentifier():
@@ -53,6 +54,7 @@ class TireSerialProtocol:
             ClockModel(tick_ns=1000, wrap_ticks=1 << 32),
             hold_ns=int(config.hold_seconds * 1e9),
             nominal_period_us=round(1e6 / config.rate),
+            link_latency_ns=round(config.link_latency_us * 1000),
         )
         self.chunks = 0
         self._last_seq: int | None = None

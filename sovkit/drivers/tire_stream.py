@@ -41,6 +41,7 @@ class TireSampleStream:
         *,
         hold_ns: int = 1_000_000_000,
         nominal_period_us: int = 0,
+        link_latency_ns: int = 0,
     ) -> None:
         self.topic = f"/tire/{wheel}/accel"
         self.codec = ImuCodec(f"tire_{wheel}", [CountScaler.quantisation_variance()] * 3)
@@ -48,6 +49,7 @@ class TireSampleStream:
         self.clock = clock
         self.hold_ns = hold_ns
         self.nominal_period_us = nominal_period_us
+        self.link_latency_ns = link_latency_ns  # known fixed transport delay, subtracted
         self._pending: deque[_Pending] = deque()
         self._last_dev_ns: int | None = None
         self._last_period_ns = 0
@@ -96,7 +98,7 @@ class TireSampleStream:
             p = pending.popleft()
             n = len(p.accel)
             dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
-            stamps = self.clock.to_host(dev, p.segment)
+            stamps = self.clock.to_host(dev, p.segment) - self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
             topic, host = self.topic, p.host_ns
             seq0 = p.first_index

@@ -86,6 +86,7 @@ class FakeTireReport:
     true_ns: list[int] = field(default_factory=list)  # per sample
     counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
     delivered: list[bool] = field(default_factory=list)  # per sample
+    written_ns: list[int] = field(default_factory=list)  # per frame: when write() returned
 
     def save(self, path: str | Path) -> None:
         """Write JSON."""
@@ -148,9 +149,13 @@ class FakeTire:
                     epoch, counter0, seq, reset_ns = reset_ns, 0, 0, None
                 latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
                 send_at = max(last_send, t_last + int(latency))
-                self._sleep_until(send_at)
-                last_send = send_at
+                dev_us = [
+                    counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t
+                ]
+                counts = to_counts(self.signal((t - start) / 1e9))
+                data, corrupted, dropped = self._frame(k, seq, dev_us[0], period_us, counts)
                 if unplug_ns is not None and send_at >= unplug_ns:
+                    self._drain()
                     self.pty.unplug()
                     replug_ns, unplug_ns = send_at + int(f.unplug_for * 1e9), None
                     rep.unplugs.append([send_at, replug_ns])
@@ -164,30 +169,34 @@ class FakeTire:
                 elif connected_since is None:
                     connected_since = send_at
                 settled = present and send_at - (connected_since or send_at) >= self.settle_ns
-                dev_us = [
-                    counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t
-                ]
-                counts = to_counts(self.signal((t - start) / 1e9))
-                data, corrupted, dropped = self._frame(k, seq, dev_us[0], period_us, counts)
+                self._sleep_until(send_at)  # everything is prepared: write on time
+                last_send = send_at
                 ok = settled and not dropped and self.pty.write(data)
+                rep.written_ns.append(now_ns())
                 rep.frames += 1
                 if dropped:
                     rep.frames_dropped.append(k)
+                elif not ok:
+                    rep.frames_undelivered.append(k)
                 elif corrupted:
                     rep.frames_corrupted.append(k)
-                if ok and not corrupted:
+                else:
                     rep.frames_delivered += 1
-                elif not dropped and not corrupted:
-                    rep.frames_undelivered.append(k)
                 good = bool(ok and not corrupted)
                 rep.true_ns.extend(int(x) for x in t)
                 rep.counts.extend(counts.tolist())
                 rep.delivered.extend([good] * self.n)
                 seq = (seq + 1) & 0xFFFF
                 k += 1
+            self._drain()
         finally:
             self.pty.unplug()
         return rep
+
+    def _drain(self) -> None:
+        """Give the reader time to take what was written (closing the master discards it)."""
+        if self.pty.reader_present:
+            time.sleep(0.15)
 
     def _frame(self, k: int, seq: int, t_us: int, period_us: int, counts: npt.NDArray[np.int16]) -> tuple[bytes, bool, bool]:
         f = self.faults
@@ -218,8 +227,10 @@ class FakeTire:
         self.stop_event.set()
 
     def _sleep_until(self, t_ns: int) -> None:
+        """Sleep, then spin for the last 0.3 ms: a device writes on time, not 0.1 ms late."""
         while not self.stop_event.is_set():
             remaining = t_ns - now_ns()
             if remaining <= 0:
                 return
-            time.sleep(min(remaining / 1e9, 0.05))
+            if remaining > 300_000:
+                time.sleep(min((remaining - 250_000) / 1e9, 0.05))
