@@ -84,6 +84,7 @@ class ClockModel:
         self._last_host = 0
         self._base_ticks = 0
         self._buckets: deque[tuple[int, int, int]] = deque()  # (index, dev_rel, offset)
+        self._fit_floor = 0.0  # the fit's offset at the newest point
 
     @property
     def fit(self) -> ClockFit:
@@ -148,11 +149,15 @@ class ClockModel:
             if offset >= buckets[-1][2]:
                 return
             buckets[-1] = (index, dev_rel, offset)
+            if len(buckets) > 4 and offset >= self._fit_floor:
+                return  # refit when the bucket closes; early on, or below the line: now
         else:
             buckets.append((index, dev_rel, offset))
             while buckets and (index - buckets[0][0]) * self.bucket_ns > self.window_ns:
                 buckets.popleft()
         self._refit()
+        fit = self.fit
+        self._fit_floor = fit.offset_ns + fit.drift * dev_rel
 
     def _refit(self) -> None:
         fit = self.fit

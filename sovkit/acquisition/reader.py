@@ -11,7 +11,6 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -57,19 +56,18 @@ class LogReader:
         with self.path.open("rb") as f:
             reader = StreamReader(f, validate_crcs=False)
             it = iter(reader.records)
+            started = False
             while True:
                 try:
                     rec = next(it)
                 except StopIteration:
                     return
-                except (McapError, EOFError, ValueError, OSError) as exc:
-                    if not c.schemas and not c.channels and not c.metadata:
+                except Exception as exc:  # a cut inside a record raises mcap, zstd or struct errors
+                    if not started:
                         raise LogFormatError(f"{self.path}: not a readable MCAP log ({exc})") from exc
                     c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
                     return
-                except Exception as exc:  # noqa: BLE001 - a cut inside a chunk raises zstd/struct errors
-                    c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
-                    return
+                started = True
                 if isinstance(rec, Message):
                     ch = keep.get(rec.channel_id)
                     if ch is not None:

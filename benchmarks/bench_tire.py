@@ -1,0 +1,179 @@
+"""Tire path throughput and recorder CPU, beside the libraries it builds on.
+
+Prints:
+  1. frame-v1 decoder throughput (samples/s);
+  2. the whole tire path on one core: bytes -> decoded -> clock-mapped -> Imu CDR encoded
+     -> written to MCAP (zstd), samples/s (plus the raw-chunk topic, as recorded);
+  3. references on the same messages: the bare `mcap` writer given pre-encoded messages, and
+     mcap-ros2-support's generic serializer + writer; ratios printed;
+  4. the recorder's CPU use while recording the fake tire at 3200 Hz through a real pty.
+
+Run: python benchmarks/bench_tire.py [--seconds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from mcap.writer import Writer as McapWriter
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from sovkit.acquisition.config import parse_rig
+from sovkit.acquisition.recorder import Recorder
+from sovkit.acquisition.writer import LogWriter
+from sovkit.configtools import build
+from sovkit.drivers.tire_frame import FrameV1Parser, encode_frame_v1
+from sovkit.drivers.tire_serial import TireSerialConfig, TireSerialProtocol
+from sovkit.schemas.registry import header, msgdef
+
+N_FRAMES = 6000  # x 32 samples = 192 000 samples
+N = 32
+HOST0 = 1_700_000_000_000_000_000
+
+
+def make_stream() -> list[tuple[bytes, int]]:
+    rng = np.random.default_rng(0)
+    out = []
+    for k in range(N_FRAMES):
+        counts = rng.integers(-4000, 4000, (N, 3)).astype(np.int16)
+        data = encode_frame_v1(k, k * N * 312, 312, counts)
+        host = HOST0 + (k * N + N - 1) * 312_000 + int(rng.uniform(0, 2e6))
+        out.append((data, host))
+    return out
+
+
+def timed(fn) -> float:  # type: ignore[no-untyped-def]
+    t0 = time.process_time()
+    fn()
+    return time.process_time() - t0
+
+
+def bench_decoder(stream: list[tuple[bytes, int]]) -> float:
+    blob = b"".join(d for d, _ in stream)
+    chunks = [blob[i : i + 4096] for i in range(0, len(blob), 4096)]
+
+    def run() -> None:
+        p = FrameV1Parser()
+        for c in chunks:
+            p.feed(c)
+
+    return N_FRAMES * N / timed(run)
+
+
+def bench_path(stream: list[tuple[bytes, int]], tmp: Path) -> tuple[float, list]:
+    cfg = build(TireSerialConfig, {"kind": "tire-serial", "port": "loop://", "wheel": "fr", "rate": 3200})
+    records: list = []
+
+    def run() -> None:
+        proto = TireSerialProtocol(cfg)
+        with LogWriter(tmp / "path.mcap") as w:
+            for spec in proto.describe():
+                w.register(spec)
+            for data, host in stream:
+                recs = proto.feed(data, host)
+                w.write_many(recs)
+            w.write_many(proto.flush(stream[-1][1]))
+
+    seconds = timed(run)
+    # keep the accel records for the reference writers
+    proto = TireSerialProtocol(cfg)
+    for data, host in stream:
+        records += [r for r in proto.feed(data, host) if r.topic.endswith("accel")]
+    records += proto.flush(stream[-1][1])
+    return N_FRAMES * N / seconds, records
+
+
+def bench_bare_mcap(records: list, tmp: Path) -> float:
+    def run() -> None:
+        with (tmp / "bare.mcap").open("wb") as f:
+            w = McapWriter(f)
+            w.start("ros2", "bench")
+            sid = w.register_schema("sensor_msgs/msg/Imu", "ros2msg", msgdef("sensor_msgs/msg/Imu").encode())
+            cid = w.register_channel("/tire/fr/accel", "cdr", sid)
+            for r in records:
+                w.add_message(cid, r.log_time, r.data, r.publish_time, r.sequence)
+            w.finish()
+
+    return len(records) / timed(run)
+
+
+def bench_generic(records: list, tmp: Path) -> float:
+    sample = records[: min(len(records), 30000)]
+    msgs = [
+        {
+            "header": header(r.publish_time, "tire_fr"),
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+            "orientation_covariance": [-1.0] + [0.0] * 8,
+            "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0},
+            "angular_velocity_covariance": [-1.0] + [0.0] * 8,
+            "linear_acceleration": {"x": 1.0, "y": 2.0, "z": 3.0},
+            "linear_acceleration_covariance": [0.0] * 9,
+        }
+        for r in sample
+    ]
+
+    def run() -> None:
+        with (tmp / "generic.mcap").open("wb") as f:
+            w = Ros2Writer(f)
+            schema = w.register_msgdef("sensor_msgs/msg/Imu", msgdef("sensor_msgs/msg/Imu"))
+            for r, m in zip(sample, msgs, strict=True):
+                w.write_message("/tire/fr/accel", schema, m, r.log_time, r.publish_time, r.sequence)
+            w.finish()
+
+    return len(sample) / timed(run)
+
+
+def bench_recorder_cpu(seconds: float, tmp: Path) -> tuple[float, int]:
+    link = tmp / "tire_fr"
+    fake = subprocess.Popen(
+        [sys.executable, "-m", "sovkit.tools.cli", "fake", "tire", "--link", str(link), "--rate", "3200", "--seconds", str(seconds + 3)],
+        stdout=subprocess.DEVNULL,
+    )
+    while not link.exists():
+        time.sleep(0.01)
+    rig = parse_rig({"rig": "bench", "devices": {"tire_fr": {"kind": "tire-serial", "port": str(link), "wheel": "fr", "rate": 3200}}})
+    rec = Recorder(rig, tmp / "rec.mcap")
+    result: list = []
+    th = threading.Thread(target=lambda: result.append(rec.run(seconds + 1.0)))
+    th.start()
+    time.sleep(1.0)  # skip start-up
+    r0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+    time.sleep(seconds)
+    r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+    th.join()
+    fake.wait()
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return 100.0 * cpu / (w1 - w0), int(rec.drivers[0].stats()["samples"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=5.0, help="recorder CPU measurement length")
+    args = ap.parse_args()
+    stream = make_stream()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        dec = bench_decoder(stream)
+        path, records = bench_path(stream, tmp)
+        bare = bench_bare_mcap(records, tmp)
+        generic = bench_generic(records, tmp)
+        cpu, samples = bench_recorder_cpu(args.seconds, tmp)
+    print(f"frame-v1 decoder                       {dec:12,.0f} samples/s")
+    print(f"whole tire path (decode+clock+encode+write, accel+raw topics)")
+    print(f"                                       {path:12,.0f} samples/s")
+    print(f"bare mcap writer, pre-encoded Imu      {bare:12,.0f} messages/s   path/bare = {path / bare:.2f}")
+    print(f"mcap-ros2-support generic serializer   {generic:12,.0f} messages/s   path/generic = {path / generic:.1f}x")
+    print(f"recorder at 3200 Hz through a pty      {cpu:11.1f} % of one core ({samples} samples recorded)")
+    print(f"  -> four tires at 3200 Hz need about {4 * 3200 / path * 100:.1f} % of a core for the tire path")
+
+
+if __name__ == "__main__":
+    main()

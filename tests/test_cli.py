@@ -1,0 +1,124 @@
+"""The `sov` command: help everywhere, exit codes, signals, power loss."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from sovkit.acquisition.reader import LogReader
+from sovkit.tools.cli import build_parser
+from sovkit.tools.info import log_info
+from tests.conftest import sov_cmd, tire_rig
+
+
+def subcommands(parser: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    out = []
+    for action in parser._actions:
+        if action.__class__.__name__ == "_SubParsersAction":
+            for name, sub in action.choices.items():
+                out.append((*prefix, name))
+                out += subcommands(sub, (*prefix, name))
+    return out
+
+
+@pytest.mark.parametrize("command", subcommands(build_parser()), ids=" ".join)
+def test_every_command_has_help(command: tuple[str, ...]) -> None:
+    proc = subprocess.run(sov_cmd(*command, "--help"), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "usage: sov" in proc.stdout and len(proc.stdout) > 200
+
+
+def run_sov(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(sov_cmd(*args), capture_output=True, text=True, timeout=timeout)
+
+
+def test_bad_rig_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    rig.write_text("rig: x\ndevices: {tire: {kind: tire-serial, port: /dev/null, wheel: fr, baud: fast}}\n")
+    proc = run_sov("record", str(rig), "--out", str(tmp_path / "a.mcap"), "--duration", "1")
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines() == [
+        f"sov record: error: {rig}: devices.tire.baud: expected an integer, got 'fast'"
+    ]
+
+
+def test_unplugged_device_at_start_is_a_clear_error(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(tire_rig(tmp_path / "no-such-tty", 500)))
+    proc = run_sov("record", str(rig), "--out", str(tmp_path / "a.mcap"), "--duration", "1")
+    assert proc.returncode == 1
+    assert "tire_fr: cannot open" in proc.stderr and "no-such-tty" in proc.stderr
+    assert not (tmp_path / "a.mcap").exists()
+
+
+def test_existing_log_is_not_overwritten(tmp_path: Path, fake_tire: Any) -> None:
+    fake = fake_tire("--seconds", "3")
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(tire_rig(fake.link, 500)))
+    out = tmp_path / "drive.mcap"
+    out.write_bytes(b"yesterday's drive")
+    proc = run_sov("record", str(rig), "--out", str(out), "--duration", "1")
+    assert proc.returncode == 1 and "exists already, not overwriting" in proc.stderr
+    assert out.read_bytes() == b"yesterday's drive"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_finishes_the_log_cleanly(tmp_path: Path, fake_tire: Any, sig: signal.Signals) -> None:
+    fake = fake_tire("--seconds", "20")
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(tire_rig(fake.link, 500)))
+    out = tmp_path / "drive.mcap"
+    proc = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(3.0)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=20)
+    assert proc.returncode == 0, stderr
+    assert f"stopped by {sig.name}" in stdout
+    info = log_info(out)
+    assert info.complete
+    accel = next(t for t in info.topics if t.topic == "/tire/fr/accel")
+    assert accel.messages > 500  # held samples were flushed at the end, not dropped
+    assert info.devices["tire_fr"]["samples"] == accel.messages
+
+
+def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_tire: Any) -> None:
+    fake = fake_tire("--seconds", "20")
+    rig = tmp_path / "rig.yaml"
+    data = tire_rig(fake.link, 500)
+    data["output"]["flush_seconds"] = 0.5
+    rig.write_text(yaml.safe_dump(data))
+    out = tmp_path / "drive.mcap"
+    proc = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(4.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    reader = LogReader(out)
+    msgs = [m for _, m in reader.messages(["/tire/fr/accel"])]
+    assert not reader.contents.has_footer
+    assert len(msgs) > 500 * 1.5  # >= 2.5 s of stamped samples survive a kill at 4 s (1 s hold, 0.5 s flush)
+    assert [m.sequence for m in msgs] == list(range(msgs[0].sequence, msgs[0].sequence + len(msgs)))
+    proc2 = run_sov("info", str(out), "--json")
+    assert proc2.returncode == 0
+    info = json.loads(proc2.stdout)
+    assert info["complete"] is False and info["devices"]["tire_fr"]["samples"]
+    assert run_sov("info", "--strict", str(out)).returncode == 1
+
+
+def test_info_on_a_non_mcap_file_is_a_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("hello")
+    proc = run_sov("info", str(bad))
+    assert proc.returncode == 1 and "not a readable MCAP log" in proc.stderr
+
+
+def test_demo_records_and_summarises(tmp_path: Path) -> None:
+    proc = run_sov("demo", "--seconds", "2", "--out", str(tmp_path / "demo.mcap"))
+    assert proc.returncode == 0, proc.stderr
+    assert "/tire/fr/accel" in proc.stdout and "complete" in proc.stdout
