@@ -51,7 +51,9 @@ class CountScaler:
         self.gain = gain[self.index] * sign
         self.offset = self.offset[self.index]
 
-    def __call__(self, counts: npt.NDArray[np.int16]) -> npt.NDArray[np.float64]:
+    def __call__(
+        self, counts: npt.NDArray[np.int16] | npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
         """Counts in sensor order -> m/s² in (radial, tangential, lateral) order."""
         return (counts[:, self.index] - self.offset) * self.gain
 

@@ -24,8 +24,8 @@ from sovkit.schemas.imu import ImuCodec
 class _Pending:
     host_ns: int
     segment: int
-    dev_first_ns: int
-    period_ns: int
+    dev_first_ns: float
+    period_ns: float
     first_index: int
     accel: npt.NDArray[np.float64]
 
@@ -52,7 +52,7 @@ class TireSampleStream:
         self.link_latency_ns = link_latency_ns  # known fixed transport delay, subtracted
         self._pending: deque[_Pending] = deque()
         self._last_dev_ns: int | None = None
-        self._last_period_ns = 0
+        self._last_period_ns: float = 0
         self._index = 0  # sample counter incl. lost samples -> MCAP sequence
         self.samples = 0
         self.samples_lost = 0
@@ -64,14 +64,26 @@ class TireSampleStream:
         """The accel topic."""
         return TopicSpec(self.topic, IMU_SCHEMA)
 
-    def add(self, t_us_first: int, period_us: int, counts: npt.NDArray[np.int16], host_ns: int) -> list[Record]:
-        """One frame of ``n`` samples; returns the records that left the hold queue."""
+    def add(
+        self,
+        t_us_first: int,
+        period_us: int,
+        counts: npt.NDArray[np.int16] | npt.NDArray[np.float64],
+        host_ns: int,
+        *,
+        period_ns: float | None = None,
+    ) -> list[Record]:
+        """One frame of ``n`` samples; returns the records that left the hold queue.
+
+        ``period_ns``, when given, replaces ``period_us`` for a period known more finely
+        than 1 µs (312.5 µs at 3200 Hz), so long gaps are still counted exactly.
+        """
         n = len(counts)
-        period_us = period_us or self.nominal_period_us
+        if period_ns is None:
+            period_ns = (period_us or self.nominal_period_us) * 1000
         tick = self.clock.tick_ns
-        span_ticks = (n - 1) * period_us * 1000 // tick
+        span_ticks = int((n - 1) * period_ns) // tick
         obs = self.clock.observe(t_us_first * 1000 // tick + span_ticks, host_ns)
-        period_ns = period_us * 1000
         dev_first = obs.device_ns - (n - 1) * period_ns
         if obs.reset:
             self.resets += 1
