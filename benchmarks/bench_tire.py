@@ -134,12 +134,29 @@ def bench_generic(records: list, tmp: Path) -> float:
 def bench_recorder_cpu(seconds: float, tmp: Path) -> tuple[float, int]:
     link = tmp / "tire_fr"
     fake = subprocess.Popen(
-        [sys.executable, "-m", "sovkit.tools.cli", "fake", "tire", "--link", str(link), "--rate", "3200", "--seconds", str(seconds + 3)],
+        [
+            sys.executable,
+            "-m",
+            "sovkit.tools.cli",
+            "fake",
+            "tire",
+            "--link",
+            str(link),
+            "--rate",
+            "3200",
+            "--seconds",
+            str(seconds + 3),
+        ],
         stdout=subprocess.DEVNULL,
     )
     while not link.exists():
         time.sleep(0.01)
-    rig = parse_rig({"rig": "bench", "devices": {"tire_fr": {"kind": "tire-serial", "port": str(link), "wheel": "fr", "rate": 3200}}})
+    rig = parse_rig(
+        {
+            "rig": "bench",
+            "devices": {"tire_fr": {"kind": "tire-serial", "port": str(link), "wheel": "fr", "rate": 3200}},
+        }
+    )
     rec = Recorder(rig, tmp / "rec.mcap")
     result: list = []
     th = threading.Thread(target=lambda: result.append(rec.run(seconds + 1.0)))
@@ -167,7 +184,7 @@ def main() -> None:
         generic = bench_generic(records, tmp)
         cpu, samples = bench_recorder_cpu(args.seconds, tmp)
     print(f"frame-v1 decoder                       {dec:12,.0f} samples/s")
-    print(f"whole tire path (decode+clock+encode+write, accel+raw topics)")
+    print("whole tire path (decode+clock+encode+write, accel+raw topics)")
     print(f"                                       {path:12,.0f} samples/s")
     print(f"bare mcap writer, pre-encoded Imu      {bare:12,.0f} messages/s   path/bare = {path / bare:.2f}")
     print(f"mcap-ros2-support generic serializer   {generic:12,.0f} messages/s   path/generic = {path / generic:.1f}x")

@@ -13,6 +13,7 @@ time as a hint, and a counter that jumps (device reset) starts a new segment.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -194,7 +195,7 @@ def _envelope_slope(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> f
                 break
         hull.append(i)
     xm = float(x.mean())
-    for a, b in zip(hull, hull[1:], strict=False):
+    for a, b in itertools.pairwise(hull):
         if x[a] <= xm <= x[b]:
             return float((y[b] - y[a]) / (x[b] - x[a]))
     return 0.0

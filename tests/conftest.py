@@ -35,11 +35,13 @@ class FakeProcess:
 
     def __init__(self, args: list[str], link: Path, report: Path) -> None:
         self.link, self.report_path = link, report
-        self.proc = subprocess.Popen(sov_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.proc = subprocess.Popen(
+            sov_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+        )
         wait_for(link)
 
     def wait(self, timeout: float = 30.0) -> dict[str, Any]:
-        out, err = self.proc.communicate(timeout=timeout)
+        _, err = self.proc.communicate(timeout=timeout)
         assert self.proc.returncode == 0, err.decode()
         return dict(json.loads(self.report_path.read_text()))
 

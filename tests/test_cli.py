@@ -75,7 +75,9 @@ def test_signal_finishes_the_log_cleanly(tmp_path: Path, fake_tire: Any, sig: si
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump(tire_rig(fake.link, 500)))
     out = tmp_path / "drive.mcap"
-    proc = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     time.sleep(3.0)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=20)
@@ -95,7 +97,9 @@ def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_t
     data["output"]["flush_seconds"] = 0.5
     rig.write_text(yaml.safe_dump(data))
     out = tmp_path / "drive.mcap"
-    proc = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     time.sleep(4.0)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)

@@ -10,8 +10,18 @@ from sovkit.clock import ClockModel
 HOST0 = 1_700_000_000_000_000_000
 
 
-def simulate(model: ClockModel, seconds: float, *, drift_ppm: float, jitter_ms: float, rate: float = 100.0,
-             tick_ns: int = 1000, wrap: int | None = 1 << 32, start_ticks: int = 0, seed: int = 0):
+def simulate(
+    model: ClockModel,
+    seconds: float,
+    *,
+    drift_ppm: float,
+    jitter_ms: float,
+    rate: float = 100.0,
+    tick_ns: int = 1000,
+    wrap: int | None = 1 << 32,
+    start_ticks: int = 0,
+    seed: int = 0,
+):
     """Observe a device whose counter runs (1+drift) fast; return true and mapped host times."""
     rng = np.random.default_rng(seed)
     t = np.arange(0, seconds, 1 / rate)

@@ -15,7 +15,10 @@ GOOD = {
     "rig": "geometry-e",
     "output": {"compression": "lz4"},
     "devices": {"tire_fr": {"kind": "tire-serial", "port": "/dev/ttyACM0", "baud": 921600, "wheel": "fr"}},
-    "geometry": {"cameras": {"front": {"x": 1.9, "height": 1.35, "pitch_deg": 12}}, "wheels": {"fr": {"x": 1.35, "y": -0.78}}},
+    "geometry": {
+        "cameras": {"front": {"x": 1.9, "height": 1.35, "pitch_deg": 12}},
+        "wheels": {"fr": {"x": 1.35, "y": -0.78}},
+    },
 }
 
 
@@ -54,7 +57,11 @@ def test_a_good_rig_loads_into_typed_objects() -> None:
         ("rig", KeyError, r"rig: missing; required"),
         ("colour", "blue", r"colour: unknown key"),
         ("devices", {}, r"devices: expected a mapping of device names"),
-        ("devices.tire_fr.calibration", {"scale": [1, 2]}, r"devices\.tire_fr\.calibration\.scale: expected a list of 3 numbers"),
+        (
+            "devices.tire_fr.calibration",
+            {"scale": [1, 2]},
+            r"devices\.tire_fr\.calibration\.scale: expected a list of 3 numbers",
+        ),
         ("devices.tire_fr.rate", 50000, r"devices\.tire_fr: rate 50000.0: expected 1\.\.10000 Hz"),
         ("devices.tire_fr.baud", True, r"devices\.tire_fr\.baud: expected an integer, got True"),
     ],

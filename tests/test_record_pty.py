@@ -43,8 +43,18 @@ def to_monotonic(ns: np.ndarray, anchor_real: int, anchor_mono: int) -> np.ndarr
 
 
 def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_tire: Any, tmp_path: Path) -> None:
-    fake = fake_tire("--rate", "3200", "--seconds", "4", "--jitter-ms", "4", "--drift-ppm", "100",
-                     "--counter-start-us", str((1 << 32) - 2_000_000))  # the u32 counter wraps mid-drive
+    fake = fake_tire(
+        "--rate",
+        "3200",
+        "--seconds",
+        "4",
+        "--jitter-ms",
+        "4",
+        "--drift-ppm",
+        "100",
+        "--counter-start-us",
+        str((1 << 32) - 2_000_000),
+    )  # the u32 counter wraps mid-drive
     out = tmp_path / "drive.mcap"
     report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 3200), out)
     delivered = np.array(report["delivered"])
@@ -56,7 +66,9 @@ def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_
     assert len(stamps) == len(sent_counts), "every delivered sample recorded exactly once"
     np.testing.assert_allclose(values, sent_counts * LSB_G * G0, rtol=1e-12)
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
-    rec = to_monotonic(stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"]))
+    rec = to_monotonic(
+        stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"])
+    )
     truth = to_monotonic(true_ns, report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"])
     err = rec - truth
     # the receive times themselves are off by up to the injected 4 ms jitter + frame span
@@ -67,13 +79,30 @@ def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_
 
 
 def test_faults_are_counted_exactly_and_nothing_else_is_lost(fake_tire: Any, tmp_path: Path) -> None:
-    fake = fake_tire("--rate", "500", "--seconds", "5", "--drop-every", "37", "--corrupt-every", "53",
-                     "--garbage-every", "11", "--jitter-ms", "2", "--reset-at", "2.0",
-                     "--unplug-at", "3.2", "--unplug-for", "0.7")
+    fake = fake_tire(
+        "--rate",
+        "500",
+        "--seconds",
+        "5",
+        "--drop-every",
+        "37",
+        "--corrupt-every",
+        "53",
+        "--garbage-every",
+        "11",
+        "--jitter-ms",
+        "2",
+        "--reset-at",
+        "2.0",
+        "--unplug-at",
+        "3.2",
+        "--unplug-for",
+        "0.7",
+    )
     out = tmp_path / "faults.mcap"
     report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 500), out)
     delivered = np.array(report["delivered"])
-    stamps, values, seqs, _ = read_accel(out)
+    stamps, values, _, _ = read_accel(out)
     np.testing.assert_allclose(values, np.array(report["counts"])[delivered] * LSB_G * G0, rtol=1e-12)
 
     stats = recorder.drivers[0].stats()
@@ -85,7 +114,9 @@ def test_faults_are_counted_exactly_and_nothing_else_is_lost(fake_tire: Any, tmp
     # lost = dropped + corrupted + undelivered while unplugged, except frames lost exactly at the
     # reset (the counter restarts, so they cannot be told from the reset) and after the last one
     idx = np.arange(report["frames"])
-    lost_frames = sorted(set(report["frames_dropped"]) | set(report["frames_corrupted"]) | set(report["frames_undelivered"]))
+    lost_frames = sorted(
+        set(report["frames_dropped"]) | set(report["frames_corrupted"]) | set(report["frames_undelivered"])
+    )
     last_good = int(idx[delivered[:: report["frame_samples"]]].max())
     first_good = int(idx[delivered[:: report["frame_samples"]]].min())
     inner = [k for k in lost_frames if first_good < k < last_good]

@@ -17,13 +17,20 @@ from sovkit.schemas.registry import decoder, encoder, header, msgdef
 
 def all_types() -> list[str]:
     root = resources.files("sovkit.schemas") / "msg"
-    return sorted(f"{pkg.name}/msg/{m.name[:-4]}" for pkg in root.iterdir() for m in pkg.iterdir() if m.name.endswith(".msg"))
+    return sorted(
+        f"{pkg.name}/msg/{m.name[:-4]}" for pkg in root.iterdir() for m in pkg.iterdir() if m.name.endswith(".msg")
+    )
 
 
 @pytest.mark.parametrize("name", all_types())
 def test_every_shipped_definition_builds_a_codec(name: str) -> None:
     text = msgdef(name)
-    assert text.startswith(resources.files("sovkit.schemas").joinpath("msg", name.split("/")[0], name.split("/")[2] + ".msg").read_text().rstrip("\n"))
+    assert text.startswith(
+        resources.files("sovkit.schemas")
+        .joinpath("msg", name.split("/", maxsplit=1)[0], name.split("/")[2] + ".msg")
+        .read_text()
+        .rstrip("\n")
+    )
     encoder(name)
     decoder(name)
 
@@ -75,7 +82,11 @@ def test_imu_codec_is_byte_identical_to_the_generic_serializer(frame_id: str, st
 
 
 @settings(max_examples=100, deadline=None)
-@given(frame_id=st.text(alphabet="abc_xyz", max_size=11), stamp=st.integers(0, 2**31 * 10**9 - 10), data=st.binary(max_size=300))
+@given(
+    frame_id=st.text(alphabet="abc_xyz", max_size=11),
+    stamp=st.integers(0, 2**31 * 10**9 - 10),
+    data=st.binary(max_size=300),
+)
 def test_raw_chunk_codec_is_byte_identical(frame_id: str, stamp: int, data: bytes) -> None:
     codec = RawChunkCodec(frame_id)
     ours = codec.encode(stamp, data)

@@ -19,8 +19,16 @@ def config(**kw: object) -> TireSerialConfig:
     return build(TireSerialConfig, {"kind": "tire-serial", "port": "loop://", "wheel": "fr", **kw})
 
 
-def stream(n_frames: int, *, n: int = 10, period_us: int = 2000, t0_us: int = 0, drop: set[int] = frozenset(),
-           reset_at: int | None = None, seed: int = 0):
+def stream(
+    n_frames: int,
+    *,
+    n: int = 10,
+    period_us: int = 2000,
+    t0_us: int = 0,
+    drop: set[int] = frozenset(),
+    reset_at: int | None = None,
+    seed: int = 0,
+):
     """(bytes, host_ns, true first-sample host ns, counts) per delivered frame."""
     rng = np.random.default_rng(seed)
     out = []

@@ -27,7 +27,9 @@ def write_log(path: Path, n: int = 1000, compression: str = "zstd", chunk_size: 
     codec = ImuCodec("tire_fr")
     stamps = T0 + np.arange(n, dtype=np.int64) * 2_000_000
     datas = codec.encode(stamps, np.random.default_rng(0).normal(size=(n, 3)))
-    records = [Record("/tire/fr/accel", int(s) + 100, int(s), d, i) for i, (s, d) in enumerate(zip(stamps, datas, strict=True))]
+    records = [
+        Record("/tire/fr/accel", int(s) + 100, int(s), d, i) for i, (s, d) in enumerate(zip(stamps, datas, strict=True))
+    ]
     with LogWriter(path, compression=compression, chunk_size=chunk_size) as w:
         w.register(TopicSpec("/tire/fr/accel", "sensor_msgs/msg/Imu"))
         w.add_metadata("sov_session", {"rig": "test"})
@@ -100,7 +102,9 @@ def test_disk_full_is_a_clear_error_and_keeps_what_was_flushed(tmp_path: Path) -
         try:
             while True:
                 stamps = np.arange(i, i + 100, dtype=np.int64) * 2_000_000
-                w.write_many(Record("/tire/fr/accel", int(s), int(s), d, int(s // 2_000_000)) for s, d in zip(stamps, codec.encode(stamps, np.zeros((100, 3)))))
+                datas = codec.encode(stamps, np.zeros((100, 3)))
+                recs = [Record("/tire/fr/accel", int(s), int(s), d, int(s) // 2_000_000) for s, d in zip(stamps, datas)]
+                w.write_many(recs)
                 w.flush()
                 i += 100
         except WriteError as exc:

@@ -87,13 +87,13 @@ class Recorder:
         """Record; installs SIGINT/SIGTERM handlers when called from the main thread."""
         old: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                old[sig] = signal.signal(sig, self._on_signal)
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                old[signum] = signal.signal(signum, self._on_signal)
         try:
             return self._run(duration, on_tick)
         finally:
-            for sig, handler in old.items():
-                signal.signal(sig, handler)
+            for old_signum, handler in old.items():
+                signal.signal(old_signum, handler)
 
     def _open_all(self) -> None:
         opened: list[Driver] = []
@@ -110,7 +110,9 @@ class Recorder:
         self._open_all()
         out = self.rig.output
         try:
-            writer = LogWriter(self.out, compression=out.compression, chunk_size=out.chunk_size, flush_seconds=out.flush_seconds)
+            writer = LogWriter(
+                self.out, compression=out.compression, chunk_size=out.chunk_size, flush_seconds=out.flush_seconds
+            )
         except Exception:
             for d in self.drivers:
                 d.stop()

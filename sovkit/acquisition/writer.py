@@ -7,6 +7,7 @@ that much, and everything before it stays readable (``sov info`` reads truncated
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -108,7 +109,7 @@ class LogWriter:
     def flush(self) -> None:
         """Close the open chunk, write it and fsync the file."""
         try:
-            self._mcap.flush()
+            self._mcap.flush()  # type: ignore[no-untyped-call]
             os.fsync(self._file.fileno())
         except OSError as exc:
             self._fail(exc)
@@ -130,8 +131,7 @@ class LogWriter:
     def _fail(self, exc: OSError) -> None:
         self.failed = f"{exc.strerror or exc}"
         raise WriteError(
-            f"{self.path}: write failed ({self.failed}); everything up to the last "
-            "flushed chunk is kept and readable"
+            f"{self.path}: write failed ({self.failed}); everything up to the last flushed chunk is kept and readable"
         ) from exc
 
     # end ------------------------------------------------------------------------------
@@ -143,17 +143,15 @@ class LogWriter:
         self.finished = True
         try:
             if not self.failed:
-                self._mcap.finish()
+                self._mcap.finish()  # type: ignore[no-untyped-call]
                 self._file.flush()
                 os.fsync(self._file.fileno())
         except OSError as exc:
             self.failed = f"{exc.strerror or exc}"
             raise WriteError(f"{self.path}: could not write the summary ({self.failed})") from exc
         finally:
-            try:
+            with contextlib.suppress(OSError):
                 self._file.close()
-            except OSError:
-                pass
 
     def __enter__(self) -> LogWriter:
         return self

@@ -55,7 +55,8 @@ class CountScaler:
         self, counts: npt.NDArray[np.int16] | npt.NDArray[np.float64]
     ) -> npt.NDArray[np.float64]:
         """Counts in sensor order -> m/s² in (radial, tangential, lateral) order."""
-        return (counts[:, self.index] - self.offset) * self.gain
+        out: npt.NDArray[np.float64] = (counts[:, self.index] - self.offset) * self.gain
+        return out
 
     @staticmethod
     def quantisation_variance() -> float:

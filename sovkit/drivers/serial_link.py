@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
@@ -62,10 +63,8 @@ class SerialLink:
     def close(self) -> None:
         """Close the port if open."""
         if self.port is not None:
-            try:
+            with contextlib.suppress(serial.SerialException, OSError):
                 self.port.close()
-            except (serial.SerialException, OSError):
-                pass
             self.port = None
 
     def _event(self, text: str) -> None:

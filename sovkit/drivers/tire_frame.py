@@ -125,8 +125,8 @@ class AsciiParser:
             rest = bytearray()
         self._buf = bytearray(rest)
         out = []
-        for line in lines:
-            line = line.strip()
+        for raw in lines:
+            line = raw.strip()
             if not line:
                 continue
             try:

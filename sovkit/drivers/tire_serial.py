@@ -15,6 +15,7 @@ from sovkit.drivers.tire_stream import TireSampleStream
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
+from sovkit.timebase import now_ns
 
 
 @dataclass(frozen=True)
@@ -43,9 +44,7 @@ class TireSerialProtocol:
 
     def __init__(self, config: TireSerialConfig) -> None:
         self.config = config
-        self.parser: FrameV1Parser | AsciiParser = (
-            FrameV1Parser() if config.format == "frame-v1" else AsciiParser()
-        )
+        self.parser: FrameV1Parser | AsciiParser = FrameV1Parser() if config.format == "frame-v1" else AsciiParser()
         self.raw_topic = f"/tire/{config.wheel}/raw"
         self.raw_codec = RawChunkCodec(f"tire_{config.wheel}")
         self.stream = TireSampleStream(
@@ -121,8 +120,6 @@ class TireSerialDriver(ThreadedDriver):
     def run(self, stop: threading.Event) -> None:
         """Read, decode, emit; reconnect on unplug; flush at the end."""
         self.link.run(lambda data, host: self.emit(self.protocol.feed(data, host)), stop)
-        from sovkit.timebase import now_ns
-
         self.emit(self.protocol.flush(now_ns()))
         self.link.close()
 

@@ -17,8 +17,10 @@ from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 from sovkit.errors import SchemaError
 
 PRIMITIVES = frozenset(
-    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 "
-    "string wstring".split()
+    {
+        *("bool", "byte", "char", "float32", "float64", "string", "wstring"),
+        *("int8", "uint8", "int16", "uint16", "int32", "uint32", "int64", "uint64"),
+    }
 )
 SEPARATOR = "=" * 80
 
@@ -47,8 +49,8 @@ def msg_text(name: str) -> str:
 def _dependencies(name: str) -> list[str]:
     package, _ = _split(name)
     deps: list[str] = []
-    for line in msg_text(name).splitlines():
-        line = line.split("#", 1)[0].strip()
+    for raw in msg_text(name).splitlines():
+        line = raw.split("#", 1)[0].strip()
         if not line:
             continue
         if "=" in line:

@@ -149,10 +149,8 @@ class FakeTire:
                     epoch, counter0, seq, reset_ns = reset_ns, 0, 0, None
                 latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
                 send_at = max(last_send, t_last + int(latency))
-                dev_us = [
-                    counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t
-                ]
-                counts = to_counts(self.signal((t - start) / 1e9))
+                dev_us = [counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t]
+                counts = to_counts(self.signal(np.asarray((t - start) / 1e9, dtype=np.float64)))
                 data, corrupted, dropped = self._frame(k, seq, dev_us[0], period_us, counts)
                 if unplug_ns is not None and send_at >= unplug_ns:
                     self._drain()
@@ -198,14 +196,15 @@ class FakeTire:
         if self.pty.reader_present:
             time.sleep(0.15)
 
-    def _frame(self, k: int, seq: int, t_us: int, period_us: int, counts: npt.NDArray[np.int16]) -> tuple[bytes, bool, bool]:
+    def _frame(
+        self, k: int, seq: int, t_us: int, period_us: int, counts: npt.NDArray[np.int16]
+    ) -> tuple[bytes, bool, bool]:
         f = self.faults
         dropped = bool(f.drop_every and k % f.drop_every == f.drop_every - 1)
         corrupted = bool(not dropped and f.corrupt_every and k % f.corrupt_every == f.corrupt_every - 1)
         if self.fmt == "ascii":
             lines = [
-                f"{(t_us + i * period_us) & 0xFFFFFFFF},{x},{y},{z}\n"
-                for i, (x, y, z) in enumerate(counts.tolist())
+                f"{(t_us + i * period_us) & 0xFFFFFFFF},{x},{y},{z}\n" for i, (x, y, z) in enumerate(counts.tolist())
             ]
             data = "".join(lines).encode()
             if corrupted:

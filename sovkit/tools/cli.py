@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def iter_modules(names: Sequence[str]) -> list[object]:
     """Import the command modules that exist in this installation, in order."""
-    modules = []
+    modules: list[object] = []
     for name in names:
         try:
             modules.append(importlib.import_module(name))

@@ -12,6 +12,7 @@ from pathlib import Path
 from types import FrameType
 
 from sovkit.errors import ConfigError
+from sovkit.sim.fake_tire import FakeTire, TireFaults
 from sovkit.tools.cli import iter_modules
 
 FAKE_DEVICES = [
@@ -19,7 +20,6 @@ FAKE_DEVICES = [
     "sovkit.tools.fake_camera_cmd",
     "sovkit.tools.fake_rig_cmd",
 ]
-from sovkit.sim.fake_tire import FakeTire, TireFaults
 
 
 def run_tire(args: argparse.Namespace) -> int:
@@ -39,7 +39,9 @@ def run_tire(args: argparse.Namespace) -> int:
         unplug_at=args.unplug_at,
         unplug_for=args.unplug_for,
     )
-    fake = FakeTire(link, rate=args.rate, frame_samples=args.frame_samples, fmt=args.format, faults=faults, seed=args.seed)
+    fake = FakeTire(
+        link, rate=args.rate, frame_samples=args.frame_samples, fmt=args.format, faults=faults, seed=args.seed
+    )
 
     def on_signal(_sig: int, _frame: FrameType | None) -> None:
         fake.stop()
@@ -55,7 +57,11 @@ def run_tire(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``sov fake`` and its devices."""
-    p = sub.add_parser("fake", help="run a fake device behind a real pty/bus", description="Fake devices for hardware-in-the-loop tests.")
+    p = sub.add_parser(
+        "fake",
+        help="run a fake device behind a real pty/bus",
+        description="Fake devices for hardware-in-the-loop tests.",
+    )
     devices = p.add_subparsers(dest="device", metavar="DEVICE", required=True)
     t = devices.add_parser(
         "tire",

@@ -32,7 +32,9 @@ def run(args: argparse.Namespace) -> int:
     if interactive:
         print(file=sys.stderr)
     if not args.quiet:
-        print(f"recorded {result.messages} messages in {result.seconds:.1f} s to {out} (stopped by {result.stopped_by})")
+        print(
+            f"recorded {result.messages} messages in {result.seconds:.1f} s to {out} (stopped by {result.stopped_by})"
+        )
         if args.summary:
             print(format_info(log_info(out)))
     return 0
