@@ -1,0 +1,280 @@
+"""Read chosen topics of an MCAP log into numpy arrays, fast, also when the log is truncated.
+
+The generic readers build a Python object per message (~30 000 Imu/s here). This reader
+walks the file's top-level records (a few per chunk), decompresses each chunk once and
+uses the chunk's MessageIndex records to find every message of the wanted channels; the
+fixed 31-byte message headers and fixed-size payloads are then gathered with numpy fancy
+indexing, so a topic of fixed-layout messages costs a few array operations per chunk.
+Records that the indexes do not cover (schemas, channels inside chunks) are parsed with
+mcap's own record classes, and a chunk without indexes (cut-off tail) is scanned record by
+record. Cross-checked against mcap's reader in the tests.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import mmap
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import lz4.frame
+import numpy as np
+import numpy.typing as npt
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Metadata, Schema
+
+from sovkit.errors import LogFormatError
+
+MAGIC = b"\x89MCAP0\r\n"
+MSG_HEADER = np.dtype(
+    [
+        ("opcode", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
+    ]
+)  # packed: 31 bytes
+MSG_HEADER_SIZE = MSG_HEADER.itemsize
+
+
+def _gather(records: bytes, starts: list[int], size: int) -> npt.NDArray[np.uint8]:
+    """Rows of ``size`` bytes at ``starts`` (slicing + one join beats numpy fancy indexing)."""
+    joined = b"".join([records[a : a + size] for a in starts])
+    return np.frombuffer(joined, dtype=np.uint8).reshape(len(starts), size)
+
+
+def _lengths(buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """The u64 record length after each message's opcode."""
+    raw = buf[(offsets + 1)[:, None] + np.arange(8)]
+    out: npt.NDArray[np.int64] = raw.view("<u8").ravel().astype(np.int64)
+    return out
+
+
+@dataclass
+class TopicArrays:
+    """Every message of one topic, in file order."""
+
+    topic: str
+    schema_name: str
+    log_time: npt.NDArray[np.int64]
+    publish_time: npt.NDArray[np.int64]
+    sequence: npt.NDArray[np.uint32]
+    fixed: npt.NDArray[np.uint8] | None  # [n, size] when all payloads have one size
+    blobs: list[bytes] | None  # otherwise
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+    def payloads(self) -> list[bytes]:
+        """Each payload as bytes."""
+        if self.blobs is not None:
+            return self.blobs
+        assert self.fixed is not None
+        return [row.tobytes() for row in self.fixed]
+
+
+@dataclass
+class _Parts:
+    log: list[npt.NDArray[np.int64]] = field(default_factory=list)
+    pub: list[npt.NDArray[np.int64]] = field(default_factory=list)
+    seq: list[npt.NDArray[np.uint32]] = field(default_factory=list)
+    fixed: list[npt.NDArray[np.uint8]] = field(default_factory=list)
+    blobs: list[bytes] = field(default_factory=list)
+    sizes: set[int] = field(default_factory=set)
+
+
+@dataclass
+class FastLog:
+    """Result of :func:`read_topics`."""
+
+    topics: dict[str, TopicArrays]
+    schemas: dict[int, Schema]
+    channels: dict[int, Channel]
+    metadata: dict[str, dict[str, str]]
+    truncated: bool
+
+
+def _cat(parts: list[Any], dtype: Any) -> Any:
+    return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=size))
+    if compression == "lz4":
+        return bytes(lz4.frame.decompress(data))
+    raise LogFormatError(f"unsupported chunk compression {compression!r}")
+
+
+def _parse(opcode: int, body: bytes) -> Schema | Channel | Metadata | None:
+    stream = ReadDataStream(io.BytesIO(body))
+    readers: dict[int, Any] = {Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.METADATA: Metadata}
+    cls = readers.get(opcode)
+    return None if cls is None else cls.read(stream)  # type: ignore[no-any-return]
+
+
+class _Reader:
+    def __init__(self, topics: set[str] | None) -> None:
+        self.wanted = topics
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.keep: dict[int, str] = {}
+        self.parts: dict[int, _Parts] = {}
+
+    def record(self, rec: Schema | Channel | Metadata | None) -> None:
+        if isinstance(rec, Schema):
+            self.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            self.channels[rec.id] = rec
+            if self.wanted is None or rec.topic in self.wanted:
+                self.keep[rec.id] = rec.topic
+                self.parts.setdefault(rec.id, _Parts())
+        elif isinstance(rec, Metadata):
+            self.metadata[rec.name] = dict(rec.metadata)
+
+    def chunk(self, records: bytes, index: dict[int, npt.NDArray[np.uint64]]) -> None:
+        if not index:
+            self._scan(records, 0, len(records))
+            return
+        buf = np.frombuffer(records, dtype=np.uint8)
+        offsets = np.sort(np.concatenate(list(index.values()))).astype(np.int64)
+        ends = offsets + 9 + _lengths(buf, offsets)
+        # non-message records (schemas, channels) sit in the gaps between indexed messages
+        starts = np.concatenate(([0], ends))
+        stops = np.concatenate((offsets, [len(records)]))
+        gap = stops > starts
+        for a, b in zip(starts[gap].tolist(), stops[gap].tolist(), strict=True):
+            self._scan(records, a, b)
+        for ch, off in index.items():
+            if ch in self.keep:
+                self._add(ch, records, buf, np.sort(off.astype(np.int64)))
+
+    def _add(self, ch: int, records: bytes, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
+        p = self.parts[ch]
+        lengths = _lengths(buf, off)
+        length = int(lengths[0]) if len(lengths) else 0
+        size = length - (MSG_HEADER_SIZE - 9)
+        if p.blobs or not np.all(lengths == length) or (p.sizes and size not in p.sizes):
+            if p.fixed:  # the topic turned out variable: convert what we have
+                p.blobs.extend(row.tobytes() for arr in p.fixed for row in arr)
+                p.fixed.clear()
+            hdr = _gather(records, off.tolist(), MSG_HEADER_SIZE).view(MSG_HEADER).ravel()
+            p.log.append(hdr["log_time"].astype(np.int64))
+            p.pub.append(hdr["publish_time"].astype(np.int64))
+            p.seq.append(hdr["sequence"].astype(np.uint32))
+            sizes = hdr["length"].astype(np.int64) - (MSG_HEADER_SIZE - 9)
+            start = off + MSG_HEADER_SIZE
+            p.blobs.extend(records[a : a + n] for a, n in zip(start.tolist(), sizes.tolist(), strict=True))
+            return
+        # fixed size: messages of one channel mostly come in contiguous runs; one frombuffer per run
+        p.sizes.add(size)
+        rec = np.dtype([*MSG_HEADER.descr, ("payload", "u1", (size,))])
+        breaks = np.flatnonzero(np.diff(off) != 9 + length) + 1
+        bounds = np.concatenate(([0], breaks, [len(off)])).tolist()
+        runs = [
+            np.frombuffer(records, dtype=rec, count=b - a, offset=int(off[a])) for a, b in itertools.pairwise(bounds)
+        ]
+        arr = np.concatenate(runs) if len(runs) > 1 else runs[0].copy()
+        p.log.append(arr["log_time"].astype(np.int64))
+        p.pub.append(arr["publish_time"].astype(np.int64))
+        p.seq.append(arr["sequence"].astype(np.uint32))
+        p.fixed.append(arr["payload"])
+
+    def _scan(self, records: bytes, pos: int, end: int) -> None:
+        """Record-by-record walk of a region (gaps, or a chunk with no index)."""
+        msgs: list[int] = []
+        while pos + 9 <= end:
+            opcode = records[pos]
+            (length,) = struct.unpack_from("<Q", records, pos + 1)
+            if pos + 9 + length > end:
+                break
+            if opcode == Opcode.MESSAGE:
+                msgs.append(pos)
+            else:
+                self.record(_parse(opcode, records[pos + 9 : pos + 9 + length]))
+            pos += 9 + length
+        if msgs:
+            off = np.array(msgs, dtype=np.int64)
+            buf = np.frombuffer(records, dtype=np.uint8)
+            channels = buf[(off + 9)[:, None] + np.arange(2)].view("<u2").ravel()
+            for ch in np.unique(channels).tolist():
+                if ch in self.keep:
+                    self._add(ch, records, buf, off[channels == ch])
+
+    def result(self, truncated: bool) -> FastLog:
+        topics = {}
+        for ch, p in self.parts.items():
+            topic = self.keep[ch]
+            schema = self.schemas.get(self.channels[ch].schema_id)
+            fixed = None if p.blobs or not p.fixed else np.concatenate(p.fixed)
+            if not p.blobs and not p.fixed:
+                fixed = np.zeros((0, 0), dtype=np.uint8)
+            topics[topic] = TopicArrays(
+                topic,
+                schema.name if schema else "",
+                _cat(p.log, np.int64),
+                _cat(p.pub, np.int64),
+                _cat(p.seq, np.uint32),
+                fixed,
+                p.blobs if p.blobs else None,
+            )
+        return FastLog(topics, self.schemas, self.channels, self.metadata, truncated)
+
+
+def read_topics(path: str | Path, topics: Iterable[str] | None = None) -> FastLog:
+    """Messages of ``topics`` (default all) as arrays, in file order."""
+    reader = _Reader(None if topics is None else set(topics))
+    path = Path(path)
+    with path.open("rb") as f:
+        try:
+            data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError as exc:
+            raise LogFormatError(f"{path}: empty file, not an MCAP log") from exc
+    with data:
+        if data[:8] != MAGIC:
+            raise LogFormatError(f"{path}: not an MCAP log (bad magic)")
+        pos, size = 8, len(data)
+        truncated = True
+        pending: tuple[bytes, dict[int, npt.NDArray[np.uint64]]] | None = None
+        while pos + 9 <= size:
+            opcode = data[pos]
+            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            body_at, pos_next = pos + 9, pos + 9 + length
+            if pos_next > size:
+                break  # cut inside this record
+            if opcode == Opcode.MESSAGE_INDEX and pending is not None:
+                (ch, n) = struct.unpack_from("<HI", data, body_at)
+                pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
+                pending[1][ch] = pairs[:, 1]
+            else:
+                if pending is not None:
+                    reader.chunk(*pending)
+                    pending = None
+                if opcode == Opcode.CHUNK:
+                    usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
+                    compression = bytes(data[body_at + 32 : body_at + 32 + clen]).decode()
+                    (dlen,) = struct.unpack_from("<Q", data, body_at + 32 + clen)
+                    start = body_at + 40 + clen
+                    pending = (_decompress(compression, data[start : start + dlen], usize), {})
+                elif opcode == Opcode.MESSAGE:
+                    reader._scan(bytes(data[pos:pos_next]), 0, pos_next - pos)
+                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
+                    reader.record(_parse(opcode, data[body_at:pos_next]))
+                elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                    truncated = False
+                    break
+            pos = pos_next
+        if pending is not None:
+            reader.chunk(*pending)
+    return reader.result(truncated)

@@ -1,0 +1,114 @@
+"""The vectorised MCAP reader agrees with mcap's own reader, on our logs and on other writers'."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from sovkit.acquisition.reader import LogReader
+from sovkit.alignment.mcap_fast import read_topics
+from sovkit.errors import LogFormatError
+from sovkit.schemas.cdr_layout import NotFixedLayout, cdr_dtype, stamp_ns
+from tests.test_writer import write_log
+
+DATA = Path(__file__).parent / "data" / "mcap"
+THIRD_PARTY = sorted(DATA.glob("*/*.mcap")) + sorted(DATA.glob("conformance/*/*.mcap"))
+
+
+def reference(path: Path) -> dict[str, list[tuple[int, int, int, bytes]]]:
+    reader = LogReader(path)
+    out: dict[str, list[tuple[int, int, int, bytes]]] = {}
+    for ch, m in reader.messages():
+        out.setdefault(ch.topic, []).append((m.log_time, m.publish_time, m.sequence, m.data))
+    return out
+
+
+def ours(path: Path, topics: list[str] | None = None) -> dict[str, list[tuple[int, int, int, bytes]]]:
+    log = read_topics(path, topics)
+    return {
+        t: list(zip(a.log_time.tolist(), a.publish_time.tolist(), a.sequence.tolist(), a.payloads(), strict=True))
+        for t, a in log.topics.items()
+        if len(a)
+    }
+
+
+@pytest.mark.parametrize("path", THIRD_PARTY, ids=lambda p: p.name)
+def test_other_writers_logs_read_the_same(path: Path) -> None:
+    assert ours(path) == reference(path)
+
+
+def test_our_log_reads_the_same_and_fixed_topics_come_as_arrays(tmp_path: Path) -> None:
+    path = tmp_path / "a.mcap"
+    write_log(path, n=20_000, chunk_size=50_000)
+    log = read_topics(path, ["/tire/fr/accel"])
+    acc = log.topics["/tire/fr/accel"]
+    assert acc.fixed is not None and acc.fixed.shape == (20_000, 324)
+    assert ours(path) == reference(path)
+    assert log.metadata["sov_session"] == {"rig": "test"} and not log.truncated
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.61, 0.999])
+def test_truncated_logs_read_up_to_the_cut(tmp_path: Path, fraction: float) -> None:
+    path = tmp_path / "full.mcap"
+    write_log(path, n=20_000, chunk_size=50_000)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    got = ours(cut)
+    ref = reference(cut)
+    assert got == ref and len(got["/tire/fr/accel"]) > 1000
+    assert read_topics(cut).truncated == (fraction < 0.9)  # 0.999 cuts the summary, not the data
+
+
+def test_not_an_mcap_is_a_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"hello world, this is not a log")
+    with pytest.raises(LogFormatError, match="bad magic"):
+        read_topics(bad)
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(LogFormatError, match="empty file"):
+        read_topics(tmp_path / "empty.mcap")
+
+
+def test_fixed_layout_dtypes_agree_with_the_generic_decoder_on_a_foreign_bag() -> None:
+    path = DATA / "real" / "rosbag2_2025_09_10-13_03_56_0.mcap"
+    log = read_topics(path)
+    checked = 0
+    with path.open("rb") as f:
+        decoded = {
+            ch.topic: msg
+            for _, ch, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages()
+        }
+    for topic, arrays in log.topics.items():
+        schema = arrays.schema_name
+        if not schema.startswith(("sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "sensor_msgs/msg/Temperature")):
+            continue
+        msgdef = next(s for s in log.schemas.values() if s.name == schema).data.decode()
+        assert msgdef  # foreign writer's definitions are in the file; ours must match their layout
+        sample = arrays.payloads()[-1]
+        arr = np.frombuffer(sample, dtype=cdr_dtype(schema, sample))
+        ref = decoded[topic]
+        assert stamp_ns(arr)[0] == ref.header.stamp.sec * 10**9 + ref.header.stamp.nanosec
+        assert arr["header.frame_id"][0].rstrip(b"\0").decode() == ref.header.frame_id
+        if "Imu" in schema:
+            assert arr["linear_acceleration.z"][0] == ref.linear_acceleration.z
+            assert list(arr["orientation_covariance"][0]) == list(ref.orientation_covariance)
+        if "NavSatFix" in schema:
+            assert arr["latitude"][0] == ref.latitude and arr["status.status"][0] == ref.status.status
+            assert list(arr["position_covariance"][0]) == list(ref.position_covariance)
+        checked += 1
+    assert checked >= 2
+
+
+def test_variable_length_messages_have_no_fixed_layout() -> None:
+    from sovkit.schemas.registry import encoder, header
+
+    data = encoder("sensor_msgs/msg/CompressedImage")(
+        {"header": header(5, "cam"), "format": "jpeg", "data": b"\xff\xd8"}
+    )
+    with pytest.raises(NotFixedLayout, match="data is a sequence"):
+        cdr_dtype("sensor_msgs/msg/CompressedImage", data)
