@@ -35,7 +35,7 @@ from sovkit.timebase import HOST, now_ns
 
 log = logging.getLogger(__name__)
 PIXEL_FORMATS = {"mjpeg": "mjpeg", "yuyv": "yuyv422"}
-_FORMAT_LINE = re.compile(r"^\s*(Compressed|Raw)\s*:\s*(\S+)\s*:\s*(.*?)\s*:(.*)$")
+_FORMAT_LINE = re.compile(r"^\s*(Compressed|Raw)\s*:\s*(\S+)\s+:\s*(.*?)\s+:(.*)$")  # "YUYV 4:2:2" has colons
 _SIZE = re.compile(r"\d+x\d+|\{[^}]*\}x\{[^}]*\}")
 NEAR_NS = 10_000_000_000  # a pts within 10 s of a clock's reading is on that clock
 

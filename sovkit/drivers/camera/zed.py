@@ -17,6 +17,8 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 from PIL import Image
 
 from sovkit.drivers.camera.calibration import CameraCalibration, from_intrinsics, load_calibration
@@ -39,6 +41,12 @@ def find_zed_uvc(device: str) -> str:
         if "ZED" in entry.upper():
             return entry.split(" ", 1)[0]
     raise DeviceError(f"no ZED among the V4L2 devices: {', '.join(list_cameras()) or 'none'}")
+
+
+def split_eyes(data: bytes, width: int, height: int) -> dict[str, npt.NDArray[np.uint8]]:
+    """One side-by-side YUYV frame (2*width x height, as read) -> {"left": .., "right": ..} YUYV views."""
+    left, right = split_side_by_side(yuyv_array(data, 2 * width, height))
+    return {"left": left, "right": right}
 
 
 def encode_bgra(data: Any, quality: int) -> bytes:
@@ -106,8 +114,7 @@ class ZedSource:
             raise DeviceError(f"{self.name}: ZED not open")
         c = self.config
         for data, seq, stamp, log_ns in self.reader.packets(stop):
-            left, right = split_side_by_side(yuyv_array(data, 2 * c.width, c.height))
-            halves = {"left": left, "right": right}
+            halves = split_eyes(data, c.width, c.height)
             for eye in self.eyes:
                 yield CapturedFrame(self.encoders[eye].encode(halves[eye]), seq, stamp, log_ns, eye)
         if not stop.is_set():
