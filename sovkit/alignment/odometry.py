@@ -1,0 +1,134 @@
+"""Distance along the path, s(t), from RTK speed (trapezoid) with position as a cross-check.
+
+Speed over ground is unsigned; the direction of travel comes from the course: after a
+standstill, a course that turned by more than ``reverse_angle_deg`` means the car now
+backs up, and distance decreases. s(t) is then piecewise linear between speed samples,
+interpolated to any time; its inverse is only defined where the car moves forward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+EARTH_A = 6378137.0
+EARTH_E2 = 6.69437999014e-3
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+
+
+def enu_from_wgs84(lat_deg: F64, lon_deg: F64, alt: F64, origin: tuple[float, float, float] | None = None) -> F64:
+    """East/north/up metres [n, 3] of WGS84 positions around ``origin`` (default: the first)."""
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+
+    def ecef(la: F64, lo: F64, h: F64) -> F64:
+        n = EARTH_A / np.sqrt(1 - EARTH_E2 * np.sin(la) ** 2)
+        return np.stack(
+            [
+                (n + h) * np.cos(la) * np.cos(lo),
+                (n + h) * np.cos(la) * np.sin(lo),
+                (n * (1 - EARTH_E2) + h) * np.sin(la),
+            ],
+            axis=-1,
+        )
+
+    o = origin if origin is not None else (float(lat_deg[0]), float(lon_deg[0]), float(alt[0]))
+    la0, lo0 = np.radians(o[0]), np.radians(o[1])
+    d = ecef(lat, lon, alt) - ecef(np.array(la0), np.array(lo0), np.array(o[2]))
+    east = -np.sin(lo0) * d[:, 0] + np.cos(lo0) * d[:, 1]
+    north = -np.sin(la0) * np.cos(lo0) * d[:, 0] - np.sin(la0) * np.sin(lo0) * d[:, 1] + np.cos(la0) * d[:, 2]
+    up = np.cos(la0) * np.cos(lo0) * d[:, 0] + np.cos(la0) * np.sin(lo0) * d[:, 1] + np.sin(la0) * d[:, 2]
+    return np.stack([east, north, up], axis=1)
+
+
+def signed_speed(speed: F64, course_deg: F64, *, moving: float = 0.3, reverse_angle_deg: float = 120.0) -> F64:
+    """Speed with a sign: negative while the car reverses (course flipped after a stop)."""
+    sign = np.ones_like(speed)
+    heading: float | None = None  # course while moving forward
+    reversing = False
+    stopped = True
+    for i, (v, c) in enumerate(zip(speed.tolist(), course_deg.tolist(), strict=True)):
+        if v < moving or not np.isfinite(c):
+            stopped = True
+            sign[i] = -1.0 if reversing else 1.0
+            continue
+        if heading is None:
+            heading = c
+        diff = abs((c - (heading + (180.0 if reversing else 0.0)) + 180.0) % 360.0 - 180.0)
+        if stopped and diff > reverse_angle_deg:
+            reversing = not reversing  # direction change can only happen through a stop
+        stopped = False
+        heading = (c + 180.0) % 360.0 if reversing else c
+        sign[i] = -1.0 if reversing else 1.0
+    return speed * sign
+
+
+@dataclass
+class Odometry:
+    """s(t) at the GNSS antenna: times (ns) and distances (m) at the speed samples."""
+
+    t_ns: I64
+    s_m: F64
+    v_mps: F64  # signed speed at those times
+
+    @classmethod
+    def from_speed(cls, t_ns: I64, speed: F64, course_deg: F64 | None = None) -> Odometry:
+        """Trapezoidal integration of (signed) speed."""
+        order = np.argsort(t_ns, kind="stable")
+        t, v = t_ns[order], speed[order]
+        if course_deg is not None:
+            v = signed_speed(v, course_deg[order])
+        dt = np.diff(t) / 1e9
+        s = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)))
+        return cls(t, s, v)
+
+    @classmethod
+    def from_positions(cls, t_ns: I64, enu: F64) -> Odometry:
+        """Distance as the cumulative length of the horizontal track (fallback without speed)."""
+        order = np.argsort(t_ns, kind="stable")
+        t, p = t_ns[order], enu[order, :2]
+        step = np.hypot(*np.diff(p, axis=0).T)
+        s = np.concatenate(([0.0], np.cumsum(step)))
+        dt = np.maximum(np.diff(t) / 1e9, 1e-9)
+        v = np.concatenate(([0.0], step / dt))
+        return cls(t, s, v)
+
+    def at(self, t_ns: npt.ArrayLike) -> F64:
+        """s at any time (linear between samples, clamped at the ends)."""
+        return np.interp(np.asarray(t_ns, dtype=np.float64), self.t_ns.astype(np.float64), self.s_m)
+
+    def speed_at(self, t_ns: npt.ArrayLike) -> F64:
+        """Signed speed at any time."""
+        return np.interp(np.asarray(t_ns, dtype=np.float64), self.t_ns.astype(np.float64), self.v_mps)
+
+    def time_at(self, s: float, after_ns: int) -> int | None:
+        """First time after ``after_ns`` at which s(t) reaches ``s`` (None if never)."""
+        i0 = int(np.searchsorted(self.t_ns, after_ns, side="right"))
+        seg_s = self.s_m[max(i0 - 1, 0) :]
+        seg_t = self.t_ns[max(i0 - 1, 0) :]
+        above = np.flatnonzero(seg_s >= s)
+        if len(above) == 0:
+            return None
+        j = int(above[0])
+        if j == 0:
+            return int(max(seg_t[0], after_ns))
+        s0, s1 = seg_s[j - 1], seg_s[j]
+        frac = (s - s0) / (s1 - s0) if s1 != s0 else 0.0
+        return int(seg_t[j - 1] + frac * (seg_t[j] - seg_t[j - 1]))
+
+
+def drift_report(speed_odo: Odometry, position_odo: Odometry) -> dict[str, float]:
+    """How far speed integration and the position track disagree over the log."""
+    common = position_odo.at(speed_odo.t_ns) - position_odo.s_m[0]
+    diff = (speed_odo.s_m - speed_odo.s_m[0]) - common
+    total = float(abs(speed_odo.s_m[-1] - speed_odo.s_m[0]))
+    return {
+        "distance_speed_m": total,
+        "distance_position_m": float(position_odo.s_m[-1] - position_odo.s_m[0]),
+        "max_abs_diff_m": float(np.max(np.abs(diff))) if len(diff) else 0.0,
+        "end_diff_m": float(diff[-1]) if len(diff) else 0.0,
+        "end_diff_percent": float(100 * diff[-1] / total) if total > 0 else 0.0,
+    }

@@ -1,0 +1,130 @@
+"""Odometry and windows on synthetic drives with a known road: positions, resampling, rejections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84, signed_speed
+from sovkit.alignment.windows import WindowParams, cut_windows, resample
+
+T0 = 1_700_000_000_000_000_000
+FS = 500.0
+
+
+def road(x: np.ndarray) -> np.ndarray:
+    """A made-up road: the tire's three axes respond to these distance-domain signals."""
+    return np.stack(
+        [
+            np.sin(2 * np.pi * x / 1.3) + 0.3 * np.sin(2 * np.pi * x / 0.37),
+            np.cos(2 * np.pi * x / 2.1),
+            np.sin(x / 5.0),
+        ],
+        axis=1,
+    )
+
+
+def drive(speed: np.ndarray, dt: float = 0.05):
+    """GNSS speed samples at 20 Hz and tactile samples at 500 Hz of a car following `speed`."""
+    t_g = T0 + (np.arange(len(speed)) * dt * 1e9).astype(np.int64)
+    odo = Odometry.from_speed(t_g, speed.astype(float))
+    t_tac = np.arange(t_g[0], t_g[-1], int(1e9 / FS), dtype=np.int64)
+    x = odo.at(t_tac)
+    return odo, t_tac, road(x), x
+
+
+def test_windows_land_on_the_right_road_at_constant_speed() -> None:
+    odo, t_tac, vals, _ = drive(np.full(400, 10.0))
+    frames = T0 + (np.arange(0, 19.9, 1 / 30) * 1e9).astype(np.int64)
+    params = WindowParams(keyframe_every_m=5.0)
+    res = cut_windows(odo, t_tac, vals, frames, params, lever_m=0.55)
+    assert len(res.windows) >= 20 and res.rejected["past_end"] > 0
+    grid = np.arange(params.length) * (19.4 / params.length)
+    for w in res.windows:
+        start = w.s0_m + 0.55 + 0.6
+        truth = road(start + grid).T
+        assert w.t1_ns == pytest.approx(T0 + start / 10.0 * 1e9, abs=2e5)
+        assert np.corrcoef(w.data[0], truth[0])[0, 1] > 0.99
+        assert np.abs(w.data[1] - truth[1]).max() < 0.02
+        assert w.speed_mps == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("speed", [1.5, 5.0, 20.0])
+def test_resampling_is_faithful_from_slow_to_fast(speed: float) -> None:
+    odo, t_tac, vals, _ = drive(np.full(int(60 / 0.05), speed))
+    frames = np.array([T0 + int(2e9)])
+    res = cut_windows(odo, t_tac, vals, frames, WindowParams(keyframe_every_m=0))
+    (w,) = res.windows
+    start = w.s0_m + 0.6
+    truth = road(start + np.arange(1024) * (19.4 / 1024)).T
+    for c in range(3):
+        assert np.corrcoef(w.data[c], truth[c])[0, 1] > 0.98
+
+
+def test_slow_drive_low_passes_before_decimating() -> None:
+    x = np.linspace(0, 19.4, 40_000)  # 0.5 mm spacing: far denser than the 19 mm grid
+    hf = np.sin(2 * np.pi * x / 0.02)  # 2 cm wavelength, above the grid's Nyquist (3.8 cm)
+    lf = np.sin(2 * np.pi * x / 3.0)
+    out = resample(x, np.stack([lf + hf, lf], axis=1), 1024, 19.4)
+    assert np.abs(out[0] - out[1]).max() < 0.05  # the 2 cm content was removed, not aliased
+    naive = np.interp(np.arange(1024) * 19.4 / 1024, x, lf + hf)
+    assert np.abs(naive - out[1]).max() > 0.5  # what plain interpolation would have done
+
+
+def test_standstill_and_reversing_form_no_windows() -> None:
+    speed = np.concatenate(
+        [np.full(100, 8.0), np.linspace(8, 0, 40), np.zeros(60), np.full(100, 3.0), np.zeros(20), np.full(200, 8.0)]
+    )
+    course = np.concatenate([np.full(200, 90.0), np.full(100, 270.0), np.full(20, 270.0), np.full(200, 90.0)])
+    v = signed_speed(speed, course)
+    assert (v[200:300] < 0).all() and (v[330:] > 0).all() and (v[:100] > 0).all()
+    t_g = T0 + (np.arange(len(speed)) * 0.05e9).astype(np.int64)
+    odo = Odometry.from_speed(t_g, speed, course)
+    assert odo.s_m[300] < odo.s_m[200]  # distance goes back while reversing
+    t_tac = np.arange(t_g[0], t_g[-1], int(2e6), dtype=np.int64)
+    frames = T0 + (np.arange(0, 26, 0.5) * 1e9).astype(np.int64)
+    res = cut_windows(odo, t_tac, np.zeros((len(t_tac), 3)), frames, WindowParams(keyframe_every_m=0))
+    assert res.rejected["not_forward"] > 10
+    for w in res.windows:  # accepted ones never span the stop or the reversal
+        assert w.t2_ns < t_g[140] or w.t0_ns > t_g[320]
+
+
+def test_gnss_outage_tactile_gap_fix_quality_and_label_change() -> None:
+    odo, t_tac, vals, _ = drive(np.full(1200, 10.0))
+    frames = T0 + (np.arange(0, 55, 1.0) * 1e9).astype(np.int64)
+    # GNSS outage 10..11 s
+    keep = (odo.t_ns < T0 + 10e9) | (odo.t_ns > T0 + 11e9)
+    odo_gap = Odometry(odo.t_ns[keep], odo.s_m[keep], odo.v_mps[keep])
+    # tactile gap 20..20.1 s
+    tk = (t_tac < T0 + 20e9) | (t_tac > T0 + 20.1e9)
+    qt = odo.t_ns
+    q = np.where((qt > T0 + 30e9) & (qt < T0 + 31e9), 5, 4)
+    labels = lambda ts: ["asphalt" if t < T0 + 40e9 else "gravel" for t in ts]  # noqa: E731
+    p = WindowParams(keyframe_every_m=0)
+    res = cut_windows(odo_gap, t_tac[tk], vals[tk], frames, p, quality_t_ns=qt, quality=q, labels_at=labels)
+    r = res.rejected
+    # windows span [t0, t0 + 2.06 s]
+    assert r["gnss_gap"] == 4  # t0 = 8, 9, 10 reach into the 10..11 s outage; at 11 s(t0) spans it
+    assert r["tactile_gap"] == 3  # t0 = 18, 19, 20: [t1, t2] touches 20.0 .. 20.1 s
+    assert r["fix_quality"] == 2  # t0 = 29, 30: RTK float inside 30..31 s
+    accepted = sorted(round((frames[k] - T0) / 1e9) for k in res.keyframes)
+    assert accepted[:8] == list(range(8)) and 12 in accepted and 31 in accepted and 40 in accepted
+    assert r["label_change"] == 2  # t0 at 38, 39 s see gravel by t2
+    p_float = WindowParams(keyframe_every_m=0, fix="rtk-float")
+    res2 = cut_windows(odo_gap, t_tac[tk], vals[tk], frames, p_float, quality_t_ns=qt, quality=q)
+    assert res2.rejected["fix_quality"] == 0
+
+
+def test_position_odometry_cross_checks_speed() -> None:
+    t = T0 + (np.arange(2000) * 0.05e9).astype(np.int64)
+    speed = 10 + 2 * np.sin(np.arange(2000) / 100)
+    odo = Odometry.from_speed(t, speed)
+    heading = np.radians(30.0)
+    east, north = odo.s_m * np.sin(heading), odo.s_m * np.cos(heading)
+    lat0, lon0 = 31.0, 121.0
+    lat = lat0 + north / 111_320.0
+    lon = lon0 + east / (111_320.0 * np.cos(np.radians(lat0)))
+    enu = enu_from_wgs84(lat, lon, np.zeros_like(lat))
+    assert np.hypot(enu[-1, 0] - east[-1], enu[-1, 1] - north[-1]) < 0.01 * odo.s_m[-1]
+    rep = drift_report(odo, Odometry.from_positions(t, enu))
+    assert abs(rep["end_diff_percent"]) < 1.0
