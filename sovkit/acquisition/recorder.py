@@ -204,6 +204,10 @@ class Recorder:
         )
         if self.rig_text:
             writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
+        for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
+            attachments = getattr(d, "attachments", None)
+            for name, media_type, data in attachments() if attachments is not None else ():
+                writer.add_attachment(name, media_type, data, start)
 
     def _write_summary(self, writer: LogWriter, start: int, stats: dict[str, dict[str, Any]]) -> None:
         writer.add_metadata(

@@ -11,6 +11,8 @@ import signal
 from pathlib import Path
 from types import FrameType
 
+import yaml
+
 from sovkit.errors import ConfigError
 from sovkit.sim.fake_tire import FakeTire, TireFaults
 from sovkit.tools.cli import iter_modules
@@ -26,6 +28,8 @@ def run_tire(args: argparse.Namespace) -> int:
     """Stream a fake tire until --seconds or SIGINT/SIGTERM, then write the report."""
     if not 1 <= args.rate <= 3200:
         raise ConfigError(f"--rate {args.rate}: expected 1..3200 Hz (the ADXL375's top rate is 3200)")
+    if args.can or args.slcan_link:
+        return run_can_tire(args)
     link = Path(args.link)
     link.parent.mkdir(parents=True, exist_ok=True)
     faults = TireFaults(
@@ -55,6 +59,83 @@ def run_tire(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_can_tire(args: argparse.Namespace) -> int:
+    """``--can INTERFACE:CHANNEL`` or ``--slcan-link PATH``: the tire MCU on CAN (sovkit.sim.fake_can)."""
+    # imported here: python-can and cantools are the optional 'can' extra
+    from sovkit.acquisition.config import load_rig  # noqa: PLC0415
+    from sovkit.drivers.can_protocol import CanTireLayout, LayoutError  # noqa: PLC0415
+    from sovkit.sim.fake_can import BusSink, CanFaults, CanSink, FakeCanTire, SlcanAdapter  # noqa: PLC0415
+
+    if args.corrupt_every or args.garbage_every:
+        raise ConfigError("--corrupt-every/--garbage-every are serial faults; on CAN: --bad-dlc-every/--unknown-every")
+    fd = args.fd
+    try:
+        if args.rig:
+            rig, _ = load_rig(args.rig)
+            cfg = rig.devices.get(args.device or "")
+            if cfg is None or cfg.kind != "tire-can":
+                names = [n for n, c in rig.devices.items() if c.kind == "tire-can"]
+                raise ConfigError(f"--device {args.device!r}: not a tire-can device of {args.rig}; it has {names}")
+            layout, fd = cfg.layout(), cfg.fd
+        else:
+            layout = CanTireLayout.load(None, None, fd=fd)
+    except LayoutError as exc:
+        raise ConfigError(str(exc)) from exc
+    sink: CanSink
+    if args.slcan_link:
+        link = Path(args.slcan_link)
+        link.parent.mkdir(parents=True, exist_ok=True)
+        sink, where = SlcanAdapter(link), f"slcan adapter on {link}"
+    else:
+        interface, _, channel = args.can.partition(":")
+        if interface == "virtual":
+            raise ConfigError("--can virtual:...: python-can's virtual bus lives inside one process; "
+                              "use udp_multicast:GROUP or socketcan:vcan0")
+        if not channel:
+            raise ConfigError(f"--can {args.can!r}: expected INTERFACE:CHANNEL, e.g. udp_multicast:ff01::5ac:1")
+        if args.unplug_at is not None:
+            raise ConfigError("--unplug-at needs --slcan-link (a bus has no cable to pull)")
+        sink, where = BusSink(interface, channel, fd=fd, **_options(args.can_option)), args.can
+    tick_ns = layout.time_tick_ns
+    faults = CanFaults(
+        drop_every=args.drop_every, bad_dlc_every=args.bad_dlc_every, unknown_every=args.unknown_every,
+        error_every=args.error_every, bus_off_at=args.bus_off_at, jitter_ms=args.jitter_ms,
+        drift_ppm=args.drift_ppm, counter_start=args.counter_start_us * 1000 // tick_ns,
+        reset_at=args.reset_at, unplug_at=args.unplug_at, unplug_for=args.unplug_for,
+    )
+    try:
+        fake = FakeCanTire(
+            sink, layout, rate=args.rate, frame_samples=args.frame_samples, faults=faults, seed=args.seed
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        fake.stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"fake tire ({layout.message.name} 0x{layout.frame_id:X}) on {where} at {args.rate} Hz", flush=True)
+    try:
+        report = fake.run(args.seconds)
+    except Exception as exc:  # python-can refuses the bus (no vcan, bad group, ...)
+        raise ConfigError(f"cannot send on {where}: {exc}") from exc
+    if args.report:
+        report.save(args.report)
+    return 0
+
+
+def _options(items: list[str]) -> dict[str, int | float | str | bool]:
+    """``KEY=VALUE`` python-can bus arguments; values are parsed as YAML scalars (0, 0.5, true)."""
+    out: dict[str, int | float | str | bool] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--can-option {item!r}: expected KEY=VALUE, e.g. port=43114")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``sov fake`` and its devices."""
     p = sub.add_parser(
@@ -65,11 +146,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     devices = p.add_subparsers(dest="device", metavar="DEVICE", required=True)
     t = devices.add_parser(
         "tire",
-        help="fake ADXL375 tire MCU on a pseudo-terminal",
+        help="fake ADXL375 tire MCU on a pseudo-terminal or a CAN bus",
         description="Open a pseudo-terminal, symlink its slave to --link and stream tire frames at "
-        "the device's timing once a reader opens the port. Faults are optional.",
+        "the device's timing once a reader opens the port. With --can or --slcan-link the MCU "
+        "speaks CAN (docs/protocols/tire-can.md). Faults are optional.",
     )
-    t.add_argument("--link", required=True, help="path of the symlink to the pty slave (the rig's port)")
+    where = t.add_mutually_exclusive_group(required=True)
+    where.add_argument("--link", help="path of the symlink to the pty slave (the rig's port)")
+    where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="send CAN frames on a python-can bus that crosses "
+                       "processes, e.g. udp_multicast:ff01::5ac:1 (loopback only) or socketcan:vcan0")
+    where.add_argument("--slcan-link", metavar="PATH", help="be an slcan (Lawicel) USB-CAN adapter on a pty "
+                       "symlinked at PATH (read it with interface: slcan)")
     t.add_argument("--rate", type=float, default=500.0, help="samples/s (default 500, up to 3200)")
     t.add_argument("--seconds", type=float, help="stop after this long (default: until interrupted)")
     t.add_argument("--report", help="write JSON of everything sent to this file")
@@ -85,6 +172,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     t.add_argument("--unplug-at", type=float, help="seconds after start: pull the cable")
     t.add_argument("--unplug-for", type=float, default=1.0, help="seconds unplugged (default 1)")
     t.add_argument("--seed", type=int, default=0)
+    c = t.add_argument_group("CAN (with --can or --slcan-link)")
+    c.add_argument("--fd", action="store_true", help="CAN FD layout (0x376, up to 9 samples per frame)")
+    c.add_argument("--rig", help="take the DBC and signal map from this rig's tire-can --device")
+    c.add_argument("--device", help="the tire-can device of --rig")
+    c.add_argument("--can-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="python-can bus argument, e.g. port=43114 (repeatable)")
+    c.add_argument("--unknown-every", type=int, default=0, metavar="N", help="a foreign frame before every Nth")
+    c.add_argument("--bad-dlc-every", type=int, default=0, metavar="N", help="every Nth frame two bytes short")
+    c.add_argument("--error-every", type=int, default=0, metavar="N", help="an error frame before every Nth (bus)")
+    c.add_argument("--bus-off-at", type=float, help="seconds after start: a bus-off error frame (bus)")
     t.set_defaults(func=run_tire)
     for module in iter_modules(FAKE_DEVICES):
         module.add_parser(devices)  # type: ignore[attr-defined]

@@ -1,0 +1,402 @@
+"""Fake tire MCU on CAN: frames at the device's timing onto a python-can bus or a fake slcan adapter.
+
+:class:`FakeCanTire` samples a signal on a true time grid, runs the device counter from it
+(offset, drift, resets), encodes frames with the same :class:`CanTireLayout` the driver
+decodes (so with the DBC through cantools), injects faults and sends each frame after its
+last sample plus a random latency. It sends through a :class:`BusSink` (any python-can
+bus: ``virtual`` in-process, ``udp_multicast`` or socketcan/vcan across processes) or a
+:class:`SlcanAdapter`, a Lawicel ASCII adapter on a pseudo-terminal read by python-can's own
+``slcan`` interface. Everything it sent, and whether it got out, goes into the report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import can
+import numpy as np
+
+from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF, CanTireLayout
+from sovkit.sim.fake_tire import SignalFn, to_counts, wheel_signal
+from sovkit.sim.pty_link import PtyLink
+from sovkit.timebase import HOST, now_ns
+
+UNKNOWN_ID = 0x123  # the id of injected foreign frames
+SPIN_NS = 300_000  # the fake sleeps until this close to a send, then spins
+CAN_ERR_CRTL = 0x04  # controller problem error class (linux/can/error.h)
+
+
+@dataclass
+class CanFaults:
+    """Faults to inject; every count refers to tire frames."""
+
+    drop_every: int = 0  # never send every Nth frame
+    bad_dlc_every: int = 0  # send every Nth frame two bytes short (wrong DLC) instead
+    unknown_every: int = 0  # a foreign frame (id 0x123) before every Nth frame
+    error_every: int = 0  # an error frame before every Nth frame (bus sinks only)
+    bus_off_at: float | None = None  # seconds after start: one bus-off error frame (bus sinks)
+    jitter_ms: float = 0.0  # extra latency, uniform in [0, jitter_ms]
+    drift_ppm: float = 0.0  # device clock runs fast by this much
+    counter_start: int = 0  # device counter (raw ticks) at start, to test the wrap
+    reset_at: float | None = None  # seconds after start: device reboots (counter restarts)
+    unplug_at: float | None = None  # seconds after start: adapter pulled (slcan only)
+    unplug_for: float = 1.0
+
+
+@dataclass
+class FakeCanReport:
+    """What the fake sent; written as JSON by ``--report``."""
+
+    rate: float
+    frame_samples: int
+    message: str
+    frame_id: int
+    faults: dict[str, Any]
+    timebase_anchor_realtime_ns: int
+    timebase_anchor_monotonic_ns: int
+    frames: int = 0
+    frames_delivered: int = 0
+    frames_dropped: list[int] = field(default_factory=list)
+    frames_bad_dlc: list[int] = field(default_factory=list)
+    frames_undelivered: list[int] = field(default_factory=list)  # no reader / adapter closed
+    unknown_frames: int = 0
+    error_frames: int = 0
+    resets: list[int] = field(default_factory=list)
+    unplugs: list[list[int]] = field(default_factory=list)
+    true_ns: list[int] = field(default_factory=list)  # per sample
+    counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
+    delivered: list[bool] = field(default_factory=list)  # per sample
+    written_ns: list[int] = field(default_factory=list)  # per frame: when send() returned
+
+    def save(self, path: str | Path) -> None:
+        """Write JSON."""
+        Path(path).write_text(json.dumps(asdict(self)))
+
+
+class CanSink(Protocol):
+    """Where the fake's frames go."""
+
+    def open(self) -> None:
+        """Start (plug in, open the bus)."""
+
+    def ready(self) -> bool:
+        """True when a sent frame reaches a reader."""
+
+    def send(self, msg: can.Message) -> bool:
+        """Send one frame; True if it went out."""
+
+    def poll(self) -> None:
+        """Serve the host side (commands) between frames."""
+
+    def unplug(self) -> None:
+        """Pull the cable (where that means something)."""
+
+    def plug(self) -> None:
+        """Plug it back."""
+
+    def close(self) -> None:
+        """Stop."""
+
+
+class BusSink:
+    """Any python-can bus (the fake's side of it)."""
+
+    def __init__(self, interface: str, channel: str, *, fd: bool = False, **options: Any) -> None:
+        if interface == "udp_multicast":
+            options.setdefault("hop_limit", 0)  # loopback only: never onto a network
+            fd = True  # the sender may always send FD; receivers with fd=False drop FD frames
+        self.interface, self.channel, self.fd, self.options = interface, channel, fd, options
+        self.bus: can.BusABC | None = None
+        self.send_errors = 0
+
+    def open(self) -> None:
+        """Open the bus."""
+        self.bus = can.Bus(
+            channel=self.channel, interface=self.interface, fd=self.fd, ignore_config=True, **self.options
+        )
+
+    def ready(self) -> bool:
+        """A bus has no notion of a listener: always."""
+        return self.bus is not None
+
+    def send(self, msg: can.Message) -> bool:
+        """Send; False if the bus refused."""
+        if self.bus is None:
+            return False
+        try:
+            self.bus.send(msg, timeout=0.1)
+        except can.CanError:
+            self.send_errors += 1
+            return False
+        return True
+
+    def poll(self) -> None:
+        """Nothing to serve."""
+
+    def unplug(self) -> None:
+        """Buses are not unplugged by the fake."""
+
+    def plug(self) -> None:
+        """See :meth:`unplug`."""
+
+    def close(self) -> None:
+        """Shut the bus down."""
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+
+def lawicel_line(msg: can.Message) -> bytes:
+    """The Lawicel/slcan ASCII line of a received frame (t, T, d, D, b, B, r, R)."""
+    dlc = can.util.len2dlc(msg.dlc) if msg.is_fd else msg.dlc
+    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+    if msg.is_remote_frame:
+        kind = "R" if msg.is_extended_id else "r"
+        return f"{kind}{ident}{dlc:X}\r".encode()
+    if msg.is_fd:
+        kind = ("B" if msg.bitrate_switch else "D") if msg.is_extended_id else ("b" if msg.bitrate_switch else "d")
+    else:
+        kind = "T" if msg.is_extended_id else "t"
+    return f"{kind}{ident}{dlc:X}{bytes(msg.data).hex().upper()}\r".encode()
+
+
+class SlcanAdapter:
+    """A fake slcan (Lawicel) USB-CAN adapter on a pty symlinked at ``link``.
+
+    It answers the host's commands (``S``/``s`` bitrate, ``Y`` data bitrate, ``O``/``L``
+    open, ``C`` close, ``V``, ``N``, ``F``, transmit ``t``/``T``/``d``/...) with ``\\r`` or
+    BEL, and relays bus frames to the host only while the channel is open.
+    """
+
+    VERSION = b"V1013\r"
+    SERIAL = b"NSOV1\r"
+
+    def __init__(self, link: str | Path) -> None:
+        self.pty = PtyLink(link)
+        self.is_open = False
+        self.bitrate_cmd = ""
+        self.commands: list[str] = []
+        self.transmitted: list[str] = []  # frames the host sent
+        self._buf = b""
+
+    def open(self) -> None:
+        """Plug in."""
+        self.pty.plug()
+
+    def ready(self) -> bool:
+        """The host has the port open and the CAN channel opened."""
+        return self.is_open and self.pty.reader_present
+
+    def poll(self) -> None:
+        """Read and answer what the host sent."""
+        data = self.pty.read_available()
+        if not data:
+            if not self.pty.reader_present:
+                self.is_open = False  # port closed: the adapter resets its channel
+            return
+        self._buf += data
+        *lines, self._buf = self._buf.split(b"\r")
+        for raw in lines:
+            self.pty.write(self._answer(raw.decode("ascii", "replace").strip("\n")))
+
+    def _answer(self, cmd: str) -> bytes:
+        ok, err = b"\r", b"\a"
+        self.commands.append(cmd)
+        if not cmd:
+            return ok
+        op = cmd[0]
+        if op in "Ss" and not self.is_open:
+            self.bitrate_cmd = cmd
+            return ok
+        if op == "Y" and not self.is_open:
+            return ok
+        if op in "OL":
+            if self.is_open:
+                return err  # already open, as a real adapter answers
+            self.is_open = True
+            return ok
+        if op == "C":
+            self.is_open = False
+            return ok
+        if op == "V":
+            return self.VERSION
+        if op == "N":
+            return self.SERIAL
+        if op == "F":
+            return b"F00\r"
+        if op in "tTrRdDbB":
+            if not self.is_open:
+                return err
+            self.transmitted.append(cmd)
+            return b"z\r" if op in "tdb" else b"Z\r"
+        return err
+
+    def send(self, msg: can.Message) -> bool:
+        """Relay one bus frame to the host; False while the channel is closed (see :meth:`poll`)."""
+        if not self.is_open:
+            return False
+        return self.pty.write(lawicel_line(msg))
+
+    def unplug(self) -> None:
+        """Pull the USB cable."""
+        self.is_open = False
+        self._buf = b""
+        self.pty.unplug()
+
+    def plug(self) -> None:
+        """Plug it back (a new pty behind the same path)."""
+        self.pty.plug()
+
+    def close(self) -> None:
+        """Unplug for good."""
+        self.unplug()
+
+
+class FakeCanTire:
+    """Stream a tire MCU's CAN frames into ``sink`` in real time."""
+
+    def __init__(
+        self,
+        sink: CanSink,
+        layout: CanTireLayout,
+        *,
+        rate: float = 500.0,
+        frame_samples: int | None = None,
+        faults: CanFaults | None = None,
+        signal: SignalFn | None = None,
+        seed: int = 0,
+        brs: bool = True,
+    ) -> None:
+        self.sink = sink
+        self.layout = layout
+        self.rate = rate
+        self.n = frame_samples or layout.slots
+        if not 1 <= self.n <= layout.slots:
+            raise ValueError(f"{layout.message.name} holds 1..{layout.slots} samples per frame, not {self.n}")
+        self.faults = faults or CanFaults()
+        self.signal = signal or wheel_signal(seed=seed)
+        self.rng = random.Random(seed)
+        self.brs = brs
+        self.stop_event = threading.Event()
+        self.started = threading.Event()
+        self.report = FakeCanReport(
+            rate, self.n, layout.message.name, layout.frame_id, asdict(self.faults),
+            HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns,
+        )
+
+    def _message(self, data: bytes, arbitration_id: int | None = None) -> can.Message:
+        lay = self.layout
+        return can.Message(
+            arbitration_id=lay.frame_id if arbitration_id is None else arbitration_id,
+            is_extended_id=lay.is_extended if arbitration_id is None else False,
+            is_fd=lay.is_fd,
+            bitrate_switch=lay.is_fd and self.brs,
+            data=data,
+        )
+
+    def run(self, seconds: float | None = None) -> FakeCanReport:
+        """Open the sink, stream until ``seconds`` or :meth:`stop`, close it."""
+        f, rep, lay, sink = self.faults, self.report, self.layout, self.sink
+        sink.open()
+        start = now_ns()
+        self.started.set()
+        period_ns = 1e9 / self.rate
+        period_raw = round(period_ns / lay.period_tick_ns) if lay.period_tick_ns else None
+        epoch, counter0 = start, f.counter_start
+        at = {k: None if v is None else start + int(v * 1e9) for k, v in
+              (("reset", f.reset_at), ("unplug", f.unplug_at), ("bus_off", f.bus_off_at))}
+        replug_ns: int | None = None
+        end_ns = None if seconds is None else start + int(seconds * 1e9)
+        last_send, k = start, 0
+        try:
+            while not self.stop_event.is_set():
+                t = start + (k * self.n + np.arange(self.n, dtype=np.float64)) * period_ns
+                t_last = int(t[-1])
+                if end_ns is not None and t_last > end_ns:
+                    break
+                if at["reset"] is not None and t[0] >= at["reset"]:
+                    rep.resets.append(int(at["reset"]))
+                    epoch, counter0, at["reset"] = int(at["reset"]), 0, None
+                latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
+                send_at = max(last_send, t_last + int(latency))
+                ticks = counter0 + math.floor((t[0] - epoch) * (1 + f.drift_ppm * 1e-6) / lay.time_tick_ns)
+                counts = to_counts(self.signal(np.asarray((t - start) / 1e9, dtype=np.float64)))
+                data = lay.encode(ticks, period_raw, counts)
+                dropped = bool(f.drop_every and k % f.drop_every == f.drop_every - 1)
+                bad = bool(not dropped and f.bad_dlc_every and k % f.bad_dlc_every == f.bad_dlc_every - 1)
+                if at["unplug"] is not None and send_at >= at["unplug"]:
+                    sink.unplug()
+                    replug_ns, at["unplug"] = send_at + int(f.unplug_for * 1e9), None
+                    rep.unplugs.append([send_at, replug_ns])
+                if replug_ns is not None and send_at >= replug_ns:
+                    sink.plug()
+                    replug_ns = None
+                msg = self._message(data[:-2] if bad else data)
+                sink.poll()
+                ready = sink.ready()
+                self._sleep_until(send_at)  # everything is prepared: send on time
+                last_send = send_at
+                ok = False
+                if bad:
+                    sink.send(msg)
+                    rep.frames_bad_dlc.append(k)
+                elif not dropped:
+                    ok = ready and sink.send(msg)
+                    if not ok:
+                        rep.frames_undelivered.append(k)
+                else:
+                    rep.frames_dropped.append(k)
+                rep.written_ns.append(now_ns())
+                self._extras(k, send_at, at)
+                rep.frames += 1
+                rep.frames_delivered += ok
+                rep.true_ns.extend(int(x) for x in t)
+                rep.counts.extend(counts.tolist())
+                rep.delivered.extend([ok] * self.n)
+                k += 1
+            self._linger(0.2)
+        finally:
+            sink.close()
+        return rep
+
+    def _extras(self, k: int, send_at: int, at: dict[str, int | None]) -> None:
+        """Foreign and error frames injected before frame ``k``."""
+        f, rep, sink = self.faults, self.report, self.sink
+        if f.unknown_every and k % f.unknown_every == 0 and k:
+            rep.unknown_frames += sink.send(self._message(bytes(range(8)), UNKNOWN_ID))
+        is_bus = isinstance(sink, BusSink)
+        if is_bus and f.error_every and k % f.error_every == 0 and k:
+            err = can.Message(arbitration_id=CAN_ERR_CRTL, is_error_frame=True, is_extended_id=False, data=bytes(8))
+            rep.error_frames += sink.send(err)
+        if is_bus and at["bus_off"] is not None and send_at >= at["bus_off"]:
+            at["bus_off"] = None
+            err = can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, is_extended_id=False, data=bytes(8))
+            rep.error_frames += sink.send(err)
+
+    def _linger(self, seconds: float) -> None:
+        """Keep serving commands a moment, so the last frames are read before the cable goes."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not self.stop_event.is_set():
+            self.sink.poll()
+            time.sleep(0.01)
+
+    def stop(self) -> None:
+        """End :meth:`run` from another thread."""
+        self.stop_event.set()
+
+    def _sleep_until(self, t_ns: int) -> None:
+        """Sleep, serving the host side, then spin the last 0.3 ms: a device sends on time."""
+        while not self.stop_event.is_set():
+            remaining = t_ns - now_ns()
+            if remaining <= 0:
+                return
+            if remaining > SPIN_NS:
+                self.sink.poll()
+                time.sleep(min((remaining - SPIN_NS + 50_000) / 1e9, 0.02))
