@@ -1,1 +1,1 @@
-"""sovkit.vtsyn"""
+"""vtSyn: the slim trainer (torch is imported only by its modules, never by the core)."""

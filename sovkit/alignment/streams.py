@@ -1,0 +1,172 @@
+"""The streams alignment needs, from one log, as numpy arrays.
+
+Tactile (``/tire/<wheel>/accel``), GNSS speed (``/gnss/velocity``), fix quality
+(``/gnss/quality``, else ``/gnss/fix`` status), camera frames (``/camera/<name>/image/compressed``),
+labels (``/sov/labels``) and the session's geometry. Fixed-layout topics decode with one
+numpy view (see ``sovkit.schemas.cdr_layout``); times are the header stamps (measured time).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
+from sovkit.errors import LogFormatError
+from sovkit.schemas.cdr_layout import cdr_dtype, stamp_ns
+from sovkit.schemas.registry import decoder
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+NAVSAT_TO_QUALITY = {-1: 0, 0: 1, 1: 2, 2: 4}  # NavSatStatus -> GGA-like quality (GBAS taken as RTK)
+
+
+@dataclass
+class Streams:
+    """Arrays of one drive."""
+
+    path: Path
+    wheel: str
+    tactile_t: I64
+    tactile: F64  # [n, 3] m/s² (radial, tangential, lateral)
+    gnss_t: I64
+    speed: F64
+    course_deg: F64
+    quality_t: I64
+    quality: npt.NDArray[np.int64]
+    camera: str
+    frame_t: I64
+    frames: TopicArrays  # image payloads (decoded per keyframe only)
+    label_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    labels: list[tuple[str, str]] = field(default_factory=list)  # (road type, lighting)
+    geometry: dict[str, Any] = field(default_factory=dict)
+    truncated: bool = False
+    fix_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    fix_lla: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def label_at(self, t_ns: npt.ArrayLike) -> list[tuple[str, str]]:
+        """(road type, lighting) in force at each time ('', '' before the first label)."""
+        if not self.labels:
+            return [("", "")] * len(np.atleast_1d(t_ns))
+        idx = np.searchsorted(self.label_t, np.atleast_1d(t_ns), side="right") - 1
+        return [self.labels[i] if i >= 0 else ("", "") for i in idx.tolist()]
+
+    def jpeg(self, k: int) -> bytes:
+        """JPEG bytes of frame ``k``."""
+        fixed, blobs = self.frames.fixed, self.frames.blobs
+        message = fixed[k].tobytes() if fixed is not None else blobs[k] if blobs is not None else b""
+        return _image_data(message)
+
+
+def _image_data(message: bytes) -> bytes:
+    """The ``data`` field of a CompressedImage (after header, frame_id, format)."""
+    pos = 4 + 8
+    for _ in range(2):  # frame_id, format
+        pos += (-(pos - 4)) % 4
+        (n,) = struct.unpack_from("<I", message, pos)
+        pos += 4 + n
+    pos += (-(pos - 4)) % 4
+    (n,) = struct.unpack_from("<I", message, pos)
+    return message[pos + 4 : pos + 4 + n]
+
+
+def _fixed(arrays: TopicArrays) -> np.ndarray:
+    if len(arrays) == 0:
+        return np.zeros(0)
+    if arrays.fixed is None:
+        payloads = arrays.payloads()
+        return np.concatenate([np.frombuffer(p, dtype=cdr_dtype(arrays.schema_name, p)) for p in payloads])
+    sample = arrays.fixed[0].tobytes()
+    return arrays.fixed.reshape(-1).view(cdr_dtype(arrays.schema_name, sample))
+
+
+def _quality(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
+    q = log.topics.get("/gnss/quality")
+    if q is not None and len(q):
+        # header + quality come first: decode just that prefix of each message
+        out = []
+        for b in q.payloads():
+            (fid_len,) = struct.unpack_from("<I", b, 12)  # after encapsulation + stamp
+            out.append(b[16 + fid_len])  # uint8 quality right after frame_id
+        return q.publish_time, np.asarray(out, dtype=np.int64)
+    fix = log.topics.get("/gnss/fix")
+    if fix is not None and len(fix):
+        arr = _fixed(fix)
+        return fix.publish_time, np.array(
+            [NAVSAT_TO_QUALITY.get(int(s), 0) for s in arr["status.status"]], dtype=np.int64
+        )
+    return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+
+
+def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
+    """Read what alignment needs from one log (truncated logs: up to the cut)."""
+    path = Path(path)
+    log = read_topics(path)  # one pass; topics not needed are cheap (no payload copies)
+    tires = sorted(t.split("/")[2] for t in log.topics if t.startswith("/tire/") and t.endswith("/accel"))
+    cams = sorted(t.split("/")[2] for t in log.topics if t.startswith("/camera/") and t.endswith("/image/compressed"))
+    if not tires:
+        raise LogFormatError(f"{path}: no /tire/<wheel>/accel topic")
+    if not cams:
+        raise LogFormatError(f"{path}: no /camera/<name>/image/compressed topic")
+    if "/gnss/velocity" not in log.topics:
+        raise LogFormatError(f"{path}: no /gnss/velocity topic")
+    wheel = wheel or tires[0]
+    camera = camera or cams[0]
+    if wheel not in tires or camera not in cams:
+        raise LogFormatError(f"{path}: wheel {wheel!r} / camera {camera!r} not in log (have {tires} / {cams})")
+    tac = _fixed(log.topics[f"/tire/{wheel}/accel"])
+    t_tac = stamp_ns(tac) if len(tac) else np.zeros(0, dtype=np.int64)
+    acc = (
+        np.stack([tac["linear_acceleration.x"], tac["linear_acceleration.y"], tac["linear_acceleration.z"]], axis=1)
+        if len(tac)
+        else np.zeros((0, 3))
+    )
+    order = np.argsort(t_tac, kind="stable")
+    vel = _fixed(log.topics["/gnss/velocity"])
+    ve, vn = vel["twist.twist.linear.x"], vel["twist.twist.linear.y"]
+    t_vel = stamp_ns(vel)
+    qt, q = _quality(log)
+    frames = log.topics[f"/camera/{camera}/image/compressed"]
+    label_t, labels = _labels(log)
+    fix_t, fix_lla = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    if "/gnss/fix" in log.topics and len(log.topics["/gnss/fix"]):
+        fx = _fixed(log.topics["/gnss/fix"])
+        fix_t, fix_lla = stamp_ns(fx), np.stack([fx["latitude"], fx["longitude"], fx["altitude"]], axis=1)
+    geometry = json.loads(log.metadata.get("sov_session", {}).get("geometry", "{}") or "{}")
+    return Streams(
+        path=path,
+        wheel=wheel,
+        tactile_t=t_tac[order],
+        tactile=acc[order],
+        gnss_t=t_vel,
+        speed=np.hypot(ve, vn),
+        course_deg=np.degrees(np.arctan2(ve, vn)) % 360.0,
+        quality_t=qt,
+        quality=q,
+        camera=camera,
+        frame_t=frames.publish_time,
+        frames=frames,
+        label_t=label_t,
+        labels=labels,
+        geometry=geometry,
+        truncated=log.truncated,
+        fix_t=fix_t,
+        fix_lla=fix_lla,
+    )
+
+
+def _labels(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
+    lab = log.topics.get("/sov/labels")
+    if lab is None or not len(lab):
+        return np.zeros(0, dtype=np.int64), []
+    dec = decoder("sov_msgs/msg/Label")
+    msgs = [dec(p) for p in lab.payloads()]
+    t = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs], dtype=np.int64)
+    order = np.argsort(t, kind="stable")
+    return t[order], [(msgs[i].road_type, msgs[i].lighting) for i in order.tolist()]

@@ -1,0 +1,83 @@
+"""``sov align LOGS... --out DATASET [--workers N]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+from tqdm import tqdm
+
+from sovkit.alignment.dataset import SplitParams
+from sovkit.alignment.pipeline import align_logs
+from sovkit.alignment.windows import WindowParams
+from sovkit.configtools import build
+from sovkit.errors import ConfigError
+
+
+def load_params(path: str | None, overrides: dict[str, object]) -> tuple[WindowParams, SplitParams]:
+    """Alignment and split parameters from an optional YAML file plus command-line overrides."""
+    data: dict[str, object] = {}
+    if path:
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"{path}: cannot read alignment config ({exc})") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'window' and 'split' sections")
+    unknown = set(data) - {"window", "split"}
+    if unknown:
+        raise ConfigError(f"{path}: {sorted(unknown)[0]}: unknown key; allowed: window, split")
+    window = {**(data.get("window") or {}), **{k: v for k, v in overrides.items() if v is not None}}  # type: ignore[dict-item]
+    return build(WindowParams, window, "window"), build(SplitParams, data.get("split") or {}, "split")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Align logs into a dataset with a progress bar."""
+    params, splits = load_params(
+        args.config,
+        {
+            "length": args.length,
+            "keyframe_every_m": args.keyframe_every,
+            "d_near": args.d_near,
+            "d_far": args.d_far,
+            "fix": args.fix,
+        },
+    )
+    bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
+    summary = align_logs(args.logs, args.out, params, splits, workers=args.workers, progress=lambda _: bar.update())
+    bar.close()
+    if not args.quiet:
+        print(
+            f"{args.out}: {summary['pairs']} pairs ({summary['added_pairs']} new from {len(summary['aligned'])} logs, "
+            f"{len(summary['skipped'])} unchanged logs skipped)"
+        )
+        for name, err in summary["failed"].items():
+            print(f"failed: {name}: {err}", file=sys.stderr)
+    return 1 if summary["failed"] else 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "align",
+        help="turn logs into a paired visual-tactile dataset",
+        description="For each keyframe, cut the tactile samples of the road segment the camera saw "
+        "(d_near..d_far ahead, default 0.6-20 m) using RTK speed integration and the rig's lever arms, "
+        "resample them onto a uniform distance grid and add image + window to DATASET. Logs already "
+        "in the dataset with the same content and parameters are skipped.",
+    )
+    p.add_argument("logs", nargs="+", metavar="LOG.mcap")
+    p.add_argument("--out", "-o", required=True, help="dataset directory (created or extended)")
+    p.add_argument("--workers", "-j", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--config", help="YAML with 'window' (alignment) and 'split' sections")
+    p.add_argument("--length", type=int, help="points per window (default 1024)")
+    p.add_argument("--keyframe-every", type=float, help="metres between keyframes; 0 = every frame (default 2)")
+    p.add_argument("--d-near", type=float, help="visible range start, m (default 0.6)")
+    p.add_argument("--d-far", type=float, help="visible range end, m (default 20)")
+    p.add_argument(
+        "--fix", choices=["rtk-fixed", "rtk-float", "any"], help="least GNSS fix accepted (default rtk-fixed)"
+    )
+    p.add_argument("--quiet", "-q", action="store_true")
+    p.set_defaults(func=run)
