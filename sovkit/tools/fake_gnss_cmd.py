@@ -1,0 +1,99 @@
+"""``sov fake gnss``: a fake RTK GNSS receiver (NMEA 0183) on a pseudo-terminal."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+from pathlib import Path
+from types import FrameType
+
+from sovkit.errors import ConfigError
+from sovkit.sim.fake_gnss import FakeGnss, GnssFaults
+from sovkit.sim.nmea_gen import SUPPORTED, load_trajectory
+
+
+def run_gnss(args: argparse.Namespace) -> int:
+    """Stream until the source ends, --seconds or SIGINT/SIGTERM, then write the report."""
+    if not 0.1 <= args.rate <= 50:
+        raise ConfigError(f"--rate {args.rate}: expected 0.1..50 Hz (RTK receivers output 1..20 Hz)")
+    if not args.speed > 0 or not args.max_gap > 0:
+        raise ConfigError("--speed and --max-gap: expected positive numbers")
+    sentences = tuple(s.strip().upper() for s in args.sentences.split(",") if s.strip())
+    bad = [s for s in sentences if s not in SUPPORTED]
+    if bad or not sentences:
+        raise ConfigError(f"--sentences {args.sentences!r}: expected a comma list of {', '.join(SUPPORTED)}")
+    if args.nmea_file and not Path(args.nmea_file).is_file():
+        raise ConfigError(f"--nmea-file {args.nmea_file}: no such file")
+    trajectory = load_trajectory(args.trajectory) if args.trajectory else None
+    link = Path(args.link)
+    link.parent.mkdir(parents=True, exist_ok=True)
+    faults = GnssFaults(
+        bad_checksum_every=args.bad_checksum_every,
+        truncate_every=args.truncate_every,
+        garbage_every=args.garbage_every,
+        unplug_at=args.unplug_at,
+        unplug_for=args.unplug_for,
+    )
+    fake = FakeGnss(
+        link,
+        rate=args.rate,
+        trajectory=trajectory,
+        nmea_log=args.nmea_file,
+        speed=args.speed,
+        max_gap_s=args.max_gap,
+        sentences=sentences,
+        talker=args.talker,
+        latency_ms=args.latency_ms,
+        jitter_ms=args.jitter_ms,
+        noise=args.noise,
+        need_corrections=args.need_corrections,
+        faults=faults,
+        seed=args.seed,
+    )
+
+    def on_signal(_sig: int, _frame: FrameType | None) -> None:
+        fake.stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    source = args.nmea_file or args.trajectory or "built-in trajectory"
+    print(f"fake gnss on {link}: {source} at {args.rate:g} Hz", flush=True)
+    report = fake.run(args.seconds)
+    if args.report:
+        report.save(args.report)
+    return 0
+
+
+def add_parser(devices: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register ``sov fake gnss``."""
+    g = devices.add_parser(
+        "gnss",
+        help="fake RTK GNSS receiver (NMEA 0183) on a pseudo-terminal",
+        description="Open a pseudo-terminal, symlink its slave to --link and, once a reader opens the port, "
+        "stream NMEA at the receiver's timing: epochs on the UTC grid from a trajectory CSV (default: "
+        "10 m/s straight line, RTK fixed), or a real NMEA log replayed at its own epoch timing. Whatever "
+        "the host writes (init commands, RTCM corrections) is recorded in the report.",
+    )
+    g.add_argument("--link", required=True, help="path of the symlink to the pty slave (the rig's port)")
+    g.add_argument("--rate", type=float, default=20.0, help="epochs/s for a trajectory (default 20)")
+    src = g.add_mutually_exclusive_group()
+    src.add_argument("--trajectory", metavar="FILE", help="trajectory CSV (see docs/protocols/gnss.md)")
+    src.add_argument("--nmea-file", metavar="LOG", help="replay this NMEA log (gpsd '#' comment lines are skipped)")
+    g.add_argument("--report", help="write JSON of everything sent (and received) to this file")
+    g.add_argument("--seconds", type=float, help="stop after this long (default: end of the source)")
+    g.add_argument("--speed", type=float, default=1.0, help="replay this many times faster (default 1)")
+    g.add_argument("--max-gap", type=float, default=2.0, metavar="S", help="cap pauses in a replayed log (default 2 s)")
+    g.add_argument("--sentences", default="GGA,RMC,VTG,GST,ZDA", help="sentences per epoch, in order")
+    g.add_argument("--talker", default="GN", help="talker id (default GN; a trajectory's talker column wins)")
+    g.add_argument("--latency-ms", type=float, default=20.0, help="output delay after the epoch (default 20)")
+    g.add_argument("--jitter-ms", type=float, default=0.0, help="random extra output delay up to this")
+    g.add_argument("--noise", type=float, default=1.0, help="scale of the RTK/GPS position noise (0: exact)")
+    g.add_argument("--need-corrections", action="store_true",
+                   help="report RTK fixed/float only while the host sends corrections (else GPS)")
+    g.add_argument("--bad-checksum-every", type=int, default=0, metavar="N", help="corrupt every Nth checksum")
+    g.add_argument("--truncate-every", type=int, default=0, metavar="N", help="cut every Nth epoch's last sentence")
+    g.add_argument("--garbage-every", type=int, default=0, metavar="N", help="binary garbage before every Nth epoch")
+    g.add_argument("--unplug-at", type=float, help="seconds after start: pull the cable")
+    g.add_argument("--unplug-for", type=float, default=1.0, help="seconds unplugged (default 1)")
+    g.add_argument("--seed", type=int, default=0)
+    g.set_defaults(func=run_gnss)
