@@ -38,7 +38,7 @@ class CanFaults:
     """Faults to inject; every count refers to tire frames."""
 
     drop_every: int = 0  # never send every Nth frame
-    bad_dlc_every: int = 0  # send every Nth frame two bytes short (wrong DLC) instead
+    bad_dlc_every: int = 0  # send every Nth frame short (wrong DLC) instead: 2 bytes, FD: one length code
     unknown_every: int = 0  # a foreign frame (id 0x123) before every Nth frame
     error_every: int = 0  # an error frame before every Nth frame (bus sinks only)
     bus_off_at: float | None = None  # seconds after start: one bus-off error frame (bus sinks)
@@ -74,6 +74,7 @@ class FakeCanReport:
     counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
     delivered: list[bool] = field(default_factory=list)  # per sample
     written_ns: list[int] = field(default_factory=list)  # per frame: when send() returned
+    host_commands: list[str] = field(default_factory=list)  # what the host told an slcan adapter
 
     def save(self, path: str | Path) -> None:
         """Write JSON."""
@@ -284,6 +285,8 @@ class FakeCanTire:
         self.signal = signal or wheel_signal(seed=seed)
         self.rng = random.Random(seed)
         self.brs = brs
+        lengths = [n for n in can.util.CAN_FD_DLC if n < layout.length]
+        self.bad_length = layout.length - 2 if layout.length <= 8 else lengths[-1]  # FD: a valid, wrong length
         self.stop_event = threading.Event()
         self.started = threading.Event()
         self.report = FakeCanReport(
@@ -338,7 +341,7 @@ class FakeCanTire:
                 if replug_ns is not None and send_at >= replug_ns:
                     sink.plug()
                     replug_ns = None
-                msg = self._message(data[:-2] if bad else data)
+                msg = self._message(data[: self.bad_length] if bad else data)
                 sink.poll()
                 ready = sink.ready()
                 self._sleep_until(send_at)  # everything is prepared: send on time
@@ -364,6 +367,7 @@ class FakeCanTire:
             self._linger(0.2)
         finally:
             sink.close()
+            rep.host_commands = list(getattr(sink, "commands", []))
         return rep
 
     def _extras(self, k: int, send_at: int, at: dict[str, int | None]) -> None:
