@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from pathlib import Path
 
 from sovkit.drivers.base import ThreadedDriver
 from sovkit.drivers.camera.config import CameraConfig
@@ -91,6 +92,17 @@ class CameraDriver(ThreadedDriver):
             log.warning("%s: camera back", self.name)
             return True
         return False
+
+    def attachments(self) -> list[tuple[str, str, bytes]]:
+        """The calibration file as given (the recorder stores it in the log beside rig.yaml)."""
+        path = self.config.calibration
+        if not path:
+            return []
+        media = "application/yaml" if Path(path).suffix.lower() in (".yaml", ".yml") else "text/plain"
+        try:
+            return [(f"camera_{self.name}_{Path(path).name}", media, Path(path).read_bytes())]
+        except OSError as exc:
+            raise ConfigError(f"{self.name}: cannot read calibration {path} ({exc.strerror})") from exc
 
     def stats(self) -> dict[str, float | int | str]:
         """Frame counters (summed over eyes), backend and link counters."""

@@ -2,7 +2,8 @@
 
 YUYV (BT.601, limited range) goes through swscale (PyAV) to full-range YCbCr 4:4:4 planes,
 which libjpeg-turbo (Pillow) encodes as 4:2:2 JPEG: the colour conversion JPEG expects,
-without a detour through RGB. A 1280x720 frame takes about 8 ms on one core.
+without a detour through RGB. A 1280x720 frame takes about 6.5 ms on one core (OpenCV's
+cvtColor + imencode: 3.5 ms; OpenCV is not a dependency of the recording path).
 """
 
 from __future__ import annotations
@@ -55,7 +56,10 @@ class YuyvJpegEncoder:
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(yuyv), format="yuyv422")
         planar = frame.reformat(format="yuvj444p")
         w, h = planar.width, planar.height
-        bands = [Image.frombuffer("L", (w, h), bytes(p), "raw", "L", p.line_size, 1) for p in planar.planes]
+        bands = [
+            Image.frombuffer("L", (w, h), np.frombuffer(memoryview(p), np.uint8), "raw", "L", p.line_size, 1)
+            for p in planar.planes  # views of the planes, no copy
+        ]
         out = io.BytesIO()
         Image.merge("YCbCr", bands).save(out, "JPEG", quality=self.quality, subsampling=1)
         self.frames += 1

@@ -221,7 +221,7 @@ class UvcSource:
                 if any(fmt == "mjpeg" for fmt, _, _ in offered_formats(self.path)):
                     raise
                 log.warning("%s: %s offers no MJPEG; recording YUYV and encoding JPEG on the host "
-                            "(q=%d, about 8 ms of CPU per 1280x720 frame)", self.name, self.path, c.jpeg_quality)
+                            "(q=%d, about 6.5 ms of CPU per 1280x720 frame)", self.name, self.path, c.jpeg_quality)
                 container, choice = open_v4l2(self.path, c.width, c.height, c.fps, "yuyv422"), "yuyv422"
             else:
                 choice = "mjpeg"
