@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import subprocess
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,29 @@ def test_calibration_goes_into_camera_info_and_the_file_into_the_log(tmp_path: P
     assert msg.header.frame_id == "camera_front" and msg.width == 640
     attached = {a.name: a.data for a in reader.contents.attachments}
     assert attached["camera_front_front.yaml"] == cal.read_bytes()
+
+
+def test_an_unplugged_camera_is_reopened_and_the_outage_counted(tmp_path: Path) -> None:
+    frames = camera_frames(15, 640, 360)
+    folder = write_folder(tmp_path / "frames", frames)
+    away = tmp_path / "unplugged"
+    unplug = threading.Timer(1.0, folder.rename, (away,))
+    replug = threading.Timer(1.6, away.rename, (folder,))  # back before the second reopen try (+1.5 s)
+    unplug.start()
+    replug.start()
+    try:
+        _, stats, images = record(tmp_path, 4.0, device=str(folder), width=640, height=360)
+    finally:
+        unplug.cancel()
+        replug.cancel()
+    assert stats["disconnects"] == 1 and stats["reconnects"] == 1
+    stamps = np.array([m.publish_time for m in images])
+    outage = np.diff(stamps).max()
+    assert 0.5e9 < outage < 3.0e9  # unplugged until the reopen back-off finds it again
+    assert stamps[0] < stamps[np.argmax(np.diff(stamps))] < stamps[-1] - 0.5e9  # frames before and after
+    assert stats["long_intervals"] == 1 and stats["frames_dropped"] == round(outage / PERIOD) - 1
+    assert all(decode == frames[m.sequence % 15] for m, decode in
+               ((m, CompressedImageCodec("camera_front").decode(m.data)[1]) for m in images))
 
 
 def make_driver(**device: Any) -> Any:

@@ -43,6 +43,8 @@ def video_packets(path: Path, width: int, height: int) -> Iterator[bytes]:
     """The JPEG packets of an MJPEG video (AVI, MKV, ...), exactly as stored."""
     try:
         container = av.open(str(path))
+    except FileNotFoundError as exc:
+        raise DeviceError(f"no video file at {path}") from exc
     except (av.error.FFmpegError, OSError) as exc:
         raise ConfigError(f"{path}: not a readable video ({exc})") from exc
     with container:
@@ -88,6 +90,7 @@ class FakeSource:
         )
         self.sent: list[dict[str, Any]] = []  # report rows of delivered frames
         self.dropped: list[int] = []
+        self.kind = "sim" if self.sim_path else ""  # sim | folder | video, known after open()
         self.loops = 0
         self.ended = False
         self._opened = False
@@ -101,6 +104,7 @@ class FakeSource:
             if not Path(self.sim_path).is_file():
                 raise DeviceError(f"{self.name}: no scenario file {self.sim_path}")
         elif self.path.is_dir():
+            self.kind = "folder"
             files = jpeg_files(self.path)
             if not files:
                 raise DeviceError(f"{self.name}: no .jpg/.jpeg files in {self.path}")
@@ -109,6 +113,7 @@ class FakeSource:
                     w, h = im.size
                     raise ConfigError(f"{files[0]}: image is {w}x{h}, the rig says {c.width}x{c.height}")
         elif self.path.is_file():
+            self.kind = "video"
             next(video_packets(self.path, c.width, c.height), None)
         else:
             raise DeviceError(f"{self.name}: no video file or image folder at {self.path}")
@@ -119,14 +124,19 @@ class FakeSource:
         c = self.config
         while True:
             index = 0
-            if self.path.is_dir():
-                for f in jpeg_files(self.path):
-                    yield f.read_bytes(), None, index
-                    index += 1
-            else:
-                for data in video_packets(self.path, c.width, c.height):
-                    yield data, None, index
-                    index += 1
+            try:
+                if self.kind == "folder":
+                    for f in jpeg_files(self.path):
+                        yield f.read_bytes(), None, index
+                        index += 1
+                else:
+                    if not self.path.is_file():
+                        raise FileNotFoundError(self.path)
+                    for data in video_packets(self.path, c.width, c.height):
+                        yield data, None, index
+                        index += 1
+            except (OSError, av.error.FFmpegError) as exc:  # the fake's "cable": the source went away
+                raise DeviceError(f"{self.name}: {self.path} went away ({exc})") from exc
             if not c.loop or index == 0:
                 return
             self.loops += 1
@@ -190,7 +200,7 @@ class FakeSource:
     def stats(self) -> dict[str, float | int | str]:
         """What the fake did."""
         return {
-            "format": "fake " + ("sim" if self.sim_path else "folder" if self.path.is_dir() else "video"),
+            "format": f"fake {self.kind}",
             "fake_dropped": len(self.dropped),
             "loops": self.loops,
         }
