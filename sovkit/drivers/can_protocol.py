@@ -117,7 +117,7 @@ class CanTireLayout:
         gains, biases = [], []
         for name in self.accel_names:
             sig = self._signal(name, "accel")
-            unit = signals.accel_unit or sig.unit.strip().lower()
+            unit = signals.accel_unit or (sig.unit or "").strip().lower()
             if unit not in G_PER_UNIT:
                 raise LayoutError(
                     f"signal {name!r} has unit {sig.unit!r}; set signals.accel_unit to one of count, g, mg, m/s2"
