@@ -178,6 +178,8 @@ class OakSource:
         """Stop the pipeline and release the device."""
         if self.device is not None:
             try:
+                if self.pipeline is not None:  # depthai 3.x
+                    self.pipeline.stop()
                 self.device.close()
             except RuntimeError as exc:
                 log.debug("%s: closing the OAK: %s", self.name, exc)
