@@ -72,7 +72,8 @@ class CanFrameCodec:
     def decode(self, message: bytes) -> RawFrame:
         """Fields of one message of this layout."""
         _, sec, nsec, _, _, can_id, rtr, ext, err, dlc, data = self._struct.unpack_from(message)
-        return RawFrame(sec * 1_000_000_000 + nsec, can_id, rtr, ext, err, dlc, data[: min(dlc, 8)])
+        payload = b"" if rtr else data[: min(dlc, 8)]  # a remote frame has a dlc but no data
+        return RawFrame(sec * 1_000_000_000 + nsec, can_id, rtr, ext, err, dlc, payload)
 
 
 class CanFdFrameCodec:
