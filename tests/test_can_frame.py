@@ -78,7 +78,7 @@ def test_real_vendor_logs_are_counted_and_kept_raw(name: str, fd: bool) -> None:
         assert raw.data == (bytes(m.data) if fd or m.is_remote_frame else bytes(m.data)[:8])
         if fd:
             assert (raw.is_fd, raw.brs) == (m.is_fd, m.bitrate_switch)
-    s = p.stats()
+    s = {k: v for k, v in p.stats().items() if isinstance(v, int)}
     errors = sum(m.is_error_frame for m in frames)
     assert s["frames"] == len(frames) and s["error_frames"] == errors and s["samples"] == 0
     assert s["unknown_id"] + s["error_frames"] == len(frames)

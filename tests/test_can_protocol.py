@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 from pathlib import Path
+from typing import Any, cast
 
 import can
 import cantools
@@ -23,6 +24,12 @@ T0 = 1_800_000_000_000_000_000  # host ns of the first sample
 LATENCY = 150_000  # constant part of the synthetic receive latency
 
 
+def load_db(path: Path) -> cantools.database.can.Database:
+    db = cantools.database.load_file(str(path))
+    assert isinstance(db, cantools.database.can.Database)
+    return db
+
+
 def classic() -> CanTireLayout:
     return CanTireLayout.load(None, None, fd=False)
 
@@ -31,7 +38,7 @@ def fd_layout() -> CanTireLayout:
     return CanTireLayout.load(None, None, fd=True)
 
 
-def msg(layout: CanTireLayout, data: bytes, **kw: object) -> can.Message:
+def msg(layout: CanTireLayout, data: bytes, **kw: Any) -> can.Message:
     return can.Message(
         arbitration_id=layout.frame_id, is_extended_id=layout.is_extended, is_fd=layout.is_fd, data=data, **kw
     )
@@ -62,13 +69,13 @@ def test_packaged_dbc_matches_the_documented_layouts() -> None:
 
 def test_decode_is_the_dbc_through_cantools() -> None:
     """Our counts are cantools' physical values (g) over 49 mg, for every slot."""
-    db = cantools.database.load_file(str(packaged_dbc()))
+    db = load_db(packaged_dbc())
     rng = np.random.default_rng(5)
     f = fd_layout()
     for _ in range(50):
         counts = rng.integers(-32768, 32768, size=(9, 3))
         data = f.encode(int(rng.integers(0, 1 << 32)), 312, counts)
-        phys = db.decode_message(0x376, data)
+        phys = cast(dict[str, float], db.decode_message(0x376, data))
         expect = np.array([[phys[f"{a}{i}"] for a in "xyz"] for i in range(9)]) / LSB_G
         np.testing.assert_allclose(f.decode(data).counts, expect, rtol=1e-12)
         assert np.array_equal(f.decode(data).counts, counts)  # and exactly the integers sent
@@ -111,7 +118,9 @@ def test_fd_frame_with_impossible_sample_count_is_rejected_and_kept_raw() -> Non
     assert CanFdFrameCodec("tire_fr").decode(out[0].data).data == data
 
 
-def synthetic_fd(frames: int, lost: set[int], *, jitter_ns: int = 2_000_000, seed: int = 0) -> tuple[list, np.ndarray]:
+def synthetic_fd(
+    frames: int, lost: set[int], *, jitter_ns: int = 2_000_000, seed: int = 0
+) -> tuple[list[tuple[can.Message, int]], np.ndarray]:
     """FD frames of 9 samples at 3200 Hz (device says period 312 µs; truly 312.5), some lost."""
     f = fd_layout()
     rng = np.random.default_rng(seed)
@@ -176,7 +185,7 @@ def user_layout(message: str) -> CanTireLayout:
 
 def test_user_dbc_motorola_extended_id_mg_and_100us_ticks() -> None:
     """Other names, big-endian, 29-bit id, accel in mg (49 mg/LSB), time in 0.1 ms ticks."""
-    db = cantools.database.load_file(str(USER_DBC))
+    db = load_db(USER_DBC)
     lay = user_layout("WheelVib")
     assert (lay.frame_id, lay.is_extended, lay.time_tick_ns, lay.time_wrap) == (0x18FF1234, True, 100_000, 1 << 16)
     p = TireCanProtocol(lay, wheel="rl", rate=500)
@@ -197,7 +206,7 @@ def test_user_dbc_motorola_extended_id_mg_and_100us_ticks() -> None:
 
 def test_user_dbc_fd_two_samples_offset_scaling_in_m_s2() -> None:
     """12-bit unsigned signals with a DBC offset, in m/s², two samples and a 10 µs period per frame."""
-    db = cantools.database.load_file(str(USER_DBC))
+    db = load_db(USER_DBC)
     lay = user_layout("WheelVibFd")
     assert (lay.slots, lay.period_tick_ns, lay.is_fd) == (2, 10_000, True)
     p = TireCanProtocol(lay, wheel="fl", fd=True, rate=1000)
@@ -258,6 +267,6 @@ def test_any_frames_are_logged_raw_and_never_crash(frames: list[tuple[int, bytes
         out = p.feed(m, T0 + i)
         raw = codec.decode(out[0].data)
         assert (raw.arbitration_id, raw.data, raw.is_error) == (ident, data, err)
-    s = p.stats()
+    s = {k: v for k, v in p.stats().items() if isinstance(v, int)}
     assert s["frames"] == len(frames)
     assert s["unknown_id"] + s["bad_dlc"] + s["error_frames"] + s["frames_decoded"] + s["decode_errors"] == len(frames)
