@@ -184,24 +184,7 @@ class Recorder:
         return {d.name: dict(d.stats()) for d in self.drivers}
 
     def _write_session(self, writer: LogWriter, start: int) -> None:
-        rig = self.rig
-        writer.add_metadata(
-            SESSION_METADATA,
-            {
-                "rig": rig.rig,
-                "vehicle": rig.vehicle,
-                "operator": rig.operator,
-                "notes": rig.notes,
-                "start_ns": str(start),
-                "timebase": "realtime anchored once, advanced by CLOCK_MONOTONIC",
-                "timebase_anchor_realtime_ns": str(HOST.anchor_realtime_ns),
-                "timebase_anchor_monotonic_ns": str(HOST.anchor_monotonic_ns),
-                "host": platform.node(),
-                "sovkit_version": __version__,
-                "devices": json.dumps({n: to_dict(c) for n, c in rig.devices.items()}),
-                "geometry": json.dumps(to_dict(rig.geometry)),
-            },
-        )
+        writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, start))
         if self.rig_text:
             writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
         for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
@@ -210,12 +193,27 @@ class Recorder:
                 writer.add_attachment(name, media_type, data, start)
 
     def _write_summary(self, writer: LogWriter, start: int, stats: dict[str, dict[str, Any]]) -> None:
-        writer.add_metadata(
-            SUMMARY_METADATA,
-            {
-                "start_ns": str(start),
-                "end_ns": str(now_ns()),
-                "stopped_by": self.stopped_by,
-                "devices": json.dumps(stats),
-            },
-        )
+        writer.add_metadata(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, stats))
+
+
+def session_metadata(rig: RigConfig, start: int) -> dict[str, str]:
+    """The ``sov_session`` metadata of a log of ``rig`` started at ``start`` (also used by `sov simulate`)."""
+    return {
+        "rig": rig.rig,
+        "vehicle": rig.vehicle,
+        "operator": rig.operator,
+        "notes": rig.notes,
+        "start_ns": str(start),
+        "timebase": "realtime anchored once, advanced by CLOCK_MONOTONIC",
+        "timebase_anchor_realtime_ns": str(HOST.anchor_realtime_ns),
+        "timebase_anchor_monotonic_ns": str(HOST.anchor_monotonic_ns),
+        "host": platform.node(),
+        "sovkit_version": __version__,
+        "devices": json.dumps({n: to_dict(c) for n, c in rig.devices.items()}),
+        "geometry": json.dumps(to_dict(rig.geometry)),
+    }
+
+
+def summary_metadata(start: int, end: int, stopped_by: str, stats: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """The ``sov_session_summary`` metadata: span, why it stopped, final driver counters."""
+    return {"start_ns": str(start), "end_ns": str(end), "stopped_by": stopped_by, "devices": json.dumps(stats)}

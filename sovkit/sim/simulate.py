@@ -1,0 +1,239 @@
+"""``sov simulate``: a whole drive written as fast as the CPU allows, through the real protocols.
+
+The simulated devices produce the bytes a real rig puts on its links (tire frame-v1
+frames, NMEA sentences, JPEG frames) with simulated host receive times; these go through
+the same sans-I/O objects the recorder's drivers use (``TireSerialProtocol``,
+``NmeaProtocol``, ``CameraRecords``) and into one :class:`LogWriter`, with the recorder's
+session metadata, diagnostics and summary. Topics, schemas, encodings and counters are
+therefore those of a real recording by construction; ``/sim/truth`` is added, and the
+scenario is attached to the log.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sovkit.acquisition.config import parse_rig
+from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
+from sovkit.acquisition.diagnostics import diagnostics_record
+from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
+from sovkit.acquisition.writer import LogWriter
+from sovkit.drivers.camera.stream import CameraRecords
+from sovkit.drivers.nmea_protocol import NmeaProtocol
+from sovkit.drivers.tire_serial import TireSerialProtocol
+from sovkit.errors import ConfigError
+from sovkit.record import Record
+from sovkit.sim.devices import CameraDevice, GnssDevice, TireDevice
+from sovkit.sim.gnss_traj import GnssTrajectory
+from sovkit.sim.render import FrameRenderer
+from sovkit.sim.rig import sim_rig
+from sovkit.sim.road import RoadSurface
+from sovkit.sim.scenario import Scenario
+from sovkit.sim.tire_model import TireSignal
+from sovkit.sim.truth import PERIOD_NS as TRUTH_PERIOD_NS
+from sovkit.sim.truth import SPEC as TRUTH_SPEC
+from sovkit.sim.truth import TruthStream
+from sovkit.sim.vehicle import SpeedProfile
+from sovkit.timebase import now_ns
+
+SIM_METADATA = "sov_sim"
+POLL_NS = 100_000_000  # like the NMEA driver's housekeeping timer
+DIAG_NS = 1_000_000_000
+
+
+@dataclass
+class SimResult:
+    """What one simulation wrote."""
+
+    path: Path
+    messages: int
+    drive_seconds: float
+    wall_seconds: float
+    t0_ns: int
+    frames: int = 0
+    tire_samples: int = 0
+    epochs: int = 0
+    timings: dict[str, float] = field(default_factory=dict)  # wall seconds per stage
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {}
+
+    def timed(self, name: str, gen: Iterator[Any]) -> Iterator[Any]:
+        it = iter(gen)
+        while True:
+            t = time.perf_counter()
+            try:
+                item = next(it)
+            except StopIteration:
+                self.totals[name] = self.totals.get(name, 0.0) + time.perf_counter() - t
+                return
+            self.totals[name] = self.totals.get(name, 0.0) + time.perf_counter() - t
+            yield item
+
+
+def _tagged(gen: Iterator[tuple[int, Any]], prio: int, tag: str) -> Iterator[tuple[int, int, int, str, Any]]:
+    for n, (t, payload) in enumerate(gen):
+        yield t, prio, n, tag, payload
+
+
+def _ticks(t0: int, end: int, period: int) -> Iterator[tuple[int, None]]:
+    t = t0 + period
+    while t <= end:
+        yield t, None
+        t += period
+
+
+class Simulation:
+    """One simulated drive from ``scenario``, written to ``out``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        out: str | Path,
+        *,
+        scenario_text: str = "",
+        scenario_path: str = "scenario.yaml",
+        duration: float | None = None,
+        t0_ns: int | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.out = Path(out)
+        self.scenario_text = scenario_text
+        self.profile = SpeedProfile(scenario.speed)
+        self.drive_s = self.profile.period if duration is None else duration
+        if not 0 < self.drive_s <= 86_400:
+            raise ConfigError(f"--duration {self.drive_s}: expected 0..86400 s")
+        t0 = t0_ns if t0_ns is not None else scenario.t0_ns
+        self.t0 = t0 if t0 is not None else now_ns() // 1_000_000 * 1_000_000
+        self.end = self.t0 + round(self.drive_s * 1e9)
+        self.rig_data = sim_rig(scenario, {}, scenario_path)
+        self.rig = parse_rig(self.rig_data, "<simulated rig>")
+        for tire in scenario.tires:
+            if tire.link != "serial":
+                raise ConfigError(f"tires: {tire.device} uses link {tire.link!r}; sov simulate writes serial tires "
+                                  "(run CAN tires in real time with `sov fake rig`)")
+        self.surface = RoadSurface(scenario)
+        self.tires = []
+        for tire in scenario.tires:
+            signal = TireSignal(scenario, tire, self.surface, self.profile)
+            self.tires.append((tire, TireDevice(scenario, tire, signal, self.t0, self.end),
+                               TireSerialProtocol(self.rig.devices[tire.device])))
+        g, cam = scenario.gnss, scenario.camera
+        self.gnss_traj = GnssTrajectory(scenario, self.profile, self.t0)
+        self.gnss = GnssDevice(scenario, self.gnss_traj, self.end)
+        self.nmea = NmeaProtocol(self.rig.devices[g.device])
+        self.renderer = FrameRenderer(scenario, self.surface, cam.width, cam.height)
+        self.camera = CameraDevice(scenario, self.renderer, self.profile, self.t0, self.end)
+        self.images = CameraRecords(cam.device, cam.width, cam.height, cam.fps, frame_id=f"camera_{cam.device}")
+        measuring: dict[str, Any] = {tire.device: dev for tire, dev, _ in self.tires}
+        measuring.update({g.device: self.gnss, cam.device: self.camera})
+        self.truth = TruthStream(profile=self.profile, route=self.surface.route, gnss=self.gnss_traj,
+                                 devices=measuring, t0_ns=self.t0, end_ns=self.end)
+        self.bytes: dict[str, int] = {}
+
+    def stats(self) -> dict[str, dict[str, Any]]:
+        """Per-device counters shaped like the real drivers' (protocol + link + source)."""
+        link = {"disconnects": 0, "reconnects": 0, "offline_s": 0.0}
+        out: dict[str, dict[str, Any]] = {}
+        for tire, _, proto in self.tires:
+            out[tire.device] = {**proto.stats(), **link, "bytes": self.bytes.get(tire.device, 0)}
+        g, cam = self.scenario.gnss, self.scenario.camera
+        out[g.device] = {**self.nmea.stats(), **link, "bytes": self.bytes.get(g.device, 0), "commands_sent": 0}
+        out[cam.device] = {**self.images.stats(), "format": "fake sim", "fake_dropped": 0, "loops": 0,
+                           "disconnects": 0, "reconnects": 0}
+        return out
+
+    def run(self, progress: Callable[[float], None] | None = None) -> SimResult:
+        """Generate, decode and write the whole drive; returns counts and stage timings."""
+        wall0 = time.perf_counter()
+        timer = _Timer()
+        with LogWriter(self.out, compression=self.rig.output.compression, chunk_size=self.rig.output.chunk_size,
+                       flush_seconds=self.rig.output.flush_seconds) as writer:
+            self._start(writer)
+            streams = [
+                _tagged(timer.timed(f"tire {t.device}", dev.events()), i, t.device)
+                for i, (t, dev, _) in enumerate(self.tires)
+            ]
+            streams += [
+                _tagged(timer.timed("gnss", self.gnss.events()), 10, "gnss"),
+                _tagged(timer.timed("camera", self.camera.events()), 11, "camera"),
+                _tagged(timer.timed("truth", self.truth.events()), 12, "truth"),
+                _tagged(_ticks(self.t0, self.end, POLL_NS), 13, "poll"),
+            ]
+            protocols = {t.device: p for t, _, p in self.tires}
+            previous: dict[str, dict[str, Any]] = {}
+            diag_seq, next_diag = 0, self.t0 + DIAG_NS
+            for t, _, _, tag, payload in heapq.merge(*streams):
+                if t > self.end:
+                    break
+                if tag == "camera":
+                    jpeg, seq, stamp = payload
+                    records = self.images.frame(jpeg, seq, stamp, t)
+                elif tag == "truth":
+                    records = [payload]
+                elif tag == "poll":
+                    records = self.nmea.poll(t)
+                    if t >= next_diag:
+                        stats = self.stats()
+                        records.append(diagnostics_record(t, stats, previous, diag_seq))
+                        previous, diag_seq, next_diag = stats, diag_seq + 1, next_diag + DIAG_NS
+                        if progress is not None:
+                            progress((t - self.t0) / 1e9)
+                else:
+                    self.bytes[tag] = self.bytes.get(tag, 0) + len(payload)
+                    proto = protocols.get(tag)
+                    records = proto.feed(payload, t) if proto is not None else self.nmea.feed(payload, t)
+                if records:
+                    writer.write_many(records)
+                    writer.maybe_flush(time.monotonic_ns())
+            tail: list[Record] = []
+            for _, _, proto in self.tires:
+                tail += proto.flush(self.end)
+            tail += self.nmea.flush(self.end)
+            writer.write_many(tail)
+            stats = self.stats()
+            writer.write(diagnostics_record(self.end, stats, previous, diag_seq))
+            writer.add_metadata(SUMMARY_METADATA, summary_metadata(self.t0, self.end, "end of scenario", stats))
+        tire_samples = sum(int(p.stats()["samples"]) for _, _, p in self.tires)
+        return SimResult(self.out, writer.messages, self.drive_s, time.perf_counter() - wall0, self.t0,
+                         self.images.frames, tire_samples, self.nmea.epochs, timer.totals)
+
+    def _start(self, writer: LogWriter) -> None:
+        sc = self.scenario
+        writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, self.t0))
+        rig_text = yaml.safe_dump(self.rig_data, sort_keys=False)
+        writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), self.t0)
+        if self.scenario_text:
+            writer.add_attachment("scenario.yaml", "application/yaml", self.scenario_text.encode(), self.t0)
+        tire_info = {
+            t.device: {"wheel": t.wheel, "phase_deg": t.phase_deg, "rate": t.rate, "drift_ppm": t.clock.drift_ppm,
+                       "counter_start_us": t.clock.counter_start_us, "reset_at": t.clock.reset_at}
+            for t in sc.tires
+        }
+        writer.add_metadata(SIM_METADATA, {
+            "scenario": sc.scenario,
+            "seed": str(sc.seed),
+            "t0_ns": str(self.t0),
+            "end_ns": str(self.end),
+            "drive_seconds": str(self.drive_s),
+            "truth_topic": TRUTH_SPEC.topic,
+            "truth_period_ns": str(TRUTH_PERIOD_NS),
+            "wheel_radius_m": str(sc.vehicle.wheel_radius),
+            "tires": json.dumps(tire_info),
+            "geometry": json.dumps(self.rig_data["geometry"]),
+        })
+        for _, _, proto in self.tires:
+            for spec in proto.describe():
+                writer.register(spec)
+        for spec in [*self.nmea.describe(), *self.images.describe(), DIAG_SPEC, TRUTH_SPEC]:
+            writer.register(spec)
