@@ -253,8 +253,8 @@ def merge(epoch: Epoch) -> GnssSolution:
     sol.date, sol.date_source = _date_of(used)
     sol.talkers = sorted({s.talker for s in epoch.sentences if len(s.talker) == 2})
     by_type = {t: [s for s in used if s.msgid == t] for t in (*POSITION, "GSA", "GST", "VTG")}
-    ggas = by_type["GGA"]
-    primary = next((s for s in ggas if s.talker == "GN"), ggas[0] if ggas else None)
+    ggas = sorted(by_type["GGA"], key=lambda s: s.tod_ns is None)  # a GGA with a time first, then GN
+    primary = next((s for s in ggas if s.talker == "GN" and s.tod_ns is not None), ggas[0] if ggas else None)
     if primary is None:
         primary = next((by_type[t][0] for t in POSITION[1:] if by_type[t]), None)
     sol.has_position = primary is not None

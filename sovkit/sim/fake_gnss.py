@@ -3,7 +3,8 @@
 Two sources: a trajectory (CSV, see :func:`load_trajectory`; positions, speed, course and
 fix quality over time, with RTK noise per fix type) streamed at ``rate`` Hz on the UTC
 grid of the host clock, or a real NMEA log replayed burst by burst at its own epoch
-timing (``speed`` x faster, pauses capped at ``max_gap_s``). Faults (bad checksums, cut
+timing (``speed`` x faster, pauses capped at ``max_gap_s``; the replay starts when a
+reader has opened the port, so the whole log gets through). Faults (bad checksums, cut
 sentences, binary garbage, unplugging) are injected on request. Whatever the host writes
 to the port (init commands, RTCM corrections) is kept, and everything goes into the report.
 """
@@ -11,8 +12,10 @@ to the port (init commands, RTCM corrections) is kept, and everything goes into 
 from __future__ import annotations
 
 import json
+import os
 import random
 import re
+import select
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -250,7 +253,12 @@ class FakeGnss:
         assert self.log_path is not None
         bursts = split_bursts(strip_comments(self.log_path.read_bytes()))
         end = None if seconds is None else start + int(seconds * 1e9)
-        send_at = start + self.settle_ns
+        while not self.pty.reader_present and not self.stop_event.is_set():  # a log is replayed whole
+            if end is not None and now_ns() > end:
+                return
+            time.sleep(0.005)
+        self._connected_since = now_ns()
+        send_at = self._connected_since + self.settle_ns
         prev: int | None = None
         for k, burst in enumerate(bursts):
             if self.stop_event.is_set():
@@ -300,8 +308,9 @@ class FakeGnss:
             self._connected_since = None
         elif self._connected_since is None:
             self._connected_since = send_at
-        settled = present and send_at - self._connected_since >= self.settle_ns if self._connected_since else False
-        ok = bool(settled) and self.pty.write(data)
+        since = self._connected_since
+        settled = present and since is not None and send_at - since >= self.settle_ns
+        ok = settled and self._write(data)
         self._take_host_data()
         rep.sentences = self._k_sentence
         return {
@@ -313,6 +322,20 @@ class FakeGnss:
             "truncated": rep.truncated[truncated:],
             "garbage_bytes": rep.garbage_bytes - garbage,
         }
+
+    def _write(self, data: bytes) -> bool:
+        """Write all of ``data``, waiting while the reader is behind (a UART does not drop bytes)."""
+        view = memoryview(data)
+        deadline = now_ns() + 2_000_000_000
+        while view and self.pty.master is not None and now_ns() < deadline:
+            try:
+                view = view[os.write(self.pty.master, view) :]
+            except BlockingIOError:
+                select.select([], [self.pty.master], [], 0.05)
+            except OSError:
+                break
+        self.pty.bytes_dropped += len(view)
+        return not view
 
     def _plugging(self, t: int) -> None:
         if self._unplug_ns is not None and t >= self._unplug_ns:
