@@ -289,6 +289,7 @@ class FakeCanTire:
         self.bad_length = layout.length - 2 if layout.length <= 8 else lengths[-1]  # FD: a valid, wrong length
         self.stop_event = threading.Event()
         self.started = threading.Event()
+        self.start_ns: int | None = None  # host ns of run()'s start: signal times are relative to it
         self.report = FakeCanReport(
             rate, self.n, layout.message.name, layout.frame_id, asdict(self.faults),
             HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns,
@@ -308,7 +309,7 @@ class FakeCanTire:
         """Open the sink, stream until ``seconds`` or :meth:`stop`, close it."""
         f, rep, lay, sink = self.faults, self.report, self.layout, self.sink
         sink.open()
-        start = now_ns()
+        self.start_ns = start = now_ns()
         self.started.set()
         period_ns = 1e9 / self.rate
         period_raw = round(period_ns / lay.period_tick_ns) if lay.period_tick_ns else None

@@ -31,6 +31,7 @@ from sovkit.sim.pty_link import PtyLink
 from sovkit.timebase import HOST, now_ns
 
 SENTENCE = re.compile(rb"\$[^\r\n$]*(?:\r\n|\r|\n)?")
+JUNK = [b for b in range(256) if b not in b"$\r\n"]  # binary that cannot start or end a sentence
 COMMENT = re.compile(rb"(?m)^#[^\r\n]*\r?\n")  # gpsd's notes in its regression logs
 
 
@@ -40,7 +41,7 @@ class GnssFaults:
 
     bad_checksum_every: int = 0  # corrupt the checksum of every Nth sentence
     truncate_every: int = 0  # cut the last sentence of every Nth epoch in half (no line end)
-    garbage_every: int = 0  # binary bytes (no '$') before every Nth epoch
+    garbage_every: int = 0  # binary bytes (no '$', CR, LF) before every Nth epoch
     unplug_at: float | None = None  # seconds after start: cable pulled
     unplug_for: float = 1.0
 
@@ -166,6 +167,7 @@ class FakeGnss:
         self.rng = random.Random(seed)
         self.settle_ns = int(settle_s * 1e9)
         self.stop_event = threading.Event()
+        self.utc0: int | None = None  # UTC ns of the first epoch: trajectory times are relative to it
         self._host_data = bytearray()
         self._last_host_ns: int | None = None
         self._connected_since: int | None = None
@@ -208,6 +210,7 @@ class FakeGnss:
     def _stream(self, start: int, seconds: float | None) -> None:
         period = round(1e9 / self.rate)
         utc0 = -(-start // period) * period + period  # the next epoch on the UTC grid
+        self.utc0 = utc0
         end = None if seconds is None else start + int(seconds * 1e9)
         traj = self.trajectory
         k = 0
@@ -297,7 +300,7 @@ class FakeGnss:
                 sent = sent[: max(2, len(sent) // 2)]
             out.append(sent)
         if f.garbage_every and k % f.garbage_every == 0:
-            junk = bytes(self.rng.choice([b for b in range(256) if b != 0x24]) for _ in range(self.rng.randint(1, 64)))
+            junk = bytes(self.rng.choice(JUNK) for _ in range(self.rng.randint(1, 64)))
             rep.garbage_bytes += len(junk)
             out.insert(0, junk)
         data = b"".join(out)

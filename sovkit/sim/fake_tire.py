@@ -117,6 +117,7 @@ class FakeTire:
         self.rng = random.Random(seed)
         self.settle_ns = int(settle_s * 1e9)
         self.stop_event = threading.Event()
+        self.start_ns: int | None = None  # host ns of run()'s start: signal times are relative to it
         self.report = FakeTireReport(
             rate, self.n, fmt, asdict(self.faults), HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns
         )
@@ -125,7 +126,7 @@ class FakeTire:
         """Plug in, wait for a reader, stream until ``seconds`` or :meth:`stop`; unplug."""
         f, rep = self.faults, self.report
         self.pty.plug()
-        start = now_ns()
+        self.start_ns = start = now_ns()
         period_ns = 1e9 / self.rate
         period_us = round(1e6 / self.rate)
         epoch, counter0, seq = start, f.counter_start_us, 0
