@@ -17,7 +17,6 @@ import base64
 import contextlib
 import logging
 import os
-import re
 import socket
 import threading
 from collections import deque
@@ -32,7 +31,7 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 RATE_WINDOW_NS = 5_000_000_000
 MAX_HEADER = 16384
-HEADER_LINE = re.compile(rb"[A-Za-z][A-Za-z0-9-]*:")  # some v1 casters send headers after ICY 200 OK
+ICY_OK = b"ICY 200 OK\r\n"  # NTRIP v1; some casters send header lines after it, most send data at once
 
 
 class NtripError(SovError):
@@ -240,9 +239,18 @@ class NtripClient:
         """Status + header lines, and the bytes that followed them."""
         buf = b""
         while True:
-            rest = buf[12:]
-            if buf.startswith(b"ICY 200 OK\r\n") and len(rest) >= 2 and not HEADER_LINE.match(rest):
-                return ["ICY 200 OK"], rest[2:] if rest.startswith(b"\r\n") else rest
+            if buf.startswith(ICY_OK):
+                rest = buf[len(ICY_OK) :]
+                if rest.startswith(b"\r\n"):
+                    return ["ICY 200 OK"], rest[2:]
+                if rest and rest != b"\r" and not rest[:1].isalpha():
+                    return ["ICY 200 OK"], rest  # corrections right after the status line
+                if not rest:  # a caster that waits for the rover's GGA sends nothing more yet
+                    more = self._recv_soon(sock)
+                    if not more:
+                        return ["ICY 200 OK"], b""
+                    buf += more
+                    continue
             end = buf.find(b"\r\n\r\n")
             if end >= 0:
                 return buf[:end].decode("latin-1").split("\r\n"), buf[end + 4 :]
@@ -250,10 +258,21 @@ class NtripClient:
                 raise NtripError("caster response header too long")
             data = sock.recv(4096)
             if not data:
-                if buf.startswith(b"ICY 200 OK\r\n"):
+                if buf.startswith(ICY_OK):
                     return ["ICY 200 OK"], b""
                 raise NtripError(f"caster closed the connection before answering ({buf[:40]!r})")
             buf += data
+
+    def _recv_soon(self, sock: socket.socket) -> bytes:
+        """What arrives within 0.2 s (b"" if nothing)."""
+        old = sock.gettimeout()
+        sock.settimeout(0.2)
+        try:
+            return sock.recv(4096)
+        except TimeoutError:
+            return b""
+        finally:
+            sock.settimeout(old)
 
     def _sourcetable_wants_gga(self) -> bool:
         """The mountpoint's sourcetable ``nmea`` flag; True when the table cannot be read."""

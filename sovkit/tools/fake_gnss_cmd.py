@@ -15,7 +15,7 @@ from sovkit.sim.nmea_gen import SUPPORTED, load_trajectory
 def run_gnss(args: argparse.Namespace) -> int:
     """Stream until the source ends, --seconds or SIGINT/SIGTERM, then write the report."""
     if not 0.1 <= args.rate <= 50:
-        raise ConfigError(f"--rate {args.rate}: expected 0.1..50 Hz (RTK receivers output 1..20 Hz)")
+        raise ConfigError(f"--rate {args.rate:g}: expected 0.1..50 Hz (RTK receivers output 1..20 Hz)")
     if not args.speed > 0 or not args.max_gap > 0:
         raise ConfigError("--speed and --max-gap: expected positive numbers")
     sentences = tuple(s.strip().upper() for s in args.sentences.split(",") if s.strip())
