@@ -12,7 +12,7 @@ from sovkit.record import Record
 from sovkit.schemas.registry import decoder
 from sovkit.sim.nmea_gen import GnssEpoch, epoch_sentences
 
-T0 = 1_797_000_000_000_000_000  # 2026-12-12 ~ on the UTC grid (ns)
+T0 = 1_797_000_000_000_000_000  # 2026-12-11 14:40 UTC, on the UTC grid (ns)
 SCHEMAS = {
     "/gnss/fix": "sensor_msgs/msg/NavSatFix",
     "/gnss/velocity": "geometry_msgs/msg/TwistWithCovarianceStamped",

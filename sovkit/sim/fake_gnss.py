@@ -26,7 +26,7 @@ from pynmeagps import NMEAReader
 
 from sovkit.drivers.gnss_epoch import TIMED
 from sovkit.drivers.gnss_time import DAY_NS, time_of_day_ns
-from sovkit.sim.nmea_gen import Trajectory, epoch_sentences, noisy_epoch
+from sovkit.sim.nmea_gen import Trajectory, TrajectorySource, epoch_sentences, noisy_epoch
 from sovkit.sim.pty_link import PtyLink
 from sovkit.timebase import HOST, now_ns
 
@@ -142,7 +142,7 @@ class FakeGnss:
         link: str | Path,
         *,
         rate: float = 20.0,
-        trajectory: Trajectory | None = None,
+        trajectory: TrajectorySource | None = None,
         nmea_log: str | Path | None = None,
         speed: float = 1.0,
         max_gap_s: float = 2.0,
@@ -158,7 +158,7 @@ class FakeGnss:
     ) -> None:
         self.pty = PtyLink(link)
         self.rate, self.speed, self.max_gap_s = rate, speed, max_gap_s
-        self.trajectory = trajectory or Trajectory.default()
+        self.trajectory: TrajectorySource = trajectory or Trajectory.default()
         self.log_path = Path(nmea_log) if nmea_log is not None else None
         self.sentence_types, self.talker = sentences, talker
         self.latency_ns, self.jitter_ns = int(latency_ms * 1e6), int(jitter_ms * 1e6)

@@ -15,6 +15,7 @@ import random
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 from pynmeagps import GET, NMEAMessage
 
@@ -162,6 +163,17 @@ def _course_between(c0: float, c1: float, f: float) -> float:
     return (c0 + f * ((c1 - c0 + 180.0) % 360.0 - 180.0)) % 360.0
 
 
+class TrajectorySource(Protocol):
+    """What the fake receiver streams from: the true state ``t`` s after its first epoch."""
+
+    @property
+    def duration(self) -> float:
+        """Seconds the source lasts (``math.inf``: until stopped)."""
+
+    def state(self, t: float) -> TrajectoryPoint:
+        """The true state at ``t``."""
+
+
 class Trajectory:
     """Rows of :class:`TrajectoryPoint`; speed and course interpolate linearly, the rest steps.
 
@@ -185,19 +197,24 @@ class Trajectory:
     def state(self, t: float) -> TrajectoryPoint:
         """The true state at ``t`` seconds."""
         rows = self.rows
-        i = max(0, next((j for j in range(len(rows) - 1, -1, -1) if rows[j].t_s <= t), 0))
+        i = next((j for j in range(len(rows) - 1, -1, -1) if rows[j].t_s <= t), 0)
         a = rows[i]
         b = rows[i + 1] if i + 1 < len(rows) else a
-        span = b.t_s - a.t_s
-        f = min(1.0, max(0.0, (t - a.t_s) / span)) if span > 0 else 0.0
-        dt = max(0.0, t - a.t_s)
-        speed = a.speed_mps + f * (b.speed_mps - a.speed_mps)
-        course = _course_between(a.course_deg, b.course_deg, f)
-        dist = dt * (a.speed_mps + speed) / 2.0
-        mid = math.radians(_course_between(a.course_deg, course, 0.5))
-        lat, lon = offset(a.lat, a.lon, dist * math.cos(mid), dist * math.sin(mid))
+        lat, lon, speed, course, f = _advance(a, b, t)
         return TrajectoryPoint(t, lat, lon, a.alt + f * (b.alt - a.alt), speed, course, a.quality,
                                a.satellites, a.hdop, a.age_s, a.talker)
+
+
+def _advance(a: TrajectoryPoint, b: TrajectoryPoint, t: float) -> tuple[float, float, float, float, float]:
+    """Position, speed and course at ``t`` from row ``a`` towards row ``b`` (speed, course linear)."""
+    span = b.t_s - a.t_s
+    f = min(1.0, max(0.0, (t - a.t_s) / span)) if span > 0 else 0.0
+    speed = a.speed_mps + f * (b.speed_mps - a.speed_mps)
+    course = _course_between(a.course_deg, b.course_deg, f)
+    dist = max(0.0, t - a.t_s) * (a.speed_mps + speed) / 2.0
+    mid = math.radians(_course_between(a.course_deg, course, 0.5))
+    lat, lon = offset(a.lat, a.lon, dist * math.cos(mid), dist * math.sin(mid))
+    return lat, lon, speed, course, f
 
 
 def load_trajectory(path: str | Path) -> Trajectory:
@@ -241,8 +258,7 @@ def _row(row: dict[str, str | None], prev: TrajectoryPoint | None) -> Trajectory
     if get("lat_deg") and get("lon_deg"):
         lat, lon = float(get("lat_deg")), float(get("lon_deg"))
     elif prev is not None:
-        p = Trajectory([prev, TrajectoryPoint(t, 0.0, 0.0, prev.alt, speed, course, quality)]).state(t)
-        lat, lon = p.lat, p.lon
+        lat, lon, *_ = _advance(prev, TrajectoryPoint(t, math.nan, math.nan, prev.alt, speed, course, quality), t)
     else:
         raise ValueError("the first row needs lat_deg and lon_deg")
     alt = float(get("alt_m")) if get("alt_m") else (prev.alt if prev else 0.0)
