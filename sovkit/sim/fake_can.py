@@ -11,9 +11,14 @@ bus: ``virtual`` in-process, ``udp_multicast`` or socketcan/vcan across processe
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
+import os
 import random
+import struct
+import termios
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -64,7 +69,7 @@ class FakeCanReport:
     frames: int = 0
     frames_delivered: int = 0
     frames_dropped: list[int] = field(default_factory=list)
-    frames_bad_dlc: list[int] = field(default_factory=list)
+    frames_bad_dlc: list[int] = field(default_factory=list)  # sent short, and they got out
     frames_undelivered: list[int] = field(default_factory=list)  # no reader / adapter closed
     unknown_frames: int = 0
     error_frames: int = 0
@@ -246,10 +251,34 @@ class SlcanAdapter:
         return self.pty.write(lawicel_line(msg))
 
     def unplug(self) -> None:
-        """Pull the USB cable."""
+        """Pull the USB cable, once the host has read what was already sent (closing a pty drops it)."""
+        self.drain()
         self.is_open = False
         self._buf = b""
         self.pty.unplug()
+
+    def drain(self, timeout: float = 2.0) -> int:
+        """Wait until the host's side of the pty has no unread bytes; returns what is left (0: all read)."""
+        deadline = time.monotonic() + timeout
+        left = 0
+        while self.pty.master is not None and self.pty.reader_present:
+            time.sleep(0.005)  # the tty layer moves written bytes to the reader's queue asynchronously
+            left = self.unread()
+            if left == 0 or time.monotonic() > deadline:
+                break
+        return left
+
+    def unread(self) -> int:
+        """Bytes written to the host that it has not read yet (FIONREAD on the slave)."""
+        try:
+            fd = os.open(self.pty.slave_name, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError:
+            return 0
+        try:
+            return int(struct.unpack("i", fcntl.ioctl(fd, termios.FIONREAD, b"\0\0\0\0"))[0])
+        finally:
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def plug(self) -> None:
         """Plug it back (a new pty behind the same path)."""
@@ -349,8 +378,8 @@ class FakeCanTire:
                 last_send = send_at
                 ok = False
                 if bad:
-                    sink.send(msg)
-                    rep.frames_bad_dlc.append(k)
+                    if ready and sink.send(msg):
+                        rep.frames_bad_dlc.append(k)  # only those that reached the host
                 elif not dropped:
                     ok = ready and sink.send(msg)
                     if not ok:
