@@ -62,9 +62,9 @@ def run_tire(args: argparse.Namespace) -> int:
 def run_can_tire(args: argparse.Namespace) -> int:
     """``--can INTERFACE:CHANNEL`` or ``--slcan-link PATH``: the tire MCU on CAN (sovkit.sim.fake_can)."""
     # imported here: python-can and cantools are the optional 'can' extra
-    from sovkit.acquisition.config import load_rig  # noqa: PLC0415
-    from sovkit.drivers.can_protocol import CanTireLayout, LayoutError  # noqa: PLC0415
-    from sovkit.sim.fake_can import BusSink, CanFaults, CanSink, FakeCanTire, SlcanAdapter  # noqa: PLC0415
+    from sovkit.acquisition.config import load_rig
+    from sovkit.drivers.can_protocol import CanTireLayout, LayoutError
+    from sovkit.sim.fake_can import BusSink, CanFaults, CanSink, FakeCanTire, SlcanAdapter
 
     if args.corrupt_every or args.garbage_every:
         raise ConfigError("--corrupt-every/--garbage-every are serial faults; on CAN: --bad-dlc-every/--unknown-every")
