@@ -3,8 +3,9 @@
     python benchmarks/bench_can.py [--frames 20000] [--seconds 5]
 
 1. The same frames go through ``cantools`` ``Database.decode_message`` (what any DBC user
-   would write) and through sovkit's whole ``TireCanProtocol`` (cantools decode, counts, clock
-   model, loss check, Imu + raw CDR encoding, records). Printed: frames/s and the ratio.
+   would write), through sovkit's decode step alone (``CanTireLayout.decode``: cantools bits,
+   DBC scaling to counts) and through the whole ``TireCanProtocol`` (decode, clock model, loss
+   check, Imu + raw CDR encoding, records). Printed: frames/s and the ratio whole/cantools.
 2. A Recorder with a TireCanDriver on python-can's virtual bus records a fake tire at
    3200 Hz (FD layout, 9 samples per frame) into MCAP; the CPU time of the driver thread and
    of the writer thread is read from their per-thread clocks over a steady window.
@@ -62,7 +63,8 @@ def bench_decode(n: int) -> None:
     db = cantools.database.load_file(str(packaged_dbc()))
     assert isinstance(db, cantools.database.can.Database)
     print(f"1. decode {n} frames (best of 3)")
-    print(f"   {'layout':<22} {'cantools decode_message':>24} {'sovkit TireCanProtocol':>24} {'sovkit/cantools':>16}")
+    print(f"   {'layout':<22} {'cantools decode_message':>24} {'sovkit decode only':>20} {'sovkit TireCanProtocol':>24}"
+          f" {'sovkit/cantools':>16}")
     for fd, rate in ((False, 500.0), (True, 3200.0)):
         layout = CanTireLayout.load(None, None, fd=fd)
         batch = frames(layout, n, rate)
@@ -80,11 +82,17 @@ def bench_decode(n: int) -> None:
             records = p.feed_many(batch) + p.flush(batch[-1][1])
             assert len(records) == len(batch) * (1 + layout.slots)
 
-        t_bare, t_ours = best_of(bare), best_of(ours)
+        def decode_only(raw: list[tuple[int, bytes]] = raw, layout: CanTireLayout = layout) -> None:
+            for _, data in raw:
+                layout.decode(data)  # cantools bits + DBC scaling to counts, no stamping or encoding
+
+        t_bare, t_dec, t_ours = best_of(bare), best_of(decode_only), best_of(ours)
         name = f"{layout.message.name} ({layout.slots}/frame)"
-        print(f"   {name:<22} {n / t_bare:>17,.0f} fr/s {n / t_ours:>17,.0f} fr/s {t_bare / t_ours:>16.2f}")
+        print(f"   {name:<22} {n / t_bare:>17,.0f} fr/s {n / t_dec:>13,.0f} fr/s {n / t_ours:>17,.0f} fr/s"
+              f" {t_bare / t_ours:>16.2f}")
         per = n * layout.slots
-        print(f"   {'':<22} {per / t_bare:>12,.0f} samples/s {per / t_ours:>12,.0f} samples/s")
+        print(f"   {'':<22} {per / t_bare:>12,.0f} samples/s {per / t_dec:>8,.0f} samples/s"
+              f" {per / t_ours:>12,.0f} samples/s")
 
 
 def thread_cpu(thread: threading.Thread) -> float:
