@@ -91,10 +91,9 @@ class CanLink:
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
             raise DeviceError(f"{self.name}: cannot open CAN bus {self.where}: {exc}") from exc
         self.bus = bus
-        try:
-            self._fd = bus.fileno() if self.interface != "virtual" else None
-            if self._fd is not None and self._fd < 0:
-                self._fd = None
+        try:  # virtual and some vendor buses have no file descriptor: then recv(timeout) waits
+            fd = bus.fileno()
+            self._fd = fd if isinstance(fd, int) and fd >= 0 else None
         except (NotImplementedError, can.CanError, OSError, ValueError):
             self._fd = None
 
