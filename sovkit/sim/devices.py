@@ -30,6 +30,7 @@ from sovkit.sim.vehicle import SpeedProfile
 
 I64 = npt.NDArray[np.int64]
 GNSS_SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")  # what a typical RTK receiver sends per epoch
+CAMERA_PHASE = 0.41  # exposures at t0 + (k + CAMERA_PHASE) / fps (off the other devices' grids)
 USB_BAUD = 921_600
 
 
@@ -144,7 +145,7 @@ class CameraDevice:
         self.route = Route(scenario)
         self.t0, self.end = t0_ns, end_ns
         self.period = 1e9 / self.cam.fps
-        self.first = t0_ns + round(0.41 * self.period)
+        self.first = t0_ns + round(CAMERA_PHASE * self.period)
         self.rng = random.Random(scenario.seed * 7919 + 3)
         self.topic = f"/camera/{self.cam.device}/image/compressed"
         self.frames = max(0, int((end_ns - self.first) // self.period) + 1)
@@ -154,7 +155,7 @@ class CameraDevice:
         lo = max(0, int(np.ceil((a - self.first) / self.period)))
         hi = min(self.frames, int(np.ceil((b - self.first) / self.period)))
         k = np.arange(lo, max(lo, hi), dtype=np.int64)
-        return Measured(self.first + np.rint(k * self.period).astype(np.int64), k)
+        return Measured(self.t0 + np.rint((k + CAMERA_PHASE) * self.period).astype(np.int64), k)
 
     def lighting(self, s: float) -> str:
         """Lighting of the segment under the reference point."""
@@ -164,7 +165,7 @@ class CameraDevice:
         """(receive ns, (jpeg, frame number, exposure ns)) in receive order."""
         last = 0
         for k in range(self.frames):
-            true_ns = self.first + round(k * self.period)
+            true_ns = self.t0 + round((k + CAMERA_PHASE) * self.period)
             s = float(self.profile.distance((true_ns - self.t0) / 1e9))
             jpeg = self.renderer.jpeg(self.renderer.render(s, self.lighting(s)))
             at = true_ns + round((self.cam.latency_ms + self.rng.uniform(0, self.cam.jitter_ms)) * 1e6)

@@ -17,6 +17,7 @@ occlusion), the body does not pitch, the road is drawn straight (curvature only 
 from __future__ import annotations
 
 import io
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
@@ -127,6 +128,7 @@ class FrameRenderer:
         self._frames = 0
         self._buffers = {k: self._background(k) for k in ("day", "night")}
         self._textures: OrderedDict[tuple[int, str], list[npt.NDArray[np.uint32]]] = OrderedDict()
+        self._lock = threading.Lock()  # the texture cache (see prefetch)
         self._strip: dict[str, tuple[int, list[npt.NDArray[np.uint32]]]] = {}
         self.tiles_span = int(np.ceil((cam.max_distance - self.near) / TILE_LEN)) + 2
 
@@ -209,14 +211,24 @@ class FrameRenderer:
 
     def _levels(self, i: int, lighting: str) -> list[npt.NDArray[np.uint32]]:
         key = (i, lighting)
-        levels = self._textures.get(key)
-        if levels is None:
-            tile = self.surface.tile(i)
-            levels = pack_levels(shade(tile.height, tile.albedo, lighting))
+        with self._lock:
+            levels = self._textures.get(key)
+            if levels is not None:
+                self._textures.move_to_end(key)
+                return levels
+        tile = self.surface.tile(i)
+        levels = pack_levels(shade(tile.height, tile.albedo, lighting))
+        with self._lock:
             self._textures[key] = levels
-            while len(self._textures) > 2 * self.tiles_span + 2:
+            while len(self._textures) > 2 * self.tiles_span + 4:
                 self._textures.popitem(last=False)
         return levels
+
+    def prefetch(self, s_ref: float, lighting: str) -> None:
+        """Build the textures a frame at ``s_ref`` will read (call from a background thread)."""
+        first = int(np.floor((s_ref + self.x_cam + self.near - DX) / TILE_LEN))
+        for i in range(first, first + self.tiles_span):
+            self._levels(i, lighting)
 
     def _strips(self, first_tile: int, lighting: str) -> list[npt.NDArray[np.uint32]]:
         have = self._strip.get(lighting)

@@ -19,6 +19,7 @@ features (joints, bricks, stones, ruts) and potholes/bumps are added on top
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -206,23 +207,38 @@ class RoadSurface:
         self.y = (-WIDTH / 2 + (np.arange(NY) + 0.5) * DX).astype(np.float64)
         self._tiles: OrderedDict[int, RoadTile] = OrderedDict()
         self._cache = cache
+        self._lock = threading.Lock()  # the cache (a prefetch thread may fill it)
+        self._making = threading.Lock()  # one tile generated at a time
         self.tiles_made = 0
 
     def tile(self, i: int) -> RoadTile:
-        """Tile ``i`` covering [i*TILE_LEN, (i+1)*TILE_LEN)."""
-        tile = self._tiles.get(i)
-        if tile is not None:
-            self._tiles.move_to_end(i)
-            return tile
-        x = i * TILE_LEN + np.arange(NX, dtype=np.float64) * DX
-        relief, mottle = self.unit.tile(i)
-        height, albedo, seg = self.features.compose(i, x, self.y, relief, mottle)
-        tile = RoadTile(i, i * TILE_LEN, height, albedo, seg)
-        self._tiles[i] = tile
-        self.tiles_made += 1
-        while len(self._tiles) > self._cache:
-            self._tiles.popitem(last=False)
+        """Tile ``i`` covering [i*TILE_LEN, (i+1)*TILE_LEN) (thread-safe)."""
+        with self._lock:
+            tile = self._tiles.get(i)
+            if tile is not None:
+                self._tiles.move_to_end(i)
+                return tile
+        with self._making:
+            with self._lock:
+                tile = self._tiles.get(i)  # made by another thread meanwhile
+            if tile is not None:
+                return tile
+            x = i * TILE_LEN + np.arange(NX, dtype=np.float64) * DX
+            relief, mottle = self.unit.tile(i)
+            height, albedo, seg = self.features.compose(i, x, self.y, relief, mottle)
+            tile = RoadTile(i, i * TILE_LEN, height, albedo, seg)
+        with self._lock:
+            self._tiles[i] = tile
+            self.tiles_made += 1
+            while len(self._tiles) > self._cache:
+                self._tiles.popitem(last=False)
         return tile
+
+    def prefetch(self, x: float, ahead: int = 2) -> None:
+        """Make the tiles from the one under ``x`` to ``ahead`` tiles further (for a background thread)."""
+        first = int(np.floor(x / TILE_LEN))
+        for i in range(first, first + ahead + 1):
+            self.tile(i)
 
     def track(self, first: int, count: int, y: float) -> F32:
         """Heights at x = (first + m) * DX, m < count, along the line y (linear across)."""

@@ -118,63 +118,77 @@ class SurfaceFeatures:
             seg = route.segment(k)
             amp[r] += w[r] * np.sqrt(segment_gd(seg) / GD_UNIT)
             dh, alb = self._surface(seg.road, k, i, rows=r, x=x[r], y=y, noise=(mottle[r], speckle[r]))
-            height[r] += (w[r, None] * dh).astype(np.float32)
-            albedo[r] += (w[r, None, None] * alb).astype(np.float32)
-        height += (amp[:, None] * relief).astype(np.float32)
-        verge = np.clip((np.abs(y) - HALF_WIDTH) / 0.15 + 0.5, 0.0, 1.0).astype(np.float32)[None, :]
-        v_alb = np.asarray(VERGE, dtype=np.float32) * (1 + 0.3 * mottle + 0.35 * speckle)[..., None]
-        albedo = albedo * (1 - verge[..., None]) + v_alb * verge[..., None]
-        height = height * (1 - verge) + np.float32(np.sqrt(VERGE_GD / GD_UNIT)) * relief * verge
+            if w[r].min() > 0.9999:  # the whole tile on one segment: no cross-fade
+                height[r] += dh
+                albedo[r] += alb
+            else:
+                wr = w[r].astype(np.float32)
+                height[r] += wr[:, None] * dh
+                albedo[r] += wr[:, None, None] * alb
+        height += amp.astype(np.float32)[:, None] * relief
+        verge = np.clip((np.abs(y) - HALF_WIDTH) / 0.15 + 0.5, 0.0, 1.0).astype(np.float32)
+        cols = np.nonzero(verge > 0)[0]  # only the verge columns change
+        v = verge[cols][None, :]
+        v_alb = np.asarray(VERGE, dtype=np.float32) * (1 + 0.3 * mottle[:, cols] + 0.35 * speckle[:, cols])[..., None]
+        albedo[:, cols] = albedo[:, cols] * (1 - v[..., None]) + v_alb * v[..., None]
+        height[:, cols] = height[:, cols] * (1 - v) + np.float32(np.sqrt(VERGE_GD / GD_UNIT)) * relief[:, cols] * v
         for hole in self._potholes(x[0], x[-1], k_lo, k_hi):
             self._stamp(hole, x, y, height, albedo)
-        return height, np.clip(albedo, 0.0, 1.0).astype(np.float32), seg_of_row
+        np.clip(albedo, 0.0, 1.0, out=albedo)
+        return height, albedo, seg_of_row
 
     # one road type -------------------------------------------------------------------
 
     def _surface(
         self, road: str, k: int, i: int, *, rows: slice, x: FloatArray, y: FloatArray, noise: tuple[F32, F32]
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[F32, F32]:
+        """Height offset [r, NY] and albedo [r, NY, 3] of one road type over rows ``rows``."""
         mottle, speckle = noise
         m, sp = TEXTURE[road]
-        shade = 1.0 + m * mottle.astype(np.float64) + sp * speckle.astype(np.float64)
-        alb = np.asarray(BASE[road])[None, None, :] * shade[..., None]
-        dh = np.zeros((len(x), len(y)))
-        xx = x[:, None]
+        shade = 1.0 + np.float32(m) * mottle + np.float32(sp) * speckle
+        alb = shade[..., None] * np.asarray(BASE[road], dtype=np.float32)
+        dh = np.zeros((len(x), len(y)), dtype=np.float32)
+        xx, yy = x[:, None], y[None, :]
         if road == "cement":
-            slab_x, slab_y = np.floor(xx / 4.5), np.floor(y[None, :] / 4.0)
-            c = 1 - (1 - coverage(xx, 4.5, 0.012)) * (1 - coverage(y[None, :], 4.0, 0.01))
-            fault = (hash01(slab_x, slab_y, self.seed + 11) - 0.5) * 0.003
-            tone = 0.93 + 0.14 * hash01(slab_x, slab_y, self.seed + 12)
-            dh = (1 - c) * fault - c * 0.006
-            alb = alb * ((1 - c) * tone)[..., None] + (c[..., None] * np.array([0.22, 0.22, 0.22]))
+            slab_x, slab_y = np.floor(xx / 4.5), np.floor(yy / 4.0)
+            c = (1 - (1 - coverage(xx, 4.5, 0.012)) * (1 - coverage(yy, 4.0, 0.01))).astype(np.float32)
+            fault = ((hash01(slab_x, slab_y, self.seed + 11) - 0.5) * 0.003).astype(np.float32)
+            tone = (0.93 + 0.14 * hash01(slab_x, slab_y, self.seed + 12)).astype(np.float32)
+            dh = (1 - c) * fault - c * np.float32(0.006)
+            alb = alb * ((1 - c) * tone)[..., None] + c[..., None] * np.float32(0.22)
         elif road == "brick":
             row = np.floor(xx / 0.1)
-            off = np.mod(row, 2) * 0.1
-            col = np.floor((y[None, :] + off) / 0.2)
-            c = 1 - (1 - coverage(xx, 0.1, 0.008)) * (1 - coverage(y[None, :] + off, 0.2, 0.008))
-            lift = (hash01(row, col, self.seed + 21) - 0.5) * 0.003
-            tone = 0.8 + 0.4 * hash01(row, col, self.seed + 22)
-            dh = (1 - c) * lift - c * 0.005
-            mortar = np.array([0.50, 0.47, 0.43])
+            odd = np.mod(row, 2) == 1  # odd rows of bricks are shifted by half a brick
+            col = np.where(odd, np.floor((yy + 0.1) / 0.2), np.floor(yy / 0.2))
+            cy = np.where(odd, coverage(yy + 0.1, 0.2, 0.008), coverage(yy, 0.2, 0.008))
+            c = (1 - (1 - coverage(xx, 0.1, 0.008)) * (1 - cy)).astype(np.float32)
+            lift = ((hash01(row, col, self.seed + 21) - 0.5) * 0.003).astype(np.float32)
+            tone = (0.8 + 0.4 * hash01(row, col, self.seed + 22)).astype(np.float32)
+            dh = (1 - c) * lift - c * np.float32(0.005)
+            mortar = np.array([0.50, 0.47, 0.43], dtype=np.float32)
             alb = alb * ((1 - c) * tone)[..., None] + c[..., None] * mortar
         elif road == "muddy":
             rng = _rng(self.seed, 5, k)
             ph, fr = rng.uniform(0, 2 * np.pi, 3), rng.uniform(0.05, 0.4, 3)
-            vary = 1 + 0.35 * np.sin(2 * np.pi * fr[None, :] * x[:, None] + ph[None, :]).mean(axis=1)
-            rut = np.exp(-0.5 * ((np.abs(y[None, :]) - abs(self.track_y)) / 0.14) ** 2)
-            dh = -0.035 * vary[:, None] * rut
-            alb = alb * (1 - 0.3 * rut)[..., None]
+            vary = 1 + 0.35 * np.sin(2 * np.pi * fr[None, :] * xx + ph[None, :]).mean(axis=1)
+            rut = np.exp(-0.5 * ((np.abs(yy) - abs(self.track_y)) / 0.14) ** 2)
+            dh = (-0.035 * vary[:, None] * rut).astype(np.float32)
+            alb = alb * (1 - 0.3 * rut).astype(np.float32)[..., None]
         if road in STONES:
             stones = self._stones(road, i)[rows]
             dh = dh + stones
-            alb = alb + (0.6 * stones / STONES[road][3])[..., None] * np.array([0.12, 0.12, 0.11])
+            alb = alb + (stones * np.float32(0.6 / STONES[road][3]))[..., None] * np.array(
+                [0.12, 0.12, 0.11], dtype=np.float32)
         if self.markings and road in ("asphalt", "cement"):
-            c = coverage(np.abs(y), 100.0, 0.12, HALF_WIDTH - 0.14)[None, :] * np.ones((len(x), 1))
-            dh = dh + 0.0015 * c
-            alb = alb * (1 - c[..., None]) + c[..., None] * np.array([0.80, 0.80, 0.78])
+            c = coverage(np.abs(y), 100.0, 0.12, HALF_WIDTH - 0.14).astype(np.float32)
+            cols = np.nonzero(c > 0)[0]
+            cc = c[cols][None, :]
+            dh[:, cols] += np.float32(0.0015) * cc
+            white = np.array([0.80, 0.80, 0.78], dtype=np.float32)
+            alb[:, cols] = alb[:, cols] * (1 - cc[..., None]) + cc[..., None] * white
         return dh, alb
 
-    def _stones(self, road: str, i: int) -> FloatArray:
+    def _stones(self, road: str, i: int) -> F32:
         """Stones of tile i (seamless: neighbour tiles' stones near the edges count too)."""
         density, sigma, h_lo, h_hi = STONES[road]
         pad = int(np.ceil(4 * sigma / DX)) + 1
@@ -194,7 +208,7 @@ class SurfaceFeatures:
             corners = ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy))
             for dx_, dy_, wt in corners:
                 np.add.at(grid, (ix + dx_, iy + dy_), h * wt)
-        return np.asarray(gaussian_filter(grid, sigma / DX, mode="constant")[pad : pad + NX], dtype=np.float64)
+        return np.asarray(gaussian_filter(grid, sigma / DX, mode="constant")[pad : pad + NX], dtype=np.float32)
 
     # potholes and bumps --------------------------------------------------------------
 

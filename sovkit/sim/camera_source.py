@@ -1,0 +1,98 @@
+"""Camera frames of a scenario in real time, for the fake camera (``backend: fake, device: sim:...``).
+
+``SimFrameSource(scenario_path, width, height, fps, t0_ns)`` iterates ``(jpeg, true_ns)``:
+the road ahead rendered for exposures on the grid ``T0 + (k + 0.41) / fps``, the same
+grid ``sov simulate`` uses. ``T0`` is the host time of scenario t = 0: the scenario's own
+``t0_ns`` when it pins one (``sov fake rig`` writes such a scenario, so the camera agrees
+with the other fakes), else ``t0_ns``, else now. Frames start at the later of ``t0_ns``
+and now; when rendering falls behind real time the source skips to the latest exposure,
+as a camera drops frames (the consumer sees a long interval). A background thread builds
+the road textures about a second ahead, so new road tiles do not stall the frames.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import weakref
+from dataclasses import replace
+from pathlib import Path
+
+from sovkit.errors import ConfigError
+from sovkit.sim.devices import CAMERA_PHASE
+from sovkit.sim.render import FrameRenderer
+from sovkit.sim.road import RoadSurface
+from sovkit.sim.scenario import load_scenario
+from sovkit.sim.vehicle import SpeedProfile
+from sovkit.timebase import now_ns
+
+
+class SimFrameSource:
+    """An iterator of (JPEG bytes, true exposure ns on the host timeline), paced by the caller."""
+
+    def __init__(
+        self, scenario_path: str | Path, width: int, height: int, fps: float, t0_ns: int | None = None
+    ) -> None:
+        scenario, _ = load_scenario(scenario_path)
+        try:
+            camera = replace(scenario.camera, width=width, height=height, fps=fps)
+        except ValueError as exc:
+            raise ConfigError(f"{scenario_path}: camera {width}x{height}@{fps}: {exc}") from exc
+        self.scenario = replace(scenario, camera=camera)
+        now = now_ns()
+        self.t0 = scenario.t0_ns if scenario.t0_ns is not None else (t0_ns if t0_ns is not None else now)
+        self.start = max(now, t0_ns if t0_ns is not None else now)
+        self.period = 1e9 / fps
+        self.profile = SpeedProfile(scenario.speed)
+        surface = RoadSurface(self.scenario)
+        self.route = surface.route
+        self.renderer = FrameRenderer(self.scenario, surface, width, height)
+        self._next = self._slot(self.start, up=True)
+        self._render(self.exposure_ns(self._next))  # builds the first tiles before real time counts
+        self._next = max(self._next, self._slot(now_ns(), up=True))
+        self.skipped = 0
+        self._stop = threading.Event()
+        threading.Thread(target=_prefetch, args=(weakref.ref(self), self._stop), daemon=True,
+                         name="sov-sim-camera-prefetch").start()
+
+    def close(self) -> None:
+        """Stop the prefetch thread (it also ends when the source is garbage collected)."""
+        self._stop.set()
+
+    def lighting(self, s: float) -> str:
+        """Lighting of the segment under the reference point at distance ``s``."""
+        return self.route.segment(int(self.route.locate(s)[0])).lighting
+
+    def _slot(self, host_ns: int, *, up: bool) -> int:
+        k = (host_ns - self.t0) / self.period - CAMERA_PHASE
+        return math.ceil(k) if up else math.floor(k)
+
+    def exposure_ns(self, k: int) -> int:
+        """Host time of exposure ``k`` (k = 0 just after scenario t = 0)."""
+        return self.t0 + round((k + CAMERA_PHASE) * self.period)
+
+    def __iter__(self) -> SimFrameSource:
+        return self
+
+    def __next__(self) -> tuple[bytes, int]:
+        latest = self._slot(now_ns(), up=False)
+        k = max(self._next, latest)
+        self.skipped += k - self._next
+        self._next = k + 1
+        true_ns = self.exposure_ns(k)
+        return self._render(true_ns), true_ns
+
+    def _render(self, true_ns: int) -> bytes:
+        s = float(self.profile.distance((true_ns - self.t0) / 1e9))
+        return self.renderer.jpeg(self.renderer.render(s, self.lighting(s)))
+
+
+def _prefetch(ref: weakref.ref[SimFrameSource], stop: threading.Event, ahead_s: float = 1.2) -> None:
+    """Keep the textures of the frames ``ahead_s`` from now built."""
+    while not stop.wait(0.25):
+        src = ref()
+        if src is None:
+            return
+        s = float(src.profile.distance((now_ns() - src.t0) / 1e9 + ahead_s))
+        src.renderer.prefetch(s, src.lighting(s))
+        del src

@@ -1,0 +1,151 @@
+"""The two ways to run a scenario agree: `sov record` of `sov fake rig` (real time, ptys) vs `sov simulate`.
+
+Same topics, same schemas, and the same streams within noise: the tire's centripetal level and its
+gravity phase (which needs the wheel angle, i.e. distance, at the right time), GNSS speed and
+position, and the very same camera images at the same exposure times.
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image
+
+from sovkit.acquisition.reader import LogReader
+from sovkit.schemas.imu import ImuCodec
+from sovkit.schemas.registry import decoder
+from sovkit.sim.scenario import load_scenario
+from sovkit.tools.cli import main
+from sovkit.tools.info import log_info
+from tests.conftest import sov_cmd, wait_for
+
+SCENARIO: dict[str, Any] = {
+    "scenario": "hil",
+    "seed": 9,
+    "route": [{"road": "asphalt", "length": 30}, {"road": "gravel", "length": 60}],
+    "speed": [{"phase": "accelerate", "to": 7.0, "accel": 3.5}, {"phase": "cruise", "duration": 60}],
+    "gnss": {"quality": [{"start": 3.0, "end": 4.0, "fix": "rtk-float"}]},
+    "camera": {"width": 160, "height": 90, "max_distance": 15.0},
+}
+RECORD_S = 4.0
+
+
+def read(path: Path) -> dict[str, Any]:
+    reader = LogReader(path)
+    out: dict[str, Any] = {"msgs": {}, "schemas": {}}
+    for ch, msg in reader.messages():
+        out["msgs"].setdefault(ch.topic, []).append(msg)
+        schema = reader.contents.schemas[ch.schema_id]
+        out["schemas"][ch.topic] = (schema.name, schema.data)
+    return out
+
+
+def tire(log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    return ImuCodec("tire_fr").decode([m.data for m in log["msgs"]["/tire/fr/accel"]])
+
+
+def smooth(x: np.ndarray, n: int) -> np.ndarray:
+    return np.convolve(x, np.ones(n) / n, mode="same")
+
+
+@pytest.fixture(scope="module")
+def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    tmp = tmp_path_factory.mktemp("rig")
+    scenario = tmp / "hil.yaml"
+    scenario.write_text(yaml.safe_dump(SCENARIO))
+    rig = tmp / "rig.yaml"
+    fake = subprocess.Popen(sov_cmd("fake", "rig", str(scenario), "--rig-out", str(rig), "--lead", "0.2",
+                                    "--seconds", "60"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_for(rig, timeout=30.0)
+        recorded = tmp / "recorded.mcap"
+        rec = subprocess.run(sov_cmd("record", str(rig), "--out", str(recorded), "--duration", str(RECORD_S), "-q"),
+                             capture_output=True, timeout=90, check=False)
+        assert rec.returncode == 0, rec.stderr.decode()
+    finally:
+        fake.send_signal(signal.SIGTERM)
+        _, err = fake.communicate(timeout=30)
+    assert fake.returncode == 0, err.decode()
+    pinned, _ = load_scenario(tmp / "rig-links" / "scenario.yaml")
+    assert pinned.t0_ns is not None
+    rec_log = read(recorded)
+    last = max(m.log_time for ms in rec_log["msgs"].values() for m in ms)
+    simulated = tmp / "simulated.mcap"
+    drive_s = (last - pinned.t0_ns) / 1e9 + 1.5
+    assert main(["simulate", str(scenario), "--out", str(simulated), "--t0-ns", str(pinned.t0_ns),
+                 "--duration", f"{drive_s:.3f}", "-q"]) == 0
+    return {"rec": rec_log, "sim": read(simulated), "t0": pinned.t0_ns, "rec_path": recorded}
+
+
+def test_same_topics_and_schemas(both: dict[str, Any]) -> None:
+    rec, sim = both["rec"]["schemas"], both["sim"]["schemas"]
+    assert set(sim) - set(rec) == {"/sim/truth"}
+    assert set(rec) <= set(sim)
+    for topic, schema in rec.items():
+        assert sim[topic] == schema, topic  # name and the full ros2msg text
+    stats = log_info(both["rec_path"]).devices
+    assert stats["tire_fr"]["crc_errors"] == 0 and stats["gnss"]["crc_errors"] == 0
+    assert stats["front"]["frames"] > 0.8 * 30 * RECORD_S
+
+
+def test_same_tire_signal(both: dict[str, Any]) -> None:
+    (rs, ra), (ss, sa) = tire(both["rec"]), tire(both["sim"])
+    assert len(rs) > 0.9 * 500 * RECORD_S
+    lo, hi = rs[0] + 200_000_000, rs[-1] - 200_000_000
+    win = (rs > lo) & (rs < hi)
+    edges = np.arange(lo, hi, 500_000_000)
+    for a, b in itertools.pairwise(edges):
+        r = ra[(rs >= a) & (rs < b), 0].mean()
+        s = sa[(ss >= a) & (ss < b), 0].mean()
+        assert r == pytest.approx(s, rel=0.02, abs=1.0)
+    # gravity turning with the wheel (1 g at ~3.7 Hz), seen through a 50 ms average that removes the patch:
+    # the two agree only if both put the wheel at the same angle at the same host time
+    rt = smooth(ra[:, 1], 25)[win]
+    st = np.interp(rs[win], ss, smooth(sa[:, 1], 25))
+    assert np.corrcoef(rt, st)[0, 1] > 0.95
+    assert np.sqrt(np.mean((rt - st) ** 2)) < 0.2 * 9.81
+
+
+def test_same_gnss_speed_and_position(both: dict[str, Any]) -> None:
+    vel = decoder("geometry_msgs/msg/TwistWithCovarianceStamped")
+    fix = decoder("sensor_msgs/msg/NavSatFix")
+
+    def series(log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        v = [(m.publish_time, vel(m.data).twist.twist.linear) for m in log["msgs"]["/gnss/velocity"]]
+        f = [(m.publish_time, fix(m.data)) for m in log["msgs"]["/gnss/fix"]]
+        t = np.array([a for a, _ in v])
+        speed = np.array([np.hypot(b.x, b.y) for _, b in v])
+        tf = np.array([a for a, _ in f])
+        latlon = np.array([(b.latitude, b.longitude) for _, b in f])
+        return t, speed, tf, latlon
+
+    rt, rv, rtf, rp = series(both["rec"])
+    st, sv, stf, sp = series(both["sim"])
+    assert len(rt) > 0.9 * 20 * RECORD_S
+    assert np.median(np.abs(rv - np.interp(rt, st, sv))) < 0.1
+    fixed = np.abs((rtf - both["t0"]) / 1e9 - 3.5) > 0.6  # outside the float stretch (and its edges)
+    d_lat = (rp[:, 0] - np.interp(rtf, stf, sp[:, 0])) * 111_320
+    d_lon = (rp[:, 1] - np.interp(rtf, stf, sp[:, 1])) * 111_320 * np.cos(np.radians(rp[0, 0]))
+    assert np.median(np.hypot(d_lat, d_lon)[fixed]) < 0.3  # RTK noise of both plus 7 m/s x stamp offsets
+
+
+def test_same_camera_images_at_the_same_exposures(both: dict[str, Any]) -> None:
+    sim = {m.publish_time: m for m in both["sim"]["msgs"]["/camera/front/image/compressed"]}
+    rec = both["rec"]["msgs"]["/camera/front/image/compressed"]
+    matched = [(m, sim[m.publish_time]) for m in rec if m.publish_time in sim]
+    assert len(matched) == len(rec)  # every recorded exposure is one of the simulator's
+    image = decoder("sensor_msgs/msg/CompressedImage")
+    for r, s in matched[:: max(1, len(matched) // 8)]:
+        a = np.asarray(Image.open(io.BytesIO(bytes(image(r.data).data))).convert("L"), dtype=np.float64)
+        b = np.asarray(Image.open(io.BytesIO(bytes(image(s.data).data))).convert("L"), dtype=np.float64)
+        assert a.shape == (90, 160) and a.std() > 5
+        assert np.abs(a - b).mean() < 1.0
+    assert all(r.data == s.data for r, s in matched)  # by day the renderer is deterministic: the same JPEG
