@@ -108,7 +108,7 @@ def reference(data: bytes, corrupted: set[int]) -> tuple[list[RefEpoch], int]:
     cut: list[int] = []
     for i, m in enumerate(re.finditer(rb"\$[^\r\n$]*", data)):
         raw = m.group()
-        if not re.match(rb"\$[A-Z][A-Z0-9]{1,9},", raw):
+        if not re.match(rb"\$[A-Z][A-Z0-9]{1,9}[,*]", raw):
             continue
         candidates += 1
         if i in corrupted:  # its epoch is not what gpsd saw: mark it (by its time, else the open one)

@@ -77,3 +77,75 @@ def test_sentence_codec_is_byte_identical_to_the_generic_encoder(frame_id: str, 
     data = codec.encode(stamp, text)
     assert data == encoder("nmea_msgs/msg/Sentence")({"header": header(stamp, frame_id), "sentence": text})
     assert codec.decode(data) == (stamp, text)
+
+
+FIELD = st.one_of(
+    st.sampled_from(["", "0", "4", "99999999999", "-3", "1e400", "nan", "123519", "235960", "4807.038", "N", "W",
+                     "A", "V", "RRN", "120394", "1.5", "00", "2026"]),
+    st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E, exclude_characters="$*,"), max_size=12),
+)
+
+
+@settings(max_examples=250, deadline=None)
+@given(
+    sentences=st.lists(
+        st.tuples(st.sampled_from(["GP", "GN", "GL", "BD", "P", "GY"]),
+                  st.sampled_from(["GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL", "GSV", "TXT"]),
+                  st.lists(FIELD, max_size=20)),
+        min_size=1, max_size=12),
+    step_ns=st.sampled_from([0, 50_000_000]),
+)
+def test_valid_checksums_around_any_field_contents_never_raise(sentences: list, step_ns: int) -> None:
+    """Checksum-valid sentences with nonsense fields: decoded or rejected, never an exception."""
+    chunks = []
+    for talker, kind, fields in sentences:
+        body = ",".join([talker + kind, *fields]).encode()
+        checksum = 0
+        for b in body:
+            checksum ^= b
+        chunks.append(b"$" + body + b"*%02X\r\n" % checksum)
+    proto = NmeaProtocol(config(hold_seconds=0.5))
+    records = _feed_all(proto, chunks, step_ns)
+    assert proto.stats()["crc_errors"] == 0
+    assert proto.stats()["sentences"] == len(chunks)
+    for topic, msgs in decoded(records).items():
+        assert topic in {s.topic for s in proto.describe()} and msgs
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    frame_id=st.text(st.characters(min_codepoint=0x21, max_codepoint=0x7E), min_size=1, max_size=12),
+    stamp=st.integers(0, (2**31 - 1) * 1_000_000_000),
+    numbers=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=48, max_size=48),
+    ints=st.lists(st.integers(0, 255), min_size=6, max_size=6),
+    utc=st.integers(-(2**63), 2**63 - 1),
+    texts=st.lists(st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), max_size=9), min_size=5, max_size=5),
+)
+def test_precompiled_fix_velocity_quality_codecs_are_byte_identical(
+    *, frame_id: str, stamp: int, numbers: list[float], ints: list[int], utc: int, texts: list[str]
+) -> None:
+    from sovkit.drivers.gnss_messages import (
+        FIX_SCHEMA,
+        QUALITY_SCHEMA,
+        VELOCITY_SCHEMA,
+        encode_fix,
+        encode_quality,
+        encode_velocity,
+    )
+
+    h = header(stamp, frame_id)
+    fix = {"header": h, "status": {"status": ints[0] - 128, "service": ints[1] * 255}, "latitude": numbers[0],
+           "longitude": numbers[1], "altitude": numbers[2], "position_covariance": numbers[3:12],
+           "position_covariance_type": ints[2]}
+    assert encode_fix(fix) == encoder(FIX_SCHEMA)(fix)
+    vel = {"header": h, "twist": {"twist": {"linear": dict(zip("xyz", numbers[12:15], strict=True)),
+                                            "angular": dict(zip("xyz", numbers[15:18], strict=True))},
+                                  "covariance": numbers[:36]}}
+    assert encode_velocity(vel) == encoder(VELOCITY_SCHEMA)(vel)
+    keys = ["hdop", "pdop", "vdop", "age_of_corrections_s", "altitude_msl_m", "geoid_separation_m", "std_lat_m",
+            "std_lon_m", "std_alt_m", "speed_mps", "course_deg"]
+    q = {"header": h, "quality": ints[3], "quality_source": texts[0], "utc_ns": utc, "date_source": texts[1],
+         "satellites": ints[4] * 250, "fix_mode": ints[5], "station_id": texts[2], "mode_indicator": texts[3],
+         "talkers": texts[4], "sentences": ints[0], "epochs_missed": ints[1]}
+    q.update(zip(keys, numbers[20:], strict=False))
+    assert encode_quality(q) == encoder(QUALITY_SCHEMA)(q)

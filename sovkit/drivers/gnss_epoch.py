@@ -5,8 +5,9 @@ time (VTG, GSA, ...) join the epoch that is open when they arrive; the ones that
 between two epochs are split where the receive times show the pause between the
 receiver's output bursts (sentences before the pause close the old epoch, the ones after
 it open the new one). Without timing information (bytes fed at one time) a sentence type
-the old epoch already has starts the new one; the others stay with the old epoch. An epoch closes when a sentence with another time arrives, when the
-configured cycle-ending sentence arrives, or after a silence of ``timeout_ns``.
+the old epoch already has starts the new one; the others stay with the old epoch. An
+epoch closes when a sentence with another time arrives, when the configured cycle-ending
+sentence arrives, or after a silence of ``timeout_ns``.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import datetime as dt
 import itertools
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,8 +81,8 @@ class EpochAssembler:
 
     def add(self, s: Sentence) -> list[Epoch]:
         """Add one valid sentence (verdict VALID)."""
-        out = self.poll(s.host_ns)
-        self._last_ns = s.host_ns
+        last, self._last_ns = self._last_ns, s.host_ns
+        out = [] if last is None or s.host_ns - last < self.timeout_ns else self._timed_out()
         if s.tod_ns is None:
             self._loose.append(s)
             if self._current is None and len(self._loose) > MAX_LOOSE:
@@ -114,6 +114,9 @@ class EpochAssembler:
         """Close the open epoch after ``timeout_ns`` of silence."""
         if self._last_ns is None or host_ns - self._last_ns < self.timeout_ns:
             return []
+        return self._timed_out()
+
+    def _timed_out(self) -> list[Epoch]:
         if self._current is None:
             self.unassigned += len(self._loose)
             self._loose = []
@@ -208,15 +211,11 @@ def attr(msg: Any, name: str) -> Any:
     return getattr(msg, name, "")
 
 
-def _first(sentences: Iterable[Sentence], msgid: str) -> Sentence | None:
-    return next((s for s in sentences if s.msgid == msgid), None)
-
-
 def _quality_of(s: Sentence) -> int:
     m = s.msg
     if s.msgid == "GGA":
         q = attr(m, "quality")
-        return q if isinstance(q, int) else 0
+        return q if isinstance(q, int) and 0 <= q <= 255 else 0  # 0..8 defined; others kept as reported
     if s.msgid == "GNS":
         return mode_quality(attr(m, "posMode")) or 0
     if attr(m, "status") != "A":  # RMC, GLL
@@ -225,17 +224,16 @@ def _quality_of(s: Sentence) -> int:
     return 1 if q is None else q
 
 
-def _date_of(sentences: list[Sentence]) -> tuple[dt.date | None, str]:
-    zda = _first(sentences, "ZDA")
-    if zda is not None:
+def _date_of(by_type: dict[str, list[Sentence]]) -> tuple[dt.date | None, str]:
+    for zda in by_type["ZDA"][:1]:
         m = zda.msg
         try:
             return dt.date(attr(m, "year"), attr(m, "month"), attr(m, "day")), "zda"
         except (TypeError, ValueError):
             pass
-    rmc = _first(sentences, "RMC")
-    if rmc is not None and isinstance(attr(rmc.msg, "date"), dt.date):
-        return rmc.msg.date, "rmc"
+    for rmc in by_type["RMC"][:1]:
+        if isinstance(attr(rmc.msg, "date"), dt.date):
+            return rmc.msg.date, "rmc"
     return None, ""
 
 
@@ -248,11 +246,17 @@ def _system_bit(system: Any) -> int:
 
 def merge(epoch: Epoch) -> GnssSolution:
     """Merge one epoch's sentences into a solution (rules in docs/protocols/gnss.md)."""
-    used = [s for s in epoch.sentences if s.msg is not None]
+    by_type: dict[str, list[Sentence]] = {t: [] for t in (*POSITION, "GSA", "GST", "VTG", "ZDA")}
+    talkers = set()
+    for s in epoch.sentences:
+        if s.msg is not None:
+            by_type[s.msgid].append(s)
+        if len(s.talker) == 2:
+            talkers.add(s.talker)
+    used = [s for group in by_type.values() for s in group]
     sol = GnssSolution(epoch.tod_ns, epoch.first_host_ns, epoch.last_host_ns, len(epoch.sentences))
-    sol.date, sol.date_source = _date_of(used)
-    sol.talkers = sorted({s.talker for s in epoch.sentences if len(s.talker) == 2})
-    by_type = {t: [s for s in used if s.msgid == t] for t in (*POSITION, "GSA", "GST", "VTG")}
+    sol.date, sol.date_source = _date_of(by_type)
+    sol.talkers = sorted(talkers)
     ggas = sorted(by_type["GGA"], key=lambda s: s.tod_ns is None)  # a GGA with a time first, then GN
     primary = next((s for s in ggas if s.talker == "GN" and s.tod_ns is not None), ggas[0] if ggas else None)
     if primary is None:

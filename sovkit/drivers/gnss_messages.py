@@ -1,12 +1,13 @@
 """GNSS solution -> ROS 2 messages: NavSatFix, TwistWithCovarianceStamped, GnssQuality, Sentence.
 
-The per-epoch messages go through the generic encoder (a few per second); every NMEA
-sentence goes through :class:`SentenceCodec`, a precompiled struct layout that is
-byte-identical to the generic encoder (tested).
+Messages are built as dicts (the generic encoder's input) and packed with precompiled
+struct layouts (one per tuple of string lengths), byte-identical to mcap-ros2-support's
+generic encoder (tested) and several times faster.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -109,35 +110,119 @@ def velocity_message(sol: GnssSolution, stamp_ns: int, frame_id: str, speed_std:
     }
 
 
+F32_MAX = 3.4028234663852886e38
+
+
+def f32(value: float) -> float:
+    """A float32 field's value (a receiver's absurd number becomes +-inf rather than an error)."""
+    return value if not abs(value) > F32_MAX else math.copysign(math.inf, value)
+
+
+def u(value: int, bits: int) -> int:
+    """An unsigned field's value, clipped to its range."""
+    return max(0, min(value, (1 << bits) - 1))
+
+
 def quality_message(
     sol: GnssSolution, stamp_ns: int, frame_id: str, *, utc_ns: int, date_source: str, missed: int
 ) -> dict[str, Any]:
     """``sov_msgs/GnssQuality`` of one epoch."""
     return {
         "header": header(stamp_ns, frame_id),
-        "quality": sol.quality,
+        "quality": u(sol.quality, 8),
         "quality_source": sol.quality_source,
         "utc_ns": utc_ns,
         "date_source": date_source,
-        "satellites": min(sol.satellites, 0xFFFF),
-        "hdop": sol.hdop,
-        "pdop": sol.pdop,
-        "vdop": sol.vdop,
-        "fix_mode": sol.fix_mode,
-        "age_of_corrections_s": sol.age_s,
+        "satellites": u(sol.satellites, 16),
+        "hdop": f32(sol.hdop),
+        "pdop": f32(sol.pdop),
+        "vdop": f32(sol.vdop),
+        "fix_mode": u(sol.fix_mode, 8),
+        "age_of_corrections_s": f32(sol.age_s),
         "station_id": sol.station,
         "altitude_msl_m": sol.alt_msl if sol.valid else math.nan,
         "geoid_separation_m": sol.geoid_sep,
-        "std_lat_m": sol.std_lat,
-        "std_lon_m": sol.std_lon,
-        "std_alt_m": sol.std_alt,
+        "std_lat_m": f32(sol.std_lat),
+        "std_lon_m": f32(sol.std_lon),
+        "std_alt_m": f32(sol.std_alt),
         "speed_mps": sol.speed_mps,
         "course_deg": sol.course_deg,
         "mode_indicator": sol.mode,
         "talkers": ",".join(sol.talkers),
-        "sentences": min(sol.sentences, 0xFFFF),
-        "epochs_missed": min(missed, 0xFFFF),
+        "sentences": u(sol.sentences, 16),
+        "epochs_missed": u(missed, 16),
     }
+
+
+# precompiled CDR (XCDR1, little endian) ---------------------------------------------------
+# A message's layout is fixed once its string lengths are known: one struct per length tuple.
+
+CDR_LE = b"\x00\x01\x00\x00"
+_SIZE = {"b": 1, "B": 1, "H": 2, "i": 4, "I": 4, "q": 8, "f": 4, "d": 8}
+HEADER = ("i", "I", "s")
+FIX_LAYOUT = (*HEADER, "b", "H", "d", "d", "d", "9d", "B")
+VELOCITY_LAYOUT = (*HEADER, "3d", "3d", "36d")
+QUALITY_LAYOUT = (*HEADER, "B", "s", "q", "s", "H", "f", "f", "f", "B", "f", "s", "d", "d", "f", "f", "f", "d", "d",
+                  "s", "s", "H", "H")
+
+
+@functools.lru_cache(maxsize=512)
+def cdr_struct(layout: tuple[str, ...], string_sizes: tuple[int, ...]) -> struct.Struct:
+    """struct for a field layout (``"d"``, ``"9d"``, ``"s"`` = string) with these string sizes (incl. NUL)."""
+    fmt, off, sizes = ["<4s"], 0, iter(string_sizes)
+    for kind in layout:
+        if kind == "s":
+            n = next(sizes)
+            pad = (-off) % 4
+            fmt.append(f"{pad}xI{n}s" if pad else f"I{n}s")
+            off += pad + 4 + n
+            continue
+        count, code = (int(kind[:-1]), kind[-1]) if len(kind) > 1 else (1, kind)
+        size = _SIZE[code]
+        pad = (-off) % size
+        fmt.append(f"{pad}x{count}{code}" if pad else f"{count}{code}")
+        off += pad + size * count
+    return struct.Struct("".join(fmt))
+
+
+def _text(value: str) -> tuple[int, bytes]:
+    data = value.encode() + b"\0"
+    return len(data), data
+
+
+def encode_fix(m: dict[str, Any]) -> bytes:
+    """CDR of a ``fix_message`` dict (byte-identical to the generic encoder)."""
+    h, st = m["header"], m["status"]
+    n, fid = _text(h["frame_id"])
+    return cdr_struct(FIX_LAYOUT, (n,)).pack(
+        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n, fid, st["status"], st["service"],
+        m["latitude"], m["longitude"], m["altitude"], *m["position_covariance"], m["position_covariance_type"],
+    )
+
+
+def encode_velocity(m: dict[str, Any]) -> bytes:
+    """CDR of a ``velocity_message`` dict."""
+    h, tw = m["header"], m["twist"]
+    lin, ang = tw["twist"]["linear"], tw["twist"]["angular"]
+    n, fid = _text(h["frame_id"])
+    return cdr_struct(VELOCITY_LAYOUT, (n,)).pack(
+        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n, fid,
+        lin["x"], lin["y"], lin["z"], ang["x"], ang["y"], ang["z"], *tw["covariance"],
+    )
+
+
+def encode_quality(m: dict[str, Any]) -> bytes:
+    """CDR of a ``quality_message`` dict."""
+    h = m["header"]
+    texts = [_text(v) for v in (h["frame_id"], m["quality_source"], m["date_source"], m["station_id"],
+                                m["mode_indicator"], m["talkers"])]
+    (n0, fid), (n1, src), (n2, date), (n3, station), (n4, mode), (n5, talkers) = texts
+    return cdr_struct(QUALITY_LAYOUT, (n0, n1, n2, n3, n4, n5)).pack(
+        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n0, fid, m["quality"], n1, src, m["utc_ns"], n2, date,
+        m["satellites"], m["hdop"], m["pdop"], m["vdop"], m["fix_mode"], m["age_of_corrections_s"], n3, station,
+        m["altitude_msl_m"], m["geoid_separation_m"], m["std_lat_m"], m["std_lon_m"], m["std_alt_m"],
+        m["speed_mps"], m["course_deg"], n4, mode, n5, talkers, m["sentences"], m["epochs_missed"],
+    )
 
 
 class SentenceCodec:

@@ -88,7 +88,7 @@ class UtcResolver:
 def gnss_clock() -> ClockModel:
     """Clock model for GNSS epochs: UTC ns in, never wraps; buckets suit 1 .. 20 Hz.
 
-    One-second buckets hold 1 to 20 epochs; a 60 s window follows host clock drift. An
+    One-second buckets hold 1 to 20 epochs; a 30 s window follows host clock drift. An
     epoch that arrives 2 s late, or a UTC time that jumps (replayed log, receiver reset)
     starts a new segment.
     """
@@ -96,7 +96,7 @@ def gnss_clock() -> ClockModel:
         tick_ns=1,
         wrap_ticks=None,
         bucket_ns=SECOND,
-        window_ns=60 * SECOND,
+        window_ns=30 * SECOND,
         max_latency_ns=2 * SECOND,
         max_lead_ns=50_000_000,
     )

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 from pynmeagps import GET, NMEAMessage
 from pynmeagps.nmeahelpers import calc_checksum, get_parts
 
+from sovkit.clock import ClockFit
 from sovkit.drivers.gnss_epoch import (
     BAD_CHECKSUM,
     DECODED,
@@ -36,6 +37,9 @@ from sovkit.drivers.gnss_messages import (
     SENTENCE_SCHEMA,
     VELOCITY_SCHEMA,
     SentenceCodec,
+    encode_fix,
+    encode_quality,
+    encode_velocity,
     fix_message,
     quality_message,
     velocity_message,
@@ -44,13 +48,12 @@ from sovkit.drivers.gnss_time import UtcResolver, gnss_clock, time_of_day_ns
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
-from sovkit.schemas.registry import encoder
 
 if TYPE_CHECKING:
     from sovkit.drivers.nmea_serial import NmeaSerialConfig
 
 CANDIDATE = re.compile(rb"\$[^\r\n$]*")
-HEADER = re.compile(rb"\$[A-Z][A-Z0-9]{1,9},")
+HEADER = re.compile(rb"\$[A-Z][A-Z0-9]{1,9}[,*]")
 NOT_PRINTABLE = re.compile(rb"[^\x20-\x7e]")
 HEX = frozenset("0123456789abcdefABCDEF")
 MAX_SENTENCE = 512  # NMEA says 82; high-precision and proprietary sentences run longer
@@ -139,6 +142,12 @@ def decode_sentence(raw: bytes, complete: bool, host_ns: int) -> Sentence | None
     return Sentence(raw, host_ns, VALID, talker, msgid, msg, tod)
 
 
+def _to_host(fit: ClockFit, device_ns: int) -> int:
+    """``ClockFit.to_host`` for one value, without numpy's per-call cost (same arithmetic)."""
+    dev = device_ns - fit.dev_ref
+    return fit.host_ref + dev + round(float(dev) * fit.drift + fit.offset_ns)
+
+
 @dataclass(slots=True)
 class _Held:
     sol: GnssSolution
@@ -167,8 +176,6 @@ class NmeaProtocol:
             MALFORMED: SentenceCodec(f"{fid}_malformed"),
         }
         self._raw_codec = RawChunkCodec(fid)
-        self._enc_fix, self._enc_vel = encoder(FIX_SCHEMA), encoder(VELOCITY_SCHEMA)
-        self._enc_quality = encoder(QUALITY_SCHEMA)
         self.framer = SentenceFramer()
         self.assembler = EpochAssembler(end_msgid=c.epoch_end, timeout_ns=int(c.epoch_timeout_s * 1e9))
         self.utc = UtcResolver(week_rollover=c.week_rollover)
@@ -208,8 +215,11 @@ class NmeaProtocol:
             self.chunks += 1
         self._closed(self.assembler.poll(host_ns), host_ns, out)
         for raw, complete in self.framer.feed(data):
-            self._closed(self._sentence(raw, complete, host_ns, out), host_ns, out)
-        out.extend(self._release(host_ns))
+            closed = self._sentence(raw, complete, host_ns, out)
+            if closed:
+                self._closed(closed, host_ns, out)
+        if self._held:
+            out.extend(self._release(host_ns))
         return out
 
     def poll(self, host_ns: int) -> list[Record]:
@@ -263,13 +273,14 @@ class NmeaProtocol:
         if s is None:
             self.not_sentences += len(raw)
             return []
-        self.verdicts[s.verdict] += 1
+        verdict = s.verdict
+        self.verdicts[verdict] += 1
         self.sentence_bytes += len(raw)
-        text = raw[:MAX_SENTENCE].decode("ascii", "backslashreplace")
-        data = self._codecs[s.verdict].encode(host_ns, text)
+        text = raw.decode() if verdict != MALFORMED else raw[:MAX_SENTENCE].decode("ascii", "backslashreplace")
+        data = self._codecs[verdict].encode(host_ns, text)
         out.append(Record(self.nmea_topic, host_ns, host_ns, data, self.sentences))
         self.sentences += 1
-        if s.verdict != VALID:
+        if verdict != VALID:
             return []
         if s.msgid == "GGA" and isinstance(q := getattr(s.msg, "quality", ""), int) and q > 0:
             self.last_gga = raw + b"\r\n"
@@ -292,7 +303,7 @@ class NmeaProtocol:
         self.epochs_missed += missed
         self.epoch_index += missed
         obs = self.clock.observe(utc, sol.first_host_ns)
-        provisional = int(self.clock.to_host(obs.device_ns, obs.segment))
+        provisional = _to_host(self.clock.fit_for(obs.segment), obs.device_ns)
         self._held.append(_Held(sol, utc, source, obs.device_ns, obs.segment, provisional, self.epoch_index, missed))
         self.epoch_index += 1
         self.epochs += 1
@@ -319,16 +330,16 @@ class NmeaProtocol:
         while held and (everything or now_ns - held[0].sol.last_host_ns >= self.hold_ns):
             h = held.popleft()
             try:
-                stamp = int(self.clock.to_host(h.device_ns, h.segment))
+                stamp = _to_host(self.clock.fit_for(h.segment), h.device_ns)
             except KeyError:  # that clock segment was dropped after many resets
                 stamp = h.provisional_ns
             stamp -= self.latency_ns
             sol, log_time, seq = h.sol, h.sol.last_host_ns, h.sequence & 0xFFFFFFFF
-            fix = self._enc_fix(fix_message(sol, stamp, fid, self.config.uere))
+            fix = encode_fix(fix_message(sol, stamp, fid, self.config.uere))
             out.append(Record(self.fix_topic, log_time, stamp, fix, seq))
             vel = velocity_message(sol, stamp, fid, self.config.speed_std_mps)
             if vel is not None:
-                out.append(Record(self.velocity_topic, log_time, stamp, self._enc_vel(vel), seq))
+                out.append(Record(self.velocity_topic, log_time, stamp, encode_velocity(vel), seq))
             q = quality_message(sol, stamp, fid, utc_ns=h.utc_ns, date_source=h.date_source, missed=h.missed)
-            out.append(Record(self.quality_topic, log_time, stamp, self._enc_quality(q), seq))
+            out.append(Record(self.quality_topic, log_time, stamp, encode_quality(q), seq))
         return out
