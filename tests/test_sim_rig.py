@@ -33,6 +33,8 @@ SCENARIO: dict[str, Any] = {
     "route": [{"road": "asphalt", "length": 30}, {"road": "gravel", "length": 60}],
     "speed": [{"phase": "accelerate", "to": 7.0, "accel": 3.5}, {"phase": "cruise", "duration": 60}],
     "gnss": {"quality": [{"start": 3.0, "end": 4.0, "fix": "rtk-float"}]},
+    "tires": [{"wheel": "fr", "device": "tire_fr"},  # serial (frame-v1 on a pty) and CAN (fake slcan adapter)
+              {"wheel": "fl", "device": "tire_fl", "link": "can", "clock": {"drift_ppm": -25.0}}],
     "camera": {"width": 160, "height": 90, "max_distance": 15.0},
 }
 RECORD_S = 4.0
@@ -48,8 +50,8 @@ def read(path: Path) -> dict[str, Any]:
     return out
 
 
-def tire(log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    return ImuCodec("tire_fr").decode([m.data for m in log["msgs"]["/tire/fr/accel"]])
+def tire(log: dict[str, Any], wheel: str = "fr") -> tuple[np.ndarray, np.ndarray]:
+    return ImuCodec(f"tire_{wheel}").decode([m.data for m in log["msgs"][f"/tire/{wheel}/accel"]])
 
 
 def smooth(x: np.ndarray, n: int) -> np.ndarray:
@@ -93,11 +95,13 @@ def test_same_topics_and_schemas(both: dict[str, Any]) -> None:
         assert sim[topic] == schema, topic  # name and the full ros2msg text
     stats = log_info(both["rec_path"]).devices
     assert stats["tire_fr"]["crc_errors"] == 0 and stats["gnss"]["crc_errors"] == 0
+    assert stats["tire_fl"]["decode_errors"] == 0 and stats["tire_fl"]["bad_dlc"] == 0
     assert stats["front"]["frames"] > 0.8 * 30 * RECORD_S
 
 
-def test_same_tire_signal(both: dict[str, Any]) -> None:
-    (rs, ra), (ss, sa) = tire(both["rec"]), tire(both["sim"])
+@pytest.mark.parametrize("wheel", ["fr", "fl"])
+def test_same_tire_signal(both: dict[str, Any], wheel: str) -> None:
+    (rs, ra), (ss, sa) = tire(both["rec"], wheel), tire(both["sim"], wheel)
     assert len(rs) > 0.9 * 500 * RECORD_S
     lo, hi = rs[0] + 200_000_000, rs[-1] - 200_000_000
     win = (rs > lo) & (rs < hi)

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import random
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -87,8 +88,14 @@ class TireDevice:
             return Measured(np.zeros(0, np.int64), np.zeros(0, np.int64))
         return Measured(np.concatenate(times), np.concatenate(seqs))
 
-    def events(self) -> Iterator[tuple[int, bytes]]:
-        """(receive ns, frame bytes) for every frame, in receive order."""
+    def encode(self, k: int, counts: npt.NDArray[np.int16]) -> tuple[Any, int]:
+        """The frame starting at segment sample ``k``, and its transfer time (ns)."""
+        t_us = (self.tire.clock.counter_start_us + k * self.period_us) & 0xFFFFFFFF
+        data = encode_frame_v1(k // self.n, t_us, self.period_us, counts)
+        return data, round(len(data) * 10 / USB_BAUD * 1e9)
+
+    def events(self) -> Iterator[tuple[int, Any]]:
+        """(receive ns, frame bytes or CAN message) for every frame, in receive order."""
         last = 0
         for first, _, count in self.segments:
             per_block = max(self.n, (round(0.2 * self.tire.rate) // self.n) * self.n)
@@ -97,12 +104,33 @@ class TireDevice:
                 true_ns = first + np.rint(k * self.period_ns).astype(np.int64)
                 counts = to_counts(self.signal.accel((true_ns - self.t0) / 1e9))
                 for j in range(0, len(k), self.n):
-                    frame = int(k[j]) // self.n
-                    t_us = (self.tire.clock.counter_start_us + int(k[j]) * self.period_us) & 0xFFFFFFFF
-                    data = encode_frame_v1(frame, t_us, self.period_us, counts[j : j + self.n])
+                    frame, transfer = self.encode(int(k[j]), counts[j : j + self.n])
                     sent = int(true_ns[j + self.n - 1]) + _latency(self.rng, self.tire.latency)
-                    last = max(last, sent) + round(len(data) * 10 / USB_BAUD * 1e9)
-                    yield last, data
+                    last = max(last, sent) + transfer
+                    yield last, frame
+
+
+class CanTireDevice(TireDevice):
+    """The same MCU on CAN: frames in the DBC layout of the rig's ``tire-can`` device (python-can)."""
+
+    def __init__(self, scenario: Scenario, tire: Tire, signal: TireSignal, t0_ns: int, end_ns: int, *,
+                 layout: Any, bitrate: int) -> None:
+        self.layout, self.bitrate = layout, bitrate
+        super().__init__(scenario, replace(tire, frame_samples=min(tire.frame_samples, layout.slots)),
+                         signal, t0_ns, end_ns)
+
+    def encode(self, k: int, counts: npt.NDArray[np.int16]) -> tuple[Any, int]:
+        """A python-can message as the fake CAN tire sends it, and its time on the bus."""
+        import can  # the 'can' extra
+
+        lay = self.layout
+        start_raw = self.tire.clock.counter_start_us * 1000 // lay.time_tick_ns
+        ticks = start_raw + k * self.period_us * 1000 // lay.time_tick_ns
+        period_raw = round(self.period_us * 1000 / lay.period_tick_ns) if lay.period_tick_ns else None
+        data = lay.encode(ticks, period_raw, counts)
+        msg = can.Message(arbitration_id=lay.frame_id, is_extended_id=lay.is_extended, is_fd=lay.is_fd,
+                          bitrate_switch=lay.is_fd, data=data)
+        return msg, round((64 + 8 * len(data)) / self.bitrate * 1e9)
 
 
 class GnssDevice:

@@ -1,12 +1,13 @@
 """``sov simulate``: a whole drive written as fast as the CPU allows, through the real protocols.
 
-The simulated devices produce the bytes a real rig puts on its links (tire frame-v1
-frames, NMEA sentences, JPEG frames) with simulated host receive times; these go through
-the same sans-I/O objects the recorder's drivers use (``TireSerialProtocol``,
-``NmeaProtocol``, ``CameraRecords``) and into one :class:`LogWriter`, with the recorder's
-session metadata, diagnostics and summary. Topics, schemas, encodings and counters are
-therefore those of a real recording by construction; ``/sim/truth`` is added, and the
-scenario is attached to the log.
+The simulated devices produce what a real rig puts on its links (tire frame-v1 frames or
+CAN frames, NMEA sentences, JPEG frames) with simulated host receive times. The recorder's
+own drivers are built from the simulated rig (never opened), and their sans-I/O protocol
+objects (``TireSerialProtocol``, ``TireCanProtocol``, ``NmeaProtocol``, ``CameraRecords``)
+decode it into one :class:`LogWriter`, with the recorder's session metadata, attachments,
+diagnostics (the drivers' own ``stats()``) and summary. Topics, schemas, encodings and
+counters are therefore those of a real recording by construction; ``/sim/truth`` is added
+and the scenario is attached to the log.
 """
 
 from __future__ import annotations
@@ -26,12 +27,10 @@ from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
 from sovkit.acquisition.writer import LogWriter
-from sovkit.drivers.camera.stream import CameraRecords
-from sovkit.drivers.nmea_protocol import NmeaProtocol
-from sovkit.drivers.tire_serial import TireSerialProtocol
+from sovkit.drivers.registry import driver_class
 from sovkit.errors import ConfigError
 from sovkit.record import Record
-from sovkit.sim.devices import CameraDevice, GnssDevice, TireDevice
+from sovkit.sim.devices import CameraDevice, CanTireDevice, GnssDevice, TireDevice
 from sovkit.sim.gnss_traj import GnssTrajectory
 from sovkit.sim.render import FrameRenderer
 from sovkit.sim.rig import sim_rig
@@ -118,23 +117,22 @@ class Simulation:
         self.end = self.t0 + round(self.drive_s * 1e9)
         self.rig_data = sim_rig(scenario, {}, scenario_path)
         self.rig = parse_rig(self.rig_data, "<simulated rig>")
-        for tire in scenario.tires:
-            if tire.link != "serial":
-                raise ConfigError(f"tires: {tire.device} uses link {tire.link!r}; sov simulate writes serial tires "
-                                  "(run CAN tires in real time with `sov fake rig`)")
+        self.drivers = {name: driver_class(cfg.kind)(name, cfg) for name, cfg in self.rig.devices.items()}
         self.surface = RoadSurface(scenario)
-        self.tires = []
+        self.tires: list[tuple[Any, TireDevice, Any]] = []
         for tire in scenario.tires:
             signal = TireSignal(scenario, tire, self.surface, self.profile)
-            self.tires.append((tire, TireDevice(scenario, tire, signal, self.t0, self.end),
-                               TireSerialProtocol(self.rig.devices[tire.device])))
+            cfg = self.rig.devices[tire.device]
+            device = (CanTireDevice(scenario, tire, signal, self.t0, self.end, layout=cfg.layout(), bitrate=cfg.bitrate)
+                      if tire.link == "can" else TireDevice(scenario, tire, signal, self.t0, self.end))
+            self.tires.append((tire, device, self.drivers[tire.device].protocol))
         g, cam = scenario.gnss, scenario.camera
         self.gnss_traj = GnssTrajectory(scenario, self.profile, self.t0)
         self.gnss = GnssDevice(scenario, self.gnss_traj, self.end)
-        self.nmea = NmeaProtocol(self.rig.devices[g.device])
+        self.nmea = self.drivers[g.device].protocol
         self.renderer = FrameRenderer(scenario, self.surface, cam.width, cam.height)
         self.camera = CameraDevice(scenario, self.renderer, self.profile, self.t0, self.end)
-        self.images = CameraRecords(cam.device, cam.width, cam.height, cam.fps, frame_id=f"camera_{cam.device}")
+        self.images = self.drivers[cam.device].records[""]
         measuring: dict[str, Any] = {tire.device: dev for tire, dev, _ in self.tires}
         measuring.update({g.device: self.gnss, cam.device: self.camera})
         self.truth = TruthStream(profile=self.profile, route=self.surface.route, gnss=self.gnss_traj,
@@ -142,15 +140,11 @@ class Simulation:
         self.bytes: dict[str, int] = {}
 
     def stats(self) -> dict[str, dict[str, Any]]:
-        """Per-device counters shaped like the real drivers' (protocol + link + source)."""
-        link = {"disconnects": 0, "reconnects": 0, "offline_s": 0.0}
-        out: dict[str, dict[str, Any]] = {}
-        for tire, _, proto in self.tires:
-            out[tire.device] = {**proto.stats(), **link, "bytes": self.bytes.get(tire.device, 0)}
-        g, cam = self.scenario.gnss, self.scenario.camera
-        out[g.device] = {**self.nmea.stats(), **link, "bytes": self.bytes.get(g.device, 0), "commands_sent": 0}
-        out[cam.device] = {**self.images.stats(), "format": "fake sim", "fake_dropped": 0, "loops": 0,
-                           "disconnects": 0, "reconnects": 0}
+        """Per-device counters: the real drivers' ``stats()`` (their links never opened count zero)."""
+        out = {name: dict(d.stats()) for name, d in self.drivers.items()}
+        for name, n in self.bytes.items():
+            if "bytes" in out[name]:
+                out[name]["bytes"] = n
         return out
 
     def run(self, progress: Callable[[float], None] | None = None) -> SimResult:
@@ -190,7 +184,8 @@ class Simulation:
                         if progress is not None:
                             progress((t - self.t0) / 1e9)
                 else:
-                    self.bytes[tag] = self.bytes.get(tag, 0) + len(payload)
+                    self.bytes[tag] = self.bytes.get(tag, 0) + len(payload if isinstance(payload, bytes)
+                                                                   else payload.data)
                     proto = protocols.get(tag)
                     records = proto.feed(payload, t) if proto is not None else self.nmea.feed(payload, t)
                 if records:
@@ -204,7 +199,7 @@ class Simulation:
             stats = self.stats()
             writer.write(diagnostics_record(self.end, stats, previous, diag_seq))
             writer.add_metadata(SUMMARY_METADATA, summary_metadata(self.t0, self.end, "end of scenario", stats))
-        tire_samples = sum(int(p.stats()["samples"]) for _, _, p in self.tires)
+        tire_samples = sum(int(p.stats()["samples"]) for _, _, p in self.tires)  # serial and CAN alike
         return SimResult(self.out, writer.messages, self.drive_s, time.perf_counter() - wall0, self.t0,
                          self.images.frames, tire_samples, self.nmea.epochs, timer.totals)
 
@@ -213,6 +208,10 @@ class Simulation:
         writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, self.t0))
         rig_text = yaml.safe_dump(self.rig_data, sort_keys=False)
         writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), self.t0)
+        for d in self.drivers.values():  # as the recorder does: files a driver's data depends on (DBC)
+            attachments = getattr(d, "attachments", None)
+            for name, media_type, data in attachments() if attachments is not None else ():
+                writer.add_attachment(name, media_type, data, self.t0)
         if self.scenario_text:
             writer.add_attachment("scenario.yaml", "application/yaml", self.scenario_text.encode(), self.t0)
         tire_info = {
