@@ -182,3 +182,24 @@ def test_sov_fake_gnss_subprocess_feeds_a_recording(tmp_path: Path) -> None:
     quals = [q for _, q in read(tmp_path / "cli.mcap", "/gnss/quality", "sov_msgs/msg/GnssQuality")]
     assert len(delivered) >= 5 and [q.utc_ns for q in quals] == [e["utc_ns"] for e in delivered]
     assert {q.quality_source for q in quals} == {"GPGGA"} and all(q.fix_mode == 3 for q in quals)
+
+
+def test_driver_and_registry_satisfy_the_driver_protocol() -> None:
+    from sovkit.drivers.base import Driver
+    from sovkit.drivers.nmea_serial import NmeaSerialConfig, NmeaSerialDriver
+    from sovkit.drivers.registry import config_class, driver_class
+
+    assert config_class("nmea-serial") is NmeaSerialConfig and driver_class("nmea-serial") is NmeaSerialDriver
+    cfg = NmeaSerialConfig(kind="nmea-serial", port="loop://", init_commands=["$PCAS02,50"], init_delay_s=0.0)
+    driver: Driver = NmeaSerialDriver("gnss", cfg)
+    assert isinstance(driver, Driver)
+    assert [s.topic for s in driver.describe()] == ["/gnss/fix", "/gnss/velocity", "/gnss/quality", "/gnss/nmea",
+                                                     "/gnss/raw"]
+    records: list[Any] = []
+    driver.open()  # loop:// echoes what is written: the driver reads back its own init command
+    driver.start(records.extend)
+    time.sleep(0.3)
+    driver.stop()
+    sentences = [decoder("nmea_msgs/msg/Sentence")(r.data) for r in records if r.topic == "/gnss/nmea"]
+    assert [(s.sentence[:11], s.header.frame_id) for s in sentences] == [("$PCAS02,50*", "gnss")]
+    assert driver.stats()["commands_sent"] == 1 and driver.stats()["sentences"] == 1
