@@ -153,3 +153,14 @@ def test_same_camera_images_at_the_same_exposures(both: dict[str, Any]) -> None:
         assert a.shape == (90, 160) and a.std() > 5
         assert np.abs(a - b).mean() < 1.0
     assert all(r.data == s.data for r, s in matched)  # by day the renderer is deterministic: the same JPEG
+
+
+def test_fake_rig_refuses_a_bad_scenario_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["fake", "rig", str(tmp_path / "missing.yaml"), "--rig-out", str(tmp_path / "rig.yaml")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "cannot read scenario file" in err and len(err.splitlines()) == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({**SCENARIO, "tires": [{"wheel": "fl", "link": "radio"}]}))
+    assert main(["fake", "rig", str(bad), "--rig-out", str(tmp_path / "rig.yaml")]) == 1
+    assert "tires[0].link" in capsys.readouterr().err
+    assert not (tmp_path / "rig.yaml").exists()
