@@ -118,8 +118,8 @@ def main() -> None:
         data = b"".join(c for c, _ in chunks)
         t_bare, n_bare = best(bare_reader, data, args.repeat)
         t_used, _ = best(bare_parse_used, data, args.repeat)
-        t_wrap, _ = best(lambda _, c=chunks: framing_and_decode(c), data, args.repeat)
-        t_ours, n_ours = best(lambda _, c=chunks: ours(c), data, args.repeat)
+        t_wrap, _ = best(lambda _, c=chunks: framing_and_decode(c), data, args.repeat)  # type: ignore[misc]
+        t_ours, n_ours = best(lambda _, c=chunks: ours(c), data, args.repeat)  # type: ignore[misc]
         epochs = sum(1 for _ in split_bursts(data))
         print(f"{name}: {len(data) / 1e6:.2f} MB, {n_ours} sentences in ~{epochs} epochs (NMEAReader finds {n_bare})")
         rows = [

@@ -284,7 +284,7 @@ def test_real_log_through_fake_receiver_and_pty_matches_independent_parses(name:
     bad = [s for s in sentences if s.header.frame_id == "gnss_bad_checksum"]
     assert len(sentences) == candidates
     assert len(bad) == stats["crc_errors"] == len(report.corrupted) > 0
-    assert stats["rejected"] == 0 and stats["disconnects"] <= 1  # the fake ending
+    assert stats["rejected"] == 0 and int(stats["disconnects"]) <= 1  # the fake ending
 
     # gpsd agrees on position, fix type and speed wherever both decoded the same sentences
     ours = {e["tod"]: (e, f, q) for e, f, q in zip(expected, fixes, quals, strict=True)}

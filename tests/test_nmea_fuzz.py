@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from sovkit.drivers.gnss_messages import SentenceCodec
 from sovkit.drivers.nmea_protocol import NmeaProtocol
+from sovkit.record import Record
 from sovkit.schemas.registry import encoder, header
 from tests.gnss_helpers import T0, bursts, config, decoded, epochs
 
@@ -17,8 +18,8 @@ NMEA_ALPHABET = st.sampled_from([b"$", b"*", b",", b"\r\n", b"\n", b"GPGGA", b"G
 NMEAISH = st.lists(NMEA_ALPHABET, max_size=40).map(b"".join)
 
 
-def _feed_all(proto: NmeaProtocol, chunks: list[bytes], step_ns: int) -> list:
-    out = []
+def _feed_all(proto: NmeaProtocol, chunks: list[bytes], step_ns: int) -> list[Record]:
+    out: list[Record] = []
     for i, c in enumerate(chunks):
         out += proto.feed(c, T0 + i * step_ns)
         out += proto.poll(T0 + i * step_ns)
@@ -40,10 +41,10 @@ def test_arbitrary_bytes_never_raise_and_every_byte_is_accounted_for(chunks: lis
     assert f.pending == 0  # flushed
     stats = proto.stats()
     assert stats["sentences"] == sum(1 for r in records if r.topic == "/gnss/nmea")
-    assert stats["sentences"] == stats["crc_errors"] + stats["rejected"] + proto.verdicts["valid"]
+    assert stats["sentences"] == int(stats["crc_errors"]) + int(stats["rejected"]) + proto.verdicts["valid"]
     assert f.bytes_in == sum(len(c) for c in chunks)
     # every byte is a line end, garbage (outside or inside a non-sentence '$...'), or part of a sentence
-    assert f.bytes_in == f.line_end_bytes + stats["garbage_bytes"] + proto.sentence_bytes
+    assert f.bytes_in == f.line_end_bytes + int(stats["garbage_bytes"]) + proto.sentence_bytes
     for fix in decoded(records).get("/gnss/fix", []):
         assert fix.status.status == -1 or (math.isfinite(fix.latitude) and -90 <= fix.latitude <= 90)
 
@@ -95,7 +96,9 @@ FIELD = st.one_of(
         min_size=1, max_size=12),
     step_ns=st.sampled_from([0, 50_000_000]),
 )
-def test_valid_checksums_around_any_field_contents_never_raise(sentences: list, step_ns: int) -> None:
+def test_valid_checksums_around_any_field_contents_never_raise(
+    sentences: list[tuple[str, str, list[str]]], step_ns: int
+) -> None:
     """Checksum-valid sentences with nonsense fields: decoded or rejected, never an exception."""
     chunks = []
     for talker, kind, fields in sentences:

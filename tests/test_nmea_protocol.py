@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from typing import Any
 
 import pytest
 from pynmeagps.nmeahelpers import calc_checksum
@@ -102,7 +103,7 @@ def test_binary_garbage_between_sentences_is_counted_and_skipped() -> None:
     assert len(out["/gnss/fix"]) == 20
     assert [q.utc_ns for q in out["/gnss/quality"]] == [e.utc_ns for e in eps]
     stats = proto.stats()
-    assert stats["garbage_bytes"] >= junk_total + len(ubx) - 2
+    assert int(stats["garbage_bytes"]) >= junk_total + len(ubx) - 2
     assert stats["crc_errors"] == 0
 
 
@@ -270,7 +271,7 @@ def test_config_rejects_bad_values_with_the_field_path() -> None:
         return {"rig": "r", "devices": {"gnss": {"kind": "nmea-serial", "port": "/dev/ttyUSB0", **dev}}}
 
     assert parse_rig(rig(baud=921600, init_commands=["$PCAS02,50", "hex:B56206"])).devices["gnss"].baud == 921600
-    cases = {
+    cases: dict[str, dict[str, Any]] = {
         "baud 4800: expected 9600..921600": {"baud": 4800},
         "devices.gnss.epoch_end: expected one of": {"epoch_end": "GSV"},
         "not hex bytes": {"init_commands": ["hex:zz"]},
