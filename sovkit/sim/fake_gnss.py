@@ -169,7 +169,7 @@ class FakeGnss:
         self.stop_event = threading.Event()
         self.utc0: int | None = None  # UTC ns of the first epoch: trajectory times are relative to it
         self._host_data = bytearray()
-        self._last_host_ns: int | None = None
+        self._last_host_ns: int | None = None  # when the host last sent RTCM3 (a frame preamble 0xD3)
         self._connected_since: int | None = None
         self._unplug_ns: int | None = None
         self._replug_ns: int | None = None
@@ -355,7 +355,8 @@ class FakeGnss:
         data = self.pty.read_available()
         while data:
             self._host_data += data
-            self._last_host_ns = now_ns()
+            if b"\xd3" in data:  # corrections, not an init command
+                self._last_host_ns = now_ns()
             self.report.corrections_bytes = len(self._host_data)
             data = self.pty.read_available()
 
