@@ -10,10 +10,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
 from sovkit.acquisition.reader import LogReader
+from sovkit.timebase import now_ns
 from sovkit.tools.cli import build_parser
 from sovkit.tools.info import log_info
 from tests.conftest import sov_cmd, tire_rig
@@ -91,7 +93,7 @@ def test_signal_finishes_the_log_cleanly(tmp_path: Path, fake_tire: Any, sig: si
 
 
 def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_tire: Any) -> None:
-    fake = fake_tire("--seconds", "20")
+    fake = fake_tire("--seconds", "30")
     rig = tmp_path / "rig.yaml"
     data = tire_rig(fake.link, 500)
     data["output"]["flush_seconds"] = 0.5
@@ -100,13 +102,24 @@ def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_t
     proc = subprocess.Popen(
         sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
-    time.sleep(4.0)
+    deadline = time.monotonic() + 20
+    while not (out.exists() and out.stat().st_size > 20_000) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(2.0)
+    killed_at = now_ns()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
+    fake.proc.send_signal(signal.SIGTERM)
+    report = fake.wait()
     reader = LogReader(out)
     msgs = [m for _, m in reader.messages(["/tire/fr/accel"])]
     assert not reader.contents.has_footer
-    assert len(msgs) > 500 * 1.5  # >= 2.5 s of stamped samples survive a kill at 4 s (1 s hold, 0.5 s flush)
+    # everything measured before the kill minus the 1 s stamping hold and the 0.5 s flush period
+    # (plus 0.3 s of scheduling margin) must be in the file
+    true_ns = np.array(report["true_ns"])[np.array(report["delivered"])]
+    must_have = int((true_ns < killed_at - 1_800_000_000).sum())
+    assert must_have > 300
+    assert len(msgs) >= must_have
     assert [m.sequence for m in msgs] == list(range(msgs[0].sequence, msgs[0].sequence + len(msgs)))
     proc2 = run_sov("info", str(out), "--json")
     assert proc2.returncode == 0
