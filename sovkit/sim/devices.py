@@ -70,6 +70,7 @@ class TireDevice:
             self.segments += [(first, 0, n0), (again, n0, self._count(again, end_ns))]
         self.rng = random.Random(scenario.seed * 7919 + 1)
         self.topic = f"/tire/{tire.wheel}/accel"
+        self._counter0 = clock.counter_start_us  # 0 after a reboot
 
     def _count(self, first: int, end: int) -> int:
         return max(0, int((end - first) // self.period_ns) + 1) // self.n * self.n
@@ -90,14 +91,15 @@ class TireDevice:
 
     def encode(self, k: int, counts: npt.NDArray[np.int16]) -> tuple[Any, int]:
         """The frame starting at segment sample ``k``, and its transfer time (ns)."""
-        t_us = (self.tire.clock.counter_start_us + k * self.period_us) & 0xFFFFFFFF
+        t_us = (self._counter0 + k * self.period_us) & 0xFFFFFFFF
         data = encode_frame_v1(k // self.n, t_us, self.period_us, counts)
         return data, round(len(data) * 10 / USB_BAUD * 1e9)
 
     def events(self) -> Iterator[tuple[int, Any]]:
         """(receive ns, frame bytes or CAN message) for every frame, in receive order."""
         last = 0
-        for first, _, count in self.segments:
+        for segment, (first, _, count) in enumerate(self.segments):
+            self._counter0 = self.tire.clock.counter_start_us if segment == 0 else 0  # a reboot restarts it
             per_block = max(self.n, (round(0.2 * self.tire.rate) // self.n) * self.n)
             for start in range(0, count, per_block):
                 k = np.arange(start, min(count, start + per_block))
@@ -124,7 +126,7 @@ class CanTireDevice(TireDevice):
         import can  # the 'can' extra
 
         lay = self.layout
-        start_raw = self.tire.clock.counter_start_us * 1000 // lay.time_tick_ns
+        start_raw = self._counter0 * 1000 // lay.time_tick_ns
         ticks = start_raw + k * self.period_us * 1000 // lay.time_tick_ns
         period_raw = round(self.period_us * 1000 / lay.period_tick_ns) if lay.period_tick_ns else None
         data = lay.encode(ticks, period_raw, counts)
