@@ -83,10 +83,11 @@ def test_tire_samples_decode_to_49_mg_steps_stamped_at_their_true_time(drive: di
     assert np.array_equal(np.sort(seq), truth.sequence)  # every sample has its truth, none is lost
     true_ns = truth.true_ns[np.searchsorted(truth.sequence, seq)]
     err = (stamps - true_ns) / 1e3  # µs
-    # lower-envelope clock sync across a counter wrap and an MCU reboot: stamps trail the truth by the
-    # link's minimum latency (0.3 ms + 0.5 ms of USB transfer); while the 80 ppm drift is being learnt
-    # (first second of each clock segment) they are off by up to 80 µs more, then by a few µs
-    assert 0 < np.median(err) < 1000 and np.abs(err - np.median(err)).max() < 100
+    # lower-envelope clock sync across a counter wrap and an MCU reboot; the simulated rig states the
+    # link's fixed delay (0.3 ms + 0.5 ms of USB transfer, link_latency_us), so stamps sit on the truth;
+    # while the 80 ppm drift is being learnt (first second of each clock segment) they are off by up
+    # to 80 µs, then by a few µs
+    assert abs(np.median(err)) < 50 and np.abs(err - np.median(err)).max() < 100
     settled = (true_ns - T0 > 6.0e9)
     assert np.ptp(err[settled]) < 5
     stats = log_info(drive["path"]).devices["tire_fr"]

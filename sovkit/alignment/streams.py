@@ -35,6 +35,7 @@ class Streams:
     wheel: str
     tactile_t: I64
     tactile: F64  # [n, 3] m/s² (radial, tangential, lateral)
+    tactile_seq: npt.NDArray[np.int64]  # MCAP sequence (sample index incl. lost ones)
     gnss_t: I64
     speed: F64
     course_deg: F64
@@ -120,7 +121,8 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
     camera = camera or cams[0]
     if wheel not in tires or camera not in cams:
         raise LogFormatError(f"{path}: wheel {wheel!r} / camera {camera!r} not in log (have {tires} / {cams})")
-    tac = _fixed(log.topics[f"/tire/{wheel}/accel"])
+    tac_topic = log.topics[f"/tire/{wheel}/accel"]
+    tac = _fixed(tac_topic)
     t_tac = stamp_ns(tac) if len(tac) else np.zeros(0, dtype=np.int64)
     acc = (
         np.stack([tac["linear_acceleration.x"], tac["linear_acceleration.y"], tac["linear_acceleration.z"]], axis=1)
@@ -144,6 +146,7 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
         wheel=wheel,
         tactile_t=t_tac[order],
         tactile=acc[order],
+        tactile_seq=tac_topic.sequence.astype(np.int64)[order],
         gnss_t=t_vel,
         speed=np.hypot(ve, vn),
         course_deg=np.degrees(np.arctan2(ve, vn)) % 360.0,
@@ -161,10 +164,39 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
     )
 
 
+def _read_string(message: bytes, pos: int) -> tuple[str, int]:
+    pos += (-(pos - 4)) % 4
+    (n,) = struct.unpack_from("<I", message, pos)
+    return message[pos + 4 : pos + 3 + n].decode(), pos + 4 + n
+
+
+def _truth_labels(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
+    """Labels of a simulated log from ``/sim/truth`` (where the segment index changes)."""
+    truth = log.topics.get("/sim/truth")
+    if truth is None or not len(truth):
+        return np.zeros(0, dtype=np.int64), []
+    blobs = truth.payloads()
+    (fid,) = struct.unpack_from("<I", blobs[0], 12)
+    pos = 16 + fid
+    pos += (-(pos - 4)) % 8  # int64 scenario_time_ns
+    seg_at = pos + 8 + 3 * 8  # after scenario time, distance, speed, accel
+    segments = np.frombuffer(b"".join(b[seg_at : seg_at + 4] for b in blobs), dtype="<u4")
+    changes = np.flatnonzero(np.diff(segments.astype(np.int64), prepend=-1) != 0)
+    labels = []
+    for i in changes.tolist():
+        b = blobs[i]
+        p = seg_at + 4
+        p += (-(p - 4)) % 8
+        road, p = _read_string(b, p + 8)  # after segment_start_m
+        light, _ = _read_string(b, p)
+        labels.append((road, light))
+    return truth.publish_time[changes], labels
+
+
 def _labels(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
     lab = log.topics.get("/sov/labels")
     if lab is None or not len(lab):
-        return np.zeros(0, dtype=np.int64), []
+        return _truth_labels(log)
     dec = decoder("sov_msgs/msg/Label")
     msgs = [dec(p) for p in lab.payloads()]
     t = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs], dtype=np.int64)

@@ -34,7 +34,7 @@ from sovkit.sim.fake_gnss import FakeGnss
 from sovkit.sim.fake_tire import FakeTire, TireFaults
 from sovkit.sim.gnss_traj import FIX_QUALITY, RECEIVER, GnssTrajectory
 from sovkit.sim.nmea_gen import TrajectoryPoint
-from sovkit.sim.rig import sim_rig
+from sovkit.sim.rig import link_calibration, sim_rig
 from sovkit.sim.road import RoadSurface
 from sovkit.sim.scenario import Scenario, Tire, load_scenario, scenario_yaml
 from sovkit.sim.tire_model import TireSignal
@@ -110,7 +110,8 @@ class FakeRig:
         sc = self.scenario
         ports = {t.device: str((self.link_dir / t.device).resolve()) for t in sc.tires}
         ports[sc.gnss.device] = str((self.link_dir / sc.gnss.device).resolve())
-        self.rig_data = sim_rig(sc, ports, str(self.scenario_path))
+        # the real-time fakes add no transfer time of their own; the pty adds ~0.1 ms
+        self.rig_data = sim_rig(sc, ports, str(self.scenario_path), calibration=link_calibration(sc, transfer=False))
         self.rig_data["devices"].update(
             {t.device: {**self.rig_data["devices"][t.device], "options": {"sleep_after_open": 0.05}}
              for t in sc.tires if t.link == "can"}

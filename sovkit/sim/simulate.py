@@ -33,7 +33,7 @@ from sovkit.record import Record
 from sovkit.sim.devices import CameraDevice, CanTireDevice, GnssDevice, TireDevice
 from sovkit.sim.gnss_traj import GnssTrajectory
 from sovkit.sim.render import FrameRenderer
-from sovkit.sim.rig import sim_rig
+from sovkit.sim.rig import link_calibration, sim_rig
 from sovkit.sim.road import RoadSurface
 from sovkit.sim.scenario import Scenario
 from sovkit.sim.tire_model import TireSignal
@@ -115,7 +115,7 @@ class Simulation:
         t0 = t0_ns if t0_ns is not None else scenario.t0_ns
         self.t0 = t0 if t0 is not None else now_ns() // 1_000_000 * 1_000_000
         self.end = self.t0 + round(self.drive_s * 1e9)
-        self.rig_data = sim_rig(scenario, {}, scenario_path)
+        self.rig_data = sim_rig(scenario, {}, scenario_path, calibration=link_calibration(scenario, transfer=True))
         self.rig = parse_rig(self.rig_data, "<simulated rig>")
         self.drivers = {name: driver_class(cfg.kind)(name, cfg) for name, cfg in self.rig.devices.items()}
         self.surface = RoadSurface(scenario)
