@@ -135,7 +135,29 @@ def test_info_on_a_non_mcap_file_is_a_clear_error(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "not a readable MCAP log" in proc.stderr
 
 
-def test_demo_records_and_summarises(tmp_path: Path) -> None:
-    proc = run_sov("demo", "--seconds", "2", "--out", str(tmp_path / "demo.mcap"))
+def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = run_sov(
+        "demo",
+        "--out",
+        str(out),
+        "--record-seconds",
+        "4",
+        "--sim-seconds",
+        "40",
+        "--width",
+        "64",
+        "--height",
+        "36",
+        timeout=180,
+    )
     assert proc.returncode == 0, proc.stderr
-    assert "/tire/fr/accel" in proc.stdout and "complete" in proc.stdout
+    assert (
+        "/tire/fr/accel" in proc.stdout
+        and "/gnss/fix" in proc.stdout
+        and "/camera/front/image/compressed" in proc.stdout
+    )
+    assert "road type" in proc.stdout and "asphalt" in proc.stdout
+    assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
+    again = run_sov("demo", "--out", str(out))
+    assert again.returncode == 1 and "not overwriting" in again.stderr

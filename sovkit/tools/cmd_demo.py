@@ -1,42 +1,80 @@
-"""``sov demo``: the whole job on the built-in simulated rig, no hardware."""
+"""``sov demo``: the whole job on the built-in simulated rig, no hardware.
+
+1. hardware-in-the-loop: every fake device of the default scenario runs in real time behind
+   a pseudo-terminal (tire MCU, RTK receiver) or as the fake camera, and ``sov record``'s
+   recorder logs them with the real drivers;
+2. ``sov simulate`` writes the whole default drive (six road types, day and night) as fast
+   as the CPU allows, through the same protocol decoders;
+3. ``sov align`` turns both logs into a paired visual-tactile dataset and prints Table I.
+"""
 
 from __future__ import annotations
 
 import argparse
-import tempfile
-import threading
+import sys
 from pathlib import Path
 
-import yaml
-
-from sovkit.acquisition.config import packaged_rig, parse_rig
-from sovkit.acquisition.recorder import Recorder
 from sovkit.errors import LogExistsError
-from sovkit.sim.fake_tire import FakeTire, TireFaults
-from sovkit.tools.info import format_info, log_info
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start the fake tire on a pty, record it for --seconds, print the log summary."""
+    """Record, simulate, align; print what each step produced."""
+    from dataclasses import replace
+
+    from sovkit.acquisition.config import load_rig
+    from sovkit.acquisition.recorder import Recorder
+    from sovkit.alignment.dataset import PairedDataset, SplitParams
+    from sovkit.alignment.pipeline import align_logs
+    from sovkit.alignment.report import format_stats, stats
+    from sovkit.alignment.windows import WindowParams
+    from sovkit.sim.fake_rig import FakeRig
+    from sovkit.sim.scenario import load_scenario, packaged_scenario, scenario_yaml
+    from sovkit.sim.simulate import Simulation
+    from sovkit.tools.info import format_info, log_info
+
     out = Path(args.out)
-    if out.exists():
-        raise LogExistsError(f"{out} exists already, not overwriting.")
-    with tempfile.TemporaryDirectory(prefix="sov-demo-") as tmp:
-        link = Path(tmp) / "tire_fr"
-        data = yaml.safe_load(packaged_rig("sim-tire").read_text())
-        data["devices"]["tire_fr"]["port"] = str(link)
-        data["devices"]["tire_fr"]["rate"] = args.rate
-        rig = parse_rig(data)
-        fake = FakeTire(link, rate=args.rate, faults=TireFaults(jitter_ms=2.0, drift_ppm=50.0))
-        thread = threading.Thread(target=fake.run, daemon=True)
-        thread.start()
-        while not link.exists():
-            threading.Event().wait(0.01)
-        print(f"recording the simulated rig for {args.seconds:.0f} s -> {out}", flush=True)
-        Recorder(rig, out, rig_text=yaml.safe_dump(data)).run(args.seconds)
+    if out.exists() and any(out.iterdir()):
+        raise LogExistsError(f"{out} exists already and is not empty, not overwriting.")
+    out.mkdir(parents=True, exist_ok=True)
+    recorded, simulated = out / "recorded.mcap", out / "simulated.mcap"
+
+    scenario, _ = load_scenario(packaged_scenario())
+    scenario = replace(scenario, camera=replace(scenario.camera, width=args.width, height=args.height))
+    scenario_path = out / "scenario.yaml"
+    scenario_path.write_text(scenario_yaml(scenario), encoding="utf-8")
+    print(
+        f"[1/3] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; recording {args.record_seconds:g} s",
+        flush=True,
+    )
+    fake = FakeRig(scenario_path, out / "rig.yaml", link_dir=out / "links", lead_s=1.0)
+    fake.start()
+    try:
+        rig, text = load_rig(out / "rig.yaml")
+        Recorder(rig, recorded, rig_text=text).run(args.record_seconds)
+    finally:
         fake.stop()
-        thread.join()
-    print(format_info(log_info(out)))
+    print(format_info(log_info(recorded)), flush=True)
+
+    print(f"\n[2/3] simulating the default drive ({args.width}x{args.height} camera) -> {simulated}", flush=True)
+    result = Simulation(
+        scenario,
+        simulated,
+        scenario_text=scenario_path.read_text(),
+        scenario_path=str(scenario_path),
+        duration=args.sim_seconds,
+    ).run()
+    print(
+        f"      {result.drive_seconds:.0f} s of drive in {result.wall_seconds:.1f} s: {result.tire_samples} tire samples, "
+        f"{result.frames} frames, {result.epochs} GNSS epochs",
+        flush=True,
+    )
+
+    print(f"\n[3/3] aligning both logs -> {out / 'dataset'}", flush=True)
+    summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment"))
+    for name, err in summary["failed"].items():
+        print(f"      {name}: {err}", file=sys.stderr)
+    print(format_stats(stats(PairedDataset(out / "dataset"))))
+    print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0
 
 
@@ -44,11 +82,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     """Register the command."""
     p = sub.add_parser(
         "demo",
-        help="record the built-in simulated rig and summarise the log",
-        description="Runs the fake tire MCU on a pseudo-terminal, records it with the real driver "
-        "and writer, and prints `sov info` of the result.",
+        help="record the simulated rig, simulate a drive, align both into a dataset",
+        description="The whole job with no hardware: record the default scenario's fake devices "
+        "through real ptys, simulate the default drive, and align both logs into a paired "
+        "visual-tactile dataset (prints the log summary and Table I).",
     )
-    p.add_argument("--out", "-o", default="demo.mcap", help="output log (default demo.mcap)")
-    p.add_argument("--seconds", type=float, default=5.0, help="how long to record (default 5)")
-    p.add_argument("--rate", type=float, default=500.0, help="tire sample rate (default 500)")
+    p.add_argument("--out", "-o", default="sov-demo", help="output directory (default sov-demo; must be new or empty)")
+    p.add_argument(
+        "--record-seconds", type=float, default=8.0, help="hardware-in-the-loop recording length (default 8)"
+    )
+    p.add_argument("--sim-seconds", type=float, help="simulated drive length (default: the whole default drive)")
+    p.add_argument("--width", type=int, default=320, help="simulated camera width (default 320)")
+    p.add_argument("--height", type=int, default=180, help="simulated camera height (default 180)")
     p.set_defaults(func=run)
