@@ -102,9 +102,8 @@ def main() -> None:
         f"{big.stat().st_size / 1e6:.0f} MB"
     )
     print(f"tactile stream read (vectorised)        {n_tac / t_tac:12,.0f} samples/s ({t_tac:.2f} s)")
-    print(
-        f"mcap-ros2-support generic decoder       {sample / t_generic:12,.0f} samples/s   ratio {n_tac / t_tac / (sample / t_generic):.0f}x"
-    )
+    generic = sample / t_generic
+    print(f"mcap-ros2-support generic decoder       {generic:12,.0f} samples/s   ratio {n_tac / t_tac / generic:.0f}x")
     print(f"read every topic alignment needs        {t_read:8.2f} s")
     print("align the log (read + odometry + windows + JPEG copy)")
     print(

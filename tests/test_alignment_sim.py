@@ -240,5 +240,5 @@ def test_torch_dataset_reads_the_pairs(drives: dict[str, Path], tmp_path: Path) 
     pairs = align_log(drives["v20"], WindowParams())
     DatasetWriter(tmp_path / "ds", {"d_near": 0.6, "d_far": 20.0}, 1024).add([pairs], SplitParams(val=0, test=0))
     ds: Any = TorchPairedDataset(tmp_path / "ds", split="train", image_size=(32, 64))
-    image, tactile, row = ds[0]
+    image, tactile, _ = ds[0]
     assert image.shape == (3, 32, 64) and tactile.shape == (3, 1024) and isinstance(tactile, torch.Tensor)

@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     scenario_path = out / "scenario.yaml"
     scenario_path.write_text(scenario_yaml(scenario), encoding="utf-8")
     print(
-        f"[1/3] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; recording {args.record_seconds:g} s",
+        "[1/3] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; "
+        f"recording {args.record_seconds:g} s",
         flush=True,
     )
     fake = FakeRig(scenario_path, out / "rig.yaml", link_dir=out / "links", lead_s=1.0)
@@ -64,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
         duration=args.sim_seconds,
     ).run()
     print(
-        f"      {result.drive_seconds:.0f} s of drive in {result.wall_seconds:.1f} s: {result.tire_samples} tire samples, "
+        f"      {result.drive_seconds:.0f} s of drive in {result.wall_seconds:.1f} s: "
+        f"{result.tire_samples} tire samples, "
         f"{result.frames} frames, {result.epochs} GNSS epochs",
         flush=True,
     )
