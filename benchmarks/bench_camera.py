@@ -95,8 +95,10 @@ def reencode(path: Path, width: int, height: int) -> int:
 
 def bench_passthrough(tmp: Path) -> None:
     print("\n1. MJPEG frames into records: passthrough vs decode + re-encode (cv2.imdecode + cv2.imencode q=90)")
-    print(f"   {'size':<10} {'passthrough fps':>16} {'CPU ms/frame':>13} {'re-encode fps':>14} {'CPU ms/frame':>13}"
-          f" {'fps ratio':>10} {'CPU ratio':>10}")
+    print(
+        f"   {'size':<10} {'passthrough fps':>16} {'CPU ms/frame':>13} {'re-encode fps':>14} {'CPU ms/frame':>13}"
+        f" {'fps ratio':>10} {'CPU ratio':>10}"
+    )
     for w, h in SIZES:
         n = 300 if w < 2000 else 150
         frames = [jpeg_of(road_rgb(w, h, i)) for i in range(3)]
@@ -106,13 +108,17 @@ def bench_passthrough(tmp: Path) -> None:
         p_fps, p_cpu = timed(n, lambda p=path, w=w, h=h: passthrough(p, w, h))
         r_fps, r_cpu = timed(n, lambda p=path, w=w, h=h: reencode(p, w, h))
         kb = sum(len(f) for f in frames) / 3 / 1e3
-        print(f"   {w}x{h:<5} {p_fps:>16.0f} {p_cpu:>13.3f} {r_fps:>14.1f} {r_cpu:>13.2f} {p_fps / r_fps:>9.0f}x"
-              f" {r_cpu / p_cpu:>9.0f}x   ({kb:.0f} kB/frame)")
+        print(
+            f"   {w}x{h:<5} {p_fps:>16.0f} {p_cpu:>13.3f} {r_fps:>14.1f} {r_cpu:>13.2f} {p_fps / r_fps:>9.0f}x"
+            f" {r_cpu / p_cpu:>9.0f}x   ({kb:.0f} kB/frame)"
+        )
 
 
 def bench_host_encode() -> None:
-    print("\n2. Host JPEG encoding where the camera sends YUYV (UVC fallback, ZED eyes), vs OpenCV"
-          " (cvtColor YUYV->BGR + imencode q=90)")
+    print(
+        "\n2. Host JPEG encoding where the camera sends YUYV (UVC fallback, ZED eyes), vs OpenCV"
+        " (cvtColor YUYV->BGR + imencode q=90)"
+    )
     print(f"   {'what':<24} {'sovkit fps':>11} {'CPU ms':>8} {'OpenCV fps':>11} {'CPU ms':>8} {'CPU ratio':>10}")
     for w, h in SIZES:
         yuyv = rgb_to_yuyv(road_rgb(w, h, 0))
@@ -142,8 +148,10 @@ def bench_host_encode() -> None:
             return n
 
         z_fps, z_cpu = timed(n, zed)
-        print(f"   {f'ZED split 2x{w}x{h}':<24} {z_fps:>11.1f} {z_cpu:>8.2f}   both eyes at {fps} fps:"
-              f" {z_cpu * fps / 10:.0f}% of a core")
+        print(
+            f"   {f'ZED split 2x{w}x{h}':<24} {z_fps:>11.1f} {z_cpu:>8.2f}   both eyes at {fps} fps:"
+            f" {z_cpu * fps / 10:.0f}% of a core"
+        )
 
 
 def bench_cdr() -> None:
@@ -159,13 +167,17 @@ def bench_cdr() -> None:
     for i in range(n // 20):
         generic({"header": header(i, "camera_front"), "format": "jpeg", "data": data})
     slow = (time.perf_counter() - t) / (n // 20)
-    print(f"\n3. CompressedImage CDR ({len(data) / 1e3:.0f} kB JPEG): fixed layout {fast * 1e6:.1f} µs,"
-          f" mcap-ros2-support generic {slow * 1e6:.0f} µs -> {slow / fast:.0f}x")
+    print(
+        f"\n3. CompressedImage CDR ({len(data) / 1e3:.0f} kB JPEG): fixed layout {fast * 1e6:.1f} µs,"
+        f" mcap-ros2-support generic {slow * 1e6:.0f} µs -> {slow / fast:.0f}x"
+    )
 
 
 def bench_recording(tmp: Path, seconds: float) -> None:
-    print(f"\n4. Recording 30 fps 1280x720 through the fake backend into MCAP for {seconds:g} s "
-          "(CPU of the whole process: fake camera, driver, writer)")
+    print(
+        f"\n4. Recording 30 fps 1280x720 through the fake backend into MCAP for {seconds:g} s "
+        "(CPU of the whole process: fake camera, driver, writer)"
+    )
     folder = tmp / "frames"
     folder.mkdir()
     wide = [road_rgb(1600, 900, i) for i in range(3)]
@@ -173,17 +185,24 @@ def bench_recording(tmp: Path, seconds: float) -> None:
         x, y = (i * 7) % 320, (i * 3) % 180
         (folder / f"f{i:03d}.jpg").write_bytes(jpeg_of(np.ascontiguousarray(wide[i % 3][y : y + 720, x : x + 1280])))
     for compression in ("zstd", "none"):
-        rig = parse_rig({"rig": "bench", "output": {"compression": compression},
-                         "devices": {"front": {"kind": "camera", "backend": "fake", "device": str(folder)}}})
+        rig = parse_rig(
+            {
+                "rig": "bench",
+                "output": {"compression": compression},
+                "devices": {"front": {"kind": "camera", "backend": "fake", "device": str(folder)}},
+            }
+        )
         out = tmp / f"rec_{compression}.mcap"
         cpu, wall = time.process_time(), time.perf_counter()
         result = Recorder(rig, out).run(seconds)
         cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
         frames = result.devices["front"]["frames"]
         info = {t.topic: t for t in log_info(out).topics}["/camera/front/image/compressed"]
-        print(f"   compression {compression:<5}: {frames} frames ({info.rate_hz:.2f} fps), "
-              f"{out.stat().st_size / 1e6 / wall:.1f} MB/s, CPU {cpu / wall * 100:.1f}% of one core "
-              f"= {cpu / frames * 1e3:.2f} ms/frame; cores left free: {2 - cpu / wall:.2f} of 2")
+        print(
+            f"   compression {compression:<5}: {frames} frames ({info.rate_hz:.2f} fps), "
+            f"{out.stat().st_size / 1e6 / wall:.1f} MB/s, CPU {cpu / wall * 100:.1f}% of one core "
+            f"= {cpu / frames * 1e3:.2f} ms/frame; cores left free: {2 - cpu / wall:.2f} of 2"
+        )
 
 
 def main() -> None:

@@ -63,8 +63,10 @@ def bench_decode(n: int) -> None:
     db = cantools.database.load_file(str(packaged_dbc()))
     assert isinstance(db, cantools.database.can.Database)
     print(f"1. decode {n} frames (best of 3)")
-    print(f"   {'layout':<22} {'cantools decode_message':>24} {'sovkit decode only':>20} {'sovkit TireCanProtocol':>24}"
-          f" {'sovkit/cantools':>16}")
+    print(
+        f"   {'layout':<22} {'cantools decode_message':>24} {'sovkit decode only':>20} {'sovkit TireCanProtocol':>24}"
+        f" {'sovkit/cantools':>16}"
+    )
     for fd, rate in ((False, 500.0), (True, 3200.0)):
         layout = CanTireLayout.load(None, None, fd=fd)
         batch = frames(layout, n, rate)
@@ -76,8 +78,12 @@ def bench_decode(n: int) -> None:
             for ident, data in raw:
                 decode(ident, data)
 
-        def ours(batch: list[tuple[can.Message, int]] = batch, layout: CanTireLayout = layout, fd: bool = fd,
-                 rate: float = rate) -> None:
+        def ours(
+            batch: list[tuple[can.Message, int]] = batch,
+            layout: CanTireLayout = layout,
+            fd: bool = fd,
+            rate: float = rate,
+        ) -> None:
             p = TireCanProtocol(layout, wheel="fr", fd=fd, rate=rate)
             records = p.feed_many(batch) + p.flush(batch[-1][1])
             assert len(records) == len(batch) * (1 + layout.slots)
@@ -88,11 +94,15 @@ def bench_decode(n: int) -> None:
 
         t_bare, t_dec, t_ours = best_of(bare), best_of(decode_only), best_of(ours)
         name = f"{layout.message.name} ({layout.slots}/frame)"
-        print(f"   {name:<22} {n / t_bare:>17,.0f} fr/s {n / t_dec:>13,.0f} fr/s {n / t_ours:>17,.0f} fr/s"
-              f" {t_bare / t_ours:>16.2f}")
+        print(
+            f"   {name:<22} {n / t_bare:>17,.0f} fr/s {n / t_dec:>13,.0f} fr/s {n / t_ours:>17,.0f} fr/s"
+            f" {t_bare / t_ours:>16.2f}"
+        )
         per = n * layout.slots
-        print(f"   {'':<22} {per / t_bare:>12,.0f} samples/s {per / t_dec:>8,.0f} samples/s"
-              f" {per / t_ours:>12,.0f} samples/s")
+        print(
+            f"   {'':<22} {per / t_bare:>12,.0f} samples/s {per / t_dec:>8,.0f} samples/s"
+            f" {per / t_ours:>12,.0f} samples/s"
+        )
 
 
 def thread_cpu(thread: threading.Thread) -> float:
@@ -103,12 +113,22 @@ def thread_cpu(thread: threading.Thread) -> float:
 
 def bench_record(seconds: float) -> None:
     channel = f"bench-{uuid.uuid4().hex[:8]}"
-    rig = parse_rig({
-        "rig": "bench-can",
-        "output": {"compression": "zstd"},
-        "devices": {"tire_fr": {"kind": "tire-can", "interface": "virtual", "channel": channel, "wheel": "fr",
-                                "fd": True, "rate": 3200}},
-    })
+    rig = parse_rig(
+        {
+            "rig": "bench-can",
+            "output": {"compression": "zstd"},
+            "devices": {
+                "tire_fr": {
+                    "kind": "tire-can",
+                    "interface": "virtual",
+                    "channel": channel,
+                    "wheel": "fr",
+                    "fd": True,
+                    "rate": 3200,
+                }
+            },
+        }
+    )
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
         recorder = Recorder(rig, out)

@@ -59,9 +59,24 @@ def rtk_stream(seconds: float = 300.0, rate: float = 20.0) -> Chunks:
     period = round(1e9 / rate)
     t0 = 1_797_000_000_000_000_000
     return [
-        (epoch_sentences(GnssEpoch(t0 + k * period, 31.2 + k * 1e-7, 121.4 + k * 2e-7, 10.0, 12.5, 63.0, 4,
-                                   std_lat_m=0.01, std_lon_m=0.012, std_alt_m=0.02, age_s=1.0)),
-         t0 + k * period + 30_000_000)
+        (
+            epoch_sentences(
+                GnssEpoch(
+                    t0 + k * period,
+                    31.2 + k * 1e-7,
+                    121.4 + k * 2e-7,
+                    10.0,
+                    12.5,
+                    63.0,
+                    4,
+                    std_lat_m=0.01,
+                    std_lon_m=0.012,
+                    std_alt_m=0.02,
+                    age_s=1.0,
+                )
+            ),
+            t0 + k * period + 30_000_000,
+        )
         for k in range(int(seconds * rate))
     ]
 
@@ -74,7 +89,7 @@ def bare_parse_used(data: bytes) -> int:
     n = 0
     for m in LINE.finditer(data):
         raw = m.group()
-        addr = raw[1:raw.find(b",")]
+        addr = raw[1 : raw.find(b",")]
         if addr[2:].decode(errors="replace") in DECODED:
             try:
                 NMEAReader.parse(raw)
@@ -131,9 +146,11 @@ def main() -> None:
         for label, n, t in rows:
             print(f"  {label:52s} {n / t:9.0f} sentences/s  {t / n * 1e6:6.1f} us/sentence")
         rate = n_bare / t_bare
-        print(f"  ratio to NMEAReader: wrapper {n_ours / t_wrap / rate:.2f}x, "
-              f"full pipeline {n_ours / t_ours / rate:.2f}x; the full pipeline costs "
-              f"{(t_ours - t_wrap) / epochs * 1e6:.0f} us per epoch on top of decoding")
+        print(
+            f"  ratio to NMEAReader: wrapper {n_ours / t_wrap / rate:.2f}x, "
+            f"full pipeline {n_ours / t_ours / rate:.2f}x; the full pipeline costs "
+            f"{(t_ours - t_wrap) / epochs * 1e6:.0f} us per epoch on top of decoding"
+        )
 
 
 if __name__ == "__main__":

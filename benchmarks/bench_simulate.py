@@ -89,24 +89,34 @@ def main() -> None:
     cpu = time.process_time() - cpu0
     size = out.stat().st_size / 1e6
     tire = scenario.tires[0]
-    print(f"scenario {scenario.scenario!r}: {args.duration:.0f} s drive, tire {tire.rate:.0f} Hz, "
-          f"GNSS {scenario.gnss.rate:.0f} Hz, camera {scenario.camera.fps:.0f} fps at {args.width}x{args.height}")
+    print(
+        f"scenario {scenario.scenario!r}: {args.duration:.0f} s drive, tire {tire.rate:.0f} Hz, "
+        f"GNSS {scenario.gnss.rate:.0f} Hz, camera {scenario.camera.fps:.0f} fps at {args.width}x{args.height}"
+    )
     ten_min = 600 * result.wall_seconds / result.drive_seconds / 60
-    print(f"wall {result.wall_seconds:.1f} s (CPU {cpu:.1f} s): {result.drive_seconds / result.wall_seconds:.2f} "
-          f"drive s per wall s; a 10-minute drive takes {ten_min:.1f} min")
-    print(f"wrote {result.messages} messages, {size:.0f} MB ({size / result.wall_seconds:.1f} MB/s): "
-          f"{result.frames} frames, {result.tire_samples} tire samples, {result.epochs} GNSS epochs; "
-          f"{sim.surface.tiles_made} road tiles")
+    print(
+        f"wall {result.wall_seconds:.1f} s (CPU {cpu:.1f} s): {result.drive_seconds / result.wall_seconds:.2f} "
+        f"drive s per wall s; a 10-minute drive takes {ten_min:.1f} min"
+    )
+    print(
+        f"wrote {result.messages} messages, {size:.0f} MB ({size / result.wall_seconds:.1f} MB/s): "
+        f"{result.frames} frames, {result.tire_samples} tire samples, {result.epochs} GNSS epochs; "
+        f"{sim.surface.tiles_made} road tiles"
+    )
     staged = sum(result.timings.values())
     for name, seconds in sorted(result.timings.items(), key=lambda kv: -kv[1]):
         print(f"  {name:<14} {seconds:7.1f} s  {100 * seconds / result.wall_seconds:5.1f} %")
     rest = result.wall_seconds - staged
-    print(f"  {'decode+write':<14} {rest:7.1f} s  {100 * rest / result.wall_seconds:5.1f} %  "
-          "(protocols, CDR, MCAP chunks, zstd)")
+    print(
+        f"  {'decode+write':<14} {rest:7.1f} s  {100 * rest / result.wall_seconds:5.1f} %  "
+        "(protocols, CDR, MCAP chunks, zstd)"
+    )
     r = bench_renderer(scenario, args.width, args.height)
-    print(f"renderer: {r['render_ms']:.2f} ms/frame (mip bands, bilinear) vs cv2.warpPerspective "
-          f"{r['warp_ms']:.2f} ms/frame (one homography, no mipmaps): {r['render_ms'] / r['warp_ms']:.2f}x; "
-          f"JPEG (Pillow) {r['jpeg_ms']:.2f} ms/frame")
+    print(
+        f"renderer: {r['render_ms']:.2f} ms/frame (mip bands, bilinear) vs cv2.warpPerspective "
+        f"{r['warp_ms']:.2f} ms/frame (one homography, no mipmaps): {r['render_ms'] / r['warp_ms']:.2f}x; "
+        f"JPEG (Pillow) {r['jpeg_ms']:.2f} ms/frame"
+    )
     frames_s = result.timings.get("camera", 0.0) / max(result.frames, 1) * 1e3
     print(f"camera stage in the drive: {frames_s:.2f} ms/frame including new road tiles and textures")
     if not args.keep:

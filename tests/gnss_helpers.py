@@ -30,8 +30,18 @@ def config(**overrides: Any) -> NmeaSerialConfig:
 def epochs(n: int, *, rate: float = 10.0, t0: int = T0, **fields: Any) -> list[GnssEpoch]:
     """``n`` epochs on the UTC grid moving east-north-east at 8 m/s."""
     period = round(1e9 / rate)
-    base: dict[str, Any] = {"lat": 31.2, "lon": 121.4, "alt": 12.5, "speed_mps": 8.0, "course_deg": 70.0, "quality": 4,
-            "std_lat_m": 0.01, "std_lon_m": 0.012, "std_alt_m": 0.02, "age_s": 1.0}
+    base: dict[str, Any] = {
+        "lat": 31.2,
+        "lon": 121.4,
+        "alt": 12.5,
+        "speed_mps": 8.0,
+        "course_deg": 70.0,
+        "quality": 4,
+        "std_lat_m": 0.01,
+        "std_lon_m": 0.012,
+        "std_alt_m": 0.02,
+        "age_s": 1.0,
+    }
     base.update(fields)
     out = []
     for k in range(n):

@@ -53,10 +53,18 @@ def test_a_missing_sdk_is_an_error_only_for_its_backend_and_names_the_install_co
 
 def test_sov_record_reports_a_missing_camera_in_one_line(tmp_path: Path) -> None:
     rig = tmp_path / "rig.yaml"
-    rig.write_text(yaml.safe_dump({"rig": "r", "devices": {"front": {"kind": "camera", "backend": "uvc",
-                                                                     "device": "/dev/video95"}}}))
-    done = subprocess.run(sov_cmd("record", str(rig), "--out", str(tmp_path / "x.mcap"), "-d", "1"),
-                          capture_output=True, text=True, timeout=60, check=False)
+    rig.write_text(
+        yaml.safe_dump(
+            {"rig": "r", "devices": {"front": {"kind": "camera", "backend": "uvc", "device": "/dev/video95"}}}
+        )
+    )
+    done = subprocess.run(
+        sov_cmd("record", str(rig), "--out", str(tmp_path / "x.mcap"), "-d", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert done.returncode == 1
     assert done.stderr.startswith("sov record: error: no camera at /dev/video95") and done.stderr.count("\n") == 1
     assert not (tmp_path / "x.mcap").exists()

@@ -39,8 +39,9 @@ def record(tmp_path: Path, seconds: float, **device: Any) -> tuple[dict[str, Any
     return report, result.devices["front"], images
 
 
-def check_log(report: dict[str, Any], stats: dict[str, Any], images: list[Any], frames: list[bytes],
-              jitter_ms: float) -> None:
+def check_log(
+    report: dict[str, Any], stats: dict[str, Any], images: list[Any], frames: list[bytes], jitter_ms: float
+) -> None:
     codec = CompressedImageCodec("camera_front")
     sent = {f["sequence"]: f for f in report["frames"]}
     seqs = [m.sequence for m in images]
@@ -68,9 +69,7 @@ def check_log(report: dict[str, Any], stats: dict[str, Any], images: list[Any], 
 def test_image_folder_at_30fps_every_frame_once_bytes_identical_stamps_exact_drops_exact(tmp_path: Path) -> None:
     frames = camera_frames(150)
     folder = write_folder(tmp_path / "frames", frames)
-    report, stats, images = record(
-        tmp_path, 4.2, device=str(folder), loop=False, drop_every=7, jitter_ms=12.0, seed=3
-    )
+    report, stats, images = record(tmp_path, 4.2, device=str(folder), loop=False, drop_every=7, jitter_ms=12.0, seed=3)
     assert report["dropped"][:3] == [6, 13, 20]
     check_log(report, stats, images, frames, jitter_ms=12.0)
     info = log_info(tmp_path / "drive.mcap")
@@ -152,8 +151,10 @@ def test_an_unplugged_camera_is_reopened_and_the_outage_counted(tmp_path: Path) 
     assert 0.5e9 < outage < 3.0e9  # unplugged until the reopen back-off finds it again
     assert stamps[0] < stamps[np.argmax(np.diff(stamps))] < stamps[-1] - 0.5e9  # frames before and after
     assert stats["long_intervals"] == 1 and stats["frames_dropped"] == round(outage / PERIOD) - 1
-    assert all(decode == frames[m.sequence % 15] for m, decode in
-               ((m, CompressedImageCodec("camera_front").decode(m.data)[1]) for m in images))
+    assert all(
+        decode == frames[m.sequence % 15]
+        for m, decode in ((m, CompressedImageCodec("camera_front").decode(m.data)[1]) for m in images)
+    )
 
 
 def make_driver(**device: Any) -> Any:
@@ -223,8 +224,22 @@ def test_sov_fake_camera_writes_what_it_delivered(tmp_path: Path) -> None:
     frames = camera_frames(20, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)
     out, report = tmp_path / "out", tmp_path / "r.json"
-    args = ["fake", "camera", str(folder), "--width", "640", "--height", "360", "--no-loop",
-            "--drop-every", "4", "--out", str(out), "--report", str(report)]
+    args = [
+        "fake",
+        "camera",
+        str(folder),
+        "--width",
+        "640",
+        "--height",
+        "360",
+        "--no-loop",
+        "--drop-every",
+        "4",
+        "--out",
+        str(out),
+        "--report",
+        str(report),
+    ]
     done = subprocess.run(sov_cmd(*args), capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 0, done.stderr
     assert "delivered 15 frames" in done.stdout and "dropped 5 on purpose" in done.stdout
@@ -249,10 +264,12 @@ def test_sov_fake_camera_writes_an_mjpeg_video_the_fake_backend_replays(tmp_path
 
 
 def test_sov_fake_camera_errors_and_help(tmp_path: Path) -> None:
-    done = subprocess.run(sov_cmd("fake", "camera", str(tmp_path / "none")), capture_output=True, text=True,
-                          timeout=60, check=False)
+    done = subprocess.run(
+        sov_cmd("fake", "camera", str(tmp_path / "none")), capture_output=True, text=True, timeout=60, check=False
+    )
     assert done.returncode == 1 and "no video file or image folder" in done.stderr
     assert done.stderr.count("\n") == 1
-    helped = subprocess.run(sov_cmd("fake", "camera", "--help"), capture_output=True, text=True, timeout=60,
-                            check=False)
+    helped = subprocess.run(
+        sov_cmd("fake", "camera", "--help"), capture_output=True, text=True, timeout=60, check=False
+    )
     assert helped.returncode == 0 and "--drop-every" in helped.stdout and "sim:SCENARIO.yaml" in helped.stdout

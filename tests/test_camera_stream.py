@@ -48,8 +48,9 @@ def test_compressed_image_codec_is_byte_identical_to_the_generic_encoder(
     [
         CameraCalibration(1280, 720),
         from_intrinsics(1280, 720, [[900.0, 0, 640.5], [0, 901.0, 360.25], [0, 0, 1]], [-0.1, 0.01, 0.001, 0, -0.002]),
-        from_intrinsics(672, 376, (350.0, 0, 336, 0, 350.0, 188, 0, 0, 1), [0.0] * 8, model="rational_polynomial",
-                        tx=-42.0),
+        from_intrinsics(
+            672, 376, (350.0, 0, 336, 0, 350.0, 188, 0, 0, 1), [0.0] * 8, model="rational_polynomial", tx=-42.0
+        ),
     ],
 )
 def test_camera_info_template_is_byte_identical_for_every_stamp(calibration: CameraCalibration) -> None:

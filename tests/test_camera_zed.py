@@ -65,13 +65,14 @@ def test_a_frame_of_the_wrong_size_is_a_device_error() -> None:
         split_eyes(bytes(2 * 672 * 2 * 375 + 1), 672, 376)
 
 
-@pytest.mark.parametrize(
-    ("size", "fps"), [((1280, 720), 100.0), ((2208, 1242), 30.0), ((640, 480), 30.0)]
-)
+@pytest.mark.parametrize(("size", "fps"), [((1280, 720), 100.0), ((2208, 1242), 30.0), ((640, 480), 30.0)])
 def test_modes_a_zed_does_not_offer_are_refused_with_the_list(size: tuple[int, int], fps: float) -> None:
     spec = {"kind": "camera", "backend": "zed", "device": "0", "width": size[0], "height": size[1], "fps": fps}
-    with pytest.raises(ConfigError, match=r"a ZED offers no .*; modes: 2208x1242@15, 1920x1080@15/30, "
-                                          r"1280x720@15/30/60, 672x376@15/30/60/100"):
+    with pytest.raises(
+        ConfigError,
+        match=r"a ZED offers no .*; modes: 2208x1242@15, 1920x1080@15/30, "
+        r"1280x720@15/30/60, 672x376@15/30/60/100",
+    ):
         parse_rig({"rig": "r", "devices": {"zed": spec}})
 
 
@@ -107,10 +108,21 @@ def test_zed_sdk_required_but_missing_says_how_to_install_it() -> None:
 
 def test_zed_calibration_file_is_used_for_camera_info(tmp_path: Path) -> None:
     conf = tmp_path / "SN1.conf"
-    conf.write_text("[LEFT_CAM_VGA]\nfx=350\nfy=351\ncx=336\ncy=188\n[RIGHT_CAM_VGA]\nfx=349\nfy=350\ncx=330\n"
-                    "cy=190\n[STEREO]\nBaseline=63\n")
-    config = CameraConfig(kind="camera", backend="zed", device="0", width=672, height=376, fps=100,
-                          eyes=["left", "right"], zed_sdk="never", calibration=str(conf))
+    conf.write_text(
+        "[LEFT_CAM_VGA]\nfx=350\nfy=351\ncx=336\ncy=188\n[RIGHT_CAM_VGA]\nfx=349\nfy=350\ncx=330\n"
+        "cy=190\n[STEREO]\nBaseline=63\n"
+    )
+    config = CameraConfig(
+        kind="camera",
+        backend="zed",
+        device="0",
+        width=672,
+        height=376,
+        fps=100,
+        eyes=["left", "right"],
+        zed_sdk="never",
+        calibration=str(conf),
+    )
     source = CameraDriver("front", config).source
     left, right = source.calibration("left"), source.calibration("right")
     assert left is not None and right is not None

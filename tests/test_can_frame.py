@@ -25,10 +25,17 @@ def test_frame_codec_is_byte_identical_to_the_generic_encoder(
 ) -> None:
     rtr, ext, err = flags
     ours = CanFrameCodec(fid).encode(stamp, ident, data, is_rtr=rtr, is_extended=ext, is_error=err)
-    generic = encoder(FRAME_SCHEMA)({
-        "header": header(stamp, fid), "id": ident, "is_rtr": rtr, "is_extended": ext, "is_error": err,
-        "dlc": len(data), "data": list(data.ljust(8, b"\0")),
-    })
+    generic = encoder(FRAME_SCHEMA)(
+        {
+            "header": header(stamp, fid),
+            "id": ident,
+            "is_rtr": rtr,
+            "is_extended": ext,
+            "is_error": err,
+            "dlc": len(data),
+            "data": list(data.ljust(8, b"\0")),
+        }
+    )
     assert ours == generic
     back = CanFrameCodec(fid).decode(ours)
     assert (back.stamp_ns, back.arbitration_id, back.is_extended, back.dlc) == (stamp, ident, ext, len(data))
@@ -42,10 +49,20 @@ def test_fd_frame_codec_is_byte_identical_to_the_generic_encoder(
 ) -> None:
     fd, brs = flags
     ours = CanFdFrameCodec(fid).encode(stamp, ident, data, is_fd=fd, brs=brs, esi=not brs)
-    generic = encoder(FD_FRAME_SCHEMA)({
-        "header": header(stamp, fid), "id": ident, "is_rtr": False, "is_extended": False, "is_error": False,
-        "dlc": len(data), "is_fd": fd, "brs": brs, "esi": not brs, "data": data,
-    })
+    generic = encoder(FD_FRAME_SCHEMA)(
+        {
+            "header": header(stamp, fid),
+            "id": ident,
+            "is_rtr": False,
+            "is_extended": False,
+            "is_error": False,
+            "dlc": len(data),
+            "is_fd": fd,
+            "brs": brs,
+            "esi": not brs,
+            "data": data,
+        }
+    )
     assert ours == generic
     back = CanFdFrameCodec(fid).decode(ours)
     assert (back.stamp_ns, back.data, back.is_fd, back.brs, back.esi) == (stamp, data, fd, brs, not brs)

@@ -102,7 +102,9 @@ def test_unknown_id_wrong_dlc_error_and_remote_frames_are_counted_and_kept_raw()
     raw = [CanFrameCodec("tire_fr").decode(r.data) for r in out if r.topic == "/tire/fr/raw"]
     assert [r.sequence for r in out if r.topic == "/tire/fr/raw"] == list(range(6))
     assert [(f.arbitration_id, f.is_extended, f.dlc, f.data) for f in raw[:3]] == [
-        (0x100, False, 2, b"\x01\x02"), (0x375, True, 3, b"\x01\x02\x03"), (0x375, False, 6, bytes(range(1, 7)))
+        (0x100, False, 2, b"\x01\x02"),
+        (0x375, True, 3, b"\x01\x02\x03"),
+        (0x375, False, 6, bytes(range(1, 7))),
     ]
     assert raw[3].is_rtr and raw[3].dlc == 8 and raw[4].is_error and raw[4].arbitration_id == 0x44
     _, values, _ = accel(out)
@@ -178,8 +180,9 @@ def user_layout(message: str) -> CanTireLayout:
     if message == "WheelVib":
         sig = CanSignals("WheelVib", x="Acc_Rad", y="Acc_Tan", z="Acc_Lat", time="Stamp")
     else:
-        sig = CanSignals("WheelVibFd", x=["Ax_0", "Ax_1"], y=["Ay_0", "Ay_1"], z=["Az_0", "Az_1"],
-                         time="Time", period="Period")
+        sig = CanSignals(
+            "WheelVibFd", x=["Ax_0", "Ax_1"], y=["Ay_0", "Ay_1"], z=["Az_0", "Az_1"], time="Time", period="Period"
+        )
     return CanTireLayout.load(str(USER_DBC), sig, fd=message != "WheelVib")
 
 

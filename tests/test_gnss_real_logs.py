@@ -188,12 +188,21 @@ def solution(epoch: RefEpoch) -> dict[str, Any] | None:
     if primary is None:
         return None
     q = _quality(primary)
-    out: dict[str, Any] = {"tod": epoch.tod, "quality": q, "lat": math.nan, "lon": math.nan, "speed": math.nan,
-                           "speed_from_rmc": False, "corrupted": epoch.corrupted, "ambiguous": epoch.ambiguous}
+    out: dict[str, Any] = {
+        "tod": epoch.tod,
+        "quality": q,
+        "lat": math.nan,
+        "lon": math.nan,
+        "speed": math.nan,
+        "speed_from_rmc": False,
+        "corrupted": epoch.corrupted,
+        "ambiguous": epoch.ambiguous,
+    }
     if q <= 0:
         return out
-    pos = next((p for s in [primary, *(x for k in ("GGA", "GNS", "RMC", "GLL") for x in by[k])]
-                if (p := _position(s))), None)
+    pos = next(
+        (p for s in [primary, *(x for k in ("GGA", "GNS", "RMC", "GLL") for x in by[k])] if (p := _position(s))), None
+    )
     if pos:
         out["lat"], out["lon"] = pos
     rmc = next((s for s in by["RMC"] if _get(s.f, 2) == "A" and not math.isnan(_num(_get(s.f, 7)))), None)
@@ -229,15 +238,26 @@ def gpsd_fixes(name: str) -> dict[int, dict[str, Any]]:
 
 def record_log(name: str, tmp_path: Path) -> tuple[Any, Recorder, Path]:
     link, out = tmp_path / "gnss", tmp_path / f"{name}.mcap"
-    fake = FakeGnss(link, nmea_log=DATA / name, speed=50.0, max_gap_s=0.2,
-                    faults=GnssFaults(bad_checksum_every=BAD_EVERY), settle_s=0.1)
+    fake = FakeGnss(
+        link,
+        nmea_log=DATA / name,
+        speed=50.0,
+        max_gap_s=0.2,
+        faults=GnssFaults(bad_checksum_every=BAD_EVERY),
+        settle_s=0.1,
+    )
     reports: list[Any] = []
     fake_thread = threading.Thread(target=lambda: reports.append(fake.run()))
     fake_thread.start()
     while not link.exists():
         time.sleep(0.005)
-    rig = parse_rig({"rig": "replay", "output": {"flush_seconds": 0.5},
-                     "devices": {"gnss": {"kind": "nmea-serial", "port": str(link), "week_rollover": False}}})
+    rig = parse_rig(
+        {
+            "rig": "replay",
+            "output": {"flush_seconds": 0.5},
+            "devices": {"gnss": {"kind": "nmea-serial", "port": str(link), "week_rollover": False}},
+        }
+    )
     recorder = Recorder(rig, out)
     results: list[Any] = []
     rec_thread = threading.Thread(target=lambda: results.append(recorder.run()))

@@ -31,8 +31,11 @@ t_s,lat_deg,lon_deg,alt_m,speed_mps,course_deg,quality,satellites,hdop
 
 
 def gnss_rig(port: Path, **device: Any) -> dict[str, Any]:
-    return {"rig": "gnss-test", "output": {"flush_seconds": 0.5},
-            "devices": {"gnss": {"kind": "nmea-serial", "port": str(port), **device}}}
+    return {
+        "rig": "gnss-test",
+        "output": {"flush_seconds": 0.5},
+        "devices": {"gnss": {"kind": "nmea-serial", "port": str(port), **device}},
+    }
 
 
 def record_with(fake: FakeGnss, seconds: float, rig: dict[str, Any], out: Path) -> tuple[Any, Recorder]:
@@ -61,8 +64,15 @@ def read(out: Path, topic: str, schema: str) -> list[tuple[Any, Any]]:
 def test_transitions_and_faults_through_a_pty_every_epoch_exact_and_stamped(tmp_path: Path) -> None:
     csv = tmp_path / "drive.csv"
     csv.write_text(TRANSITIONS)
-    fake = FakeGnss(tmp_path / "gnss", rate=10.0, trajectory=load_trajectory(csv), latency_ms=20.0, jitter_ms=3.0,
-                    faults=GnssFaults(bad_checksum_every=13, truncate_every=7, garbage_every=5), seed=2)
+    fake = FakeGnss(
+        tmp_path / "gnss",
+        rate=10.0,
+        trajectory=load_trajectory(csv),
+        latency_ms=20.0,
+        jitter_ms=3.0,
+        faults=GnssFaults(bad_checksum_every=13, truncate_every=7, garbage_every=5),
+        seed=2,
+    )
     out = tmp_path / "drive.mcap"
     report, recorder = record_with(fake, 3.2, gnss_rig(fake.pty.link, output_latency_ms=20.0), out)
     sent = [e for e in report.epochs if e["delivered"]]
@@ -165,8 +175,26 @@ def test_sov_fake_gnss_cli_help_and_errors(tmp_path: Path, capsys: pytest.Captur
 
 def test_sov_fake_gnss_subprocess_feeds_a_recording(tmp_path: Path) -> None:
     link, report_path = tmp_path / "gnss", tmp_path / "gnss.json"
-    fake = FakeProcess(["fake", "gnss", "--link", str(link), "--rate", "5", "--seconds", "2", "--report",
-                        str(report_path), "--sentences", "GGA,RMC,GSA", "--talker", "GP"], link, report_path)
+    fake = FakeProcess(
+        [
+            "fake",
+            "gnss",
+            "--link",
+            str(link),
+            "--rate",
+            "5",
+            "--seconds",
+            "2",
+            "--report",
+            str(report_path),
+            "--sentences",
+            "GGA,RMC,GSA",
+            "--talker",
+            "GP",
+        ],
+        link,
+        report_path,
+    )
     recorder = Recorder(parse_rig(gnss_rig(link)), tmp_path / "cli.mcap")
     results: list[Any] = []
     rec = threading.Thread(target=lambda: results.append(recorder.run()))
@@ -193,8 +221,13 @@ def test_driver_and_registry_satisfy_the_driver_protocol() -> None:
     cfg = NmeaSerialConfig(kind="nmea-serial", port="loop://", init_commands=["$PCAS02,50"], init_delay_s=0.0)
     driver: Driver = NmeaSerialDriver("gnss", cfg)
     assert isinstance(driver, Driver)
-    assert [s.topic for s in driver.describe()] == ["/gnss/fix", "/gnss/velocity", "/gnss/quality", "/gnss/nmea",
-                                                     "/gnss/raw"]
+    assert [s.topic for s in driver.describe()] == [
+        "/gnss/fix",
+        "/gnss/velocity",
+        "/gnss/quality",
+        "/gnss/nmea",
+        "/gnss/raw",
+    ]
     records: list[Any] = []
     driver.open()  # loop:// echoes what is written: the driver reads back its own init command
     driver.start(records.extend)

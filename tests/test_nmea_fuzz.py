@@ -81,8 +81,29 @@ def test_sentence_codec_is_byte_identical_to_the_generic_encoder(frame_id: str, 
 
 
 FIELD = st.one_of(
-    st.sampled_from(["", "0", "4", "99999999999", "-3", "1e400", "nan", "123519", "235960", "4807.038", "N", "W",
-                     "A", "V", "RRN", "120394", "1.5", "00", "2026"]),
+    st.sampled_from(
+        [
+            "",
+            "0",
+            "4",
+            "99999999999",
+            "-3",
+            "1e400",
+            "nan",
+            "123519",
+            "235960",
+            "4807.038",
+            "N",
+            "W",
+            "A",
+            "V",
+            "RRN",
+            "120394",
+            "1.5",
+            "00",
+            "2026",
+        ]
+    ),
     st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E, exclude_characters="$*,"), max_size=12),
 )
 
@@ -90,10 +111,14 @@ FIELD = st.one_of(
 @settings(max_examples=250, deadline=None)
 @given(
     sentences=st.lists(
-        st.tuples(st.sampled_from(["GP", "GN", "GL", "BD", "P", "GY"]),
-                  st.sampled_from(["GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL", "GSV", "TXT"]),
-                  st.lists(FIELD, max_size=20)),
-        min_size=1, max_size=12),
+        st.tuples(
+            st.sampled_from(["GP", "GN", "GL", "BD", "P", "GY"]),
+            st.sampled_from(["GGA", "RMC", "VTG", "GST", "ZDA", "GSA", "GNS", "GLL", "GSV", "TXT"]),
+            st.lists(FIELD, max_size=20),
+        ),
+        min_size=1,
+        max_size=12,
+    ),
     step_ns=st.sampled_from([0, 50_000_000]),
 )
 def test_valid_checksums_around_any_field_contents_never_raise(
@@ -137,18 +162,53 @@ def test_precompiled_fix_velocity_quality_codecs_are_byte_identical(
     )
 
     h = header(stamp, frame_id)
-    fix = {"header": h, "status": {"status": ints[0] - 128, "service": ints[1] * 255}, "latitude": numbers[0],
-           "longitude": numbers[1], "altitude": numbers[2], "position_covariance": numbers[3:12],
-           "position_covariance_type": ints[2]}
+    fix = {
+        "header": h,
+        "status": {"status": ints[0] - 128, "service": ints[1] * 255},
+        "latitude": numbers[0],
+        "longitude": numbers[1],
+        "altitude": numbers[2],
+        "position_covariance": numbers[3:12],
+        "position_covariance_type": ints[2],
+    }
     assert encode_fix(fix) == encoder(FIX_SCHEMA)(fix)
-    vel = {"header": h, "twist": {"twist": {"linear": dict(zip("xyz", numbers[12:15], strict=True)),
-                                            "angular": dict(zip("xyz", numbers[15:18], strict=True))},
-                                  "covariance": numbers[:36]}}
+    vel = {
+        "header": h,
+        "twist": {
+            "twist": {
+                "linear": dict(zip("xyz", numbers[12:15], strict=True)),
+                "angular": dict(zip("xyz", numbers[15:18], strict=True)),
+            },
+            "covariance": numbers[:36],
+        },
+    }
     assert encode_velocity(vel) == encoder(VELOCITY_SCHEMA)(vel)
-    keys = ["hdop", "pdop", "vdop", "age_of_corrections_s", "altitude_msl_m", "geoid_separation_m", "std_lat_m",
-            "std_lon_m", "std_alt_m", "speed_mps", "course_deg"]
-    q = {"header": h, "quality": ints[3], "quality_source": texts[0], "utc_ns": utc, "date_source": texts[1],
-         "satellites": ints[4] * 250, "fix_mode": ints[5], "station_id": texts[2], "mode_indicator": texts[3],
-         "talkers": texts[4], "sentences": ints[0], "epochs_missed": ints[1]}
+    keys = [
+        "hdop",
+        "pdop",
+        "vdop",
+        "age_of_corrections_s",
+        "altitude_msl_m",
+        "geoid_separation_m",
+        "std_lat_m",
+        "std_lon_m",
+        "std_alt_m",
+        "speed_mps",
+        "course_deg",
+    ]
+    q = {
+        "header": h,
+        "quality": ints[3],
+        "quality_source": texts[0],
+        "utc_ns": utc,
+        "date_source": texts[1],
+        "satellites": ints[4] * 250,
+        "fix_mode": ints[5],
+        "station_id": texts[2],
+        "mode_indicator": texts[3],
+        "talkers": texts[4],
+        "sentences": ints[0],
+        "epochs_missed": ints[1],
+    }
     q.update(zip(keys, numbers[20:], strict=False))
     assert encode_quality(q) == encoder(QUALITY_SCHEMA)(q)

@@ -31,8 +31,9 @@ T = 1_797_000_000_050_000_000
 
 def test_every_sentence_is_crlf_terminated_with_a_valid_checksum() -> None:
     for q in (0, 1, 2, 4, 5, 6):
-        e = GnssEpoch(T, -33.865143, 151.2099, 58.1, 13.7, 271.5, q, std_lat_m=0.01, std_lon_m=0.02,
-                      std_alt_m=0.03, age_s=1.4)
+        e = GnssEpoch(
+            T, -33.865143, 151.2099, 58.1, 13.7, 271.5, q, std_lat_m=0.01, std_lon_m=0.02, std_alt_m=0.03, age_s=1.4
+        )
         data = epoch_sentences(e, "GP", SUPPORTED)
         lines = data.split(b"\r\n")
         assert lines[-1] == b"" and len(lines) == len(SUPPORTED) + 1
@@ -56,8 +57,10 @@ def test_every_sentence_is_crlf_terminated_with_a_valid_checksum() -> None:
 
 def test_trajectory_csv_dead_reckons_rows_without_positions(tmp_path: Path) -> None:
     csv = tmp_path / "t.csv"
-    csv.write_text("# a straight drive north then east\nt_s,lat_deg,lon_deg,speed_mps,course_deg,quality,talker\n"
-                   "0,45.0,7.0,10,0,4,GN\n10,,,10,0,5,GP\n20,,,20,90,4,\n")
+    csv.write_text(
+        "# a straight drive north then east\nt_s,lat_deg,lon_deg,speed_mps,course_deg,quality,talker\n"
+        "0,45.0,7.0,10,0,4,GN\n10,,,10,0,5,GP\n20,,,20,90,4,\n"
+    )
     traj = load_trajectory(csv)
     assert traj.duration == 20
     m, _ = radii(45.0)
@@ -71,10 +74,12 @@ def test_trajectory_csv_dead_reckons_rows_without_positions(tmp_path: Path) -> N
     states = [traj.state(t) for t in ts]
     dist = sum(0.01 * (a.speed_mps + b.speed_mps) / 2 for a, b in itertools.pairwise(states))
     assert dist == pytest.approx(150.0, rel=1e-6)
-    for bad, message in [("t_s,speed_mps,quality\n0,1,1\n", "course_deg missing"),
-                         ("t_s,lat_deg,lon_deg,speed_mps,course_deg,quality\n0,1,2,3,4,12\n", "quality 12"),
-                         ("t_s,lat_deg,lon_deg,speed_mps,course_deg,quality\n0,1,2,x,4,1\n", "data row 1"),
-                         ("t_s,speed_mps,course_deg,quality,color\n", "color unknown")]:
+    for bad, message in [
+        ("t_s,speed_mps,quality\n0,1,1\n", "course_deg missing"),
+        ("t_s,lat_deg,lon_deg,speed_mps,course_deg,quality\n0,1,2,3,4,12\n", "quality 12"),
+        ("t_s,lat_deg,lon_deg,speed_mps,course_deg,quality\n0,1,2,x,4,1\n", "data row 1"),
+        ("t_s,speed_mps,course_deg,quality,color\n", "color unknown"),
+    ]:
         csv.write_text(bad)
         with pytest.raises(ConfigError, match=message):
             load_trajectory(csv)
@@ -87,8 +92,9 @@ def test_default_trajectory_and_noise_per_fix_type() -> None:
     m, n = radii(a.lat)
     north = math.radians(b.lat - a.lat) * m
     east = math.radians(b.lon - a.lon) * n * math.cos(math.radians(a.lat))
-    assert math.hypot(north, east) == pytest.approx(1000.0, rel=1e-4) and math.degrees(math.atan2(east, north)) == \
-        pytest.approx(60.0, abs=0.01)
+    assert math.hypot(north, east) == pytest.approx(1000.0, rel=1e-4) and math.degrees(
+        math.atan2(east, north)
+    ) == pytest.approx(60.0, abs=0.01)
     rng = random.Random(0)
     truth = TrajectoryPoint(0, 45.0, 7.0, 100.0, 10.0, 0.0, 4)
     for quality, sigma in [(4, 0.01), (5, 0.2), (1, 1.5)]:
@@ -108,10 +114,14 @@ def offset_m(truth: TrajectoryPoint, e: GnssEpoch) -> float:
 
 
 def test_log_replay_splits_bursts_by_utc_time_and_keeps_every_byte() -> None:
-    data = (b"# comment\n$GPHDT,,T*1B\r\n" + epoch_sentences(GnssEpoch(T, 1, 2, 3, 0, 0, 1), "GP")
-            + b"\xb5\x62junk" + epoch_sentences(GnssEpoch(T + 10**9, 1, 2, 3, 0, 0, 1), "GP", ("VTG", "GGA")))
+    data = (
+        b"# comment\n$GPHDT,,T*1B\r\n"
+        + epoch_sentences(GnssEpoch(T, 1, 2, 3, 0, 0, 1), "GP")
+        + b"\xb5\x62junk"
+        + epoch_sentences(GnssEpoch(T + 10**9, 1, 2, 3, 0, 0, 1), "GP", ("VTG", "GGA"))
+    )
     stripped = strip_comments(data)
-    assert stripped == data[len(b"# comment\n"):]
+    assert stripped == data[len(b"# comment\n") :]
     bursts = split_bursts(stripped)
     assert [b.tod_ns for b in bursts] == [T % (86_400 * 10**9), (T + 10**9) % (86_400 * 10**9)]
     assert b"".join(b"".join(b.data) for b in bursts) == stripped

@@ -122,8 +122,13 @@ def test_receiver_that_switches_talker_ids() -> None:
 
 def test_two_talkers_in_one_epoch_are_merged_into_one_fix() -> None:
     e = epochs(2)
-    data = [(epoch_sentences(x, talker="GP") + epoch_sentences(x, talker="GA", sentences=("GGA", "RMC")),
-             x.utc_ns + 30_000_000) for x in e]
+    data = [
+        (
+            epoch_sentences(x, talker="GP") + epoch_sentences(x, talker="GA", sentences=("GGA", "RMC")),
+            x.utc_ns + 30_000_000,
+        )
+        for x in e
+    ]
     out = decoded(run(NmeaProtocol(config()), data))
     assert len(out["/gnss/fix"]) == 2 and out["/gnss/quality"][0].talkers == "GA,GP"
     assert out["/gnss/fix"][0].status.service == 1 | 8

@@ -57,8 +57,14 @@ class Caster(socketserver.ThreadingTCPServer):
     daemon_threads = True
     allow_reuse_address = True
 
-    def __init__(self, *, nmea: int = 1, password: str = "secret", frames: int = 30,  # noqa: S107
-                 drop_after: int | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        nmea: int = 1,
+        password: str = "secret",  # noqa: S107 - the local test caster's password
+        frames: int = 30,
+        drop_after: int | None = None,
+    ) -> None:
         super().__init__(("127.0.0.1", 0), CasterHandler)
         rng = random.Random(7)
         self.frames = [rtcm_frame(rng) for _ in range(frames)]
@@ -74,8 +80,10 @@ class Caster(socketserver.ThreadingTCPServer):
         return int(self.server_address[1])
 
     def sourcetable(self) -> bytes:
-        rows = [f"STR;{MOUNT};Test;RTCM 3.2;1005(10);2;GPS+GLO;SOV;CHN;31.20;121.40;{self.nmea};0;sov;none;B;N;9600;",
-                "STR;OTHER;x;RTCM 3.2;;2;GPS;SOV;CHN;0;0;0;0;sov;none;B;N;9600;"]
+        rows = [
+            f"STR;{MOUNT};Test;RTCM 3.2;1005(10);2;GPS+GLO;SOV;CHN;31.20;121.40;{self.nmea};0;sov;none;B;N;9600;",
+            "STR;OTHER;x;RTCM 3.2;;2;GPS;SOV;CHN;0;0;0;0;sov;none;B;N;9600;",
+        ]
         return ("\r\n".join(rows) + "\r\nENDSOURCETABLE\r\n").encode()
 
 
@@ -102,20 +110,26 @@ class CasterHandler(socketserver.BaseRequestHandler):
         if path == "/" or path != f"/{MOUNT}":
             table = server.sourcetable()
             if v2:
-                sock.sendall(b"HTTP/1.1 200 OK\r\nNtrip-Version: Ntrip/2.0\r\nContent-Type: gnss/sourcetable\r\n"
-                             b"Content-Length: %d\r\n\r\n" % len(table) + table)
+                sock.sendall(
+                    b"HTTP/1.1 200 OK\r\nNtrip-Version: Ntrip/2.0\r\nContent-Type: gnss/sourcetable\r\n"
+                    b"Content-Length: %d\r\n\r\n" % len(table) + table
+                )
             else:
                 sock.sendall(b"SOURCETABLE 200 OK\r\nContent-Type: text/plain\r\n\r\n" + table)
             return
         token = base64.b64encode(f"rover:{server.password}".encode()).decode()
         if headers.get("authorization") != f"Basic {token}":
-            sock.sendall(b"HTTP/1.1 401 Unauthorized\r\nWWW-Authenticate: Basic realm=\"/SOVTEST\"\r\n\r\n")
+            sock.sendall(b'HTTP/1.1 401 Unauthorized\r\nWWW-Authenticate: Basic realm="/SOVTEST"\r\n\r\n')
             return
         gga = headers.get("ntrip-gga", "").encode()
         if gga:
             server.ggas.append(gga)
-        sock.sendall(b"HTTP/1.1 200 OK\r\nNtrip-Version: Ntrip/2.0\r\nContent-Type: gnss/data\r\n"
-                     b"Transfer-Encoding: chunked\r\n\r\n" if v2 else b"ICY 200 OK\r\n")
+        sock.sendall(
+            b"HTTP/1.1 200 OK\r\nNtrip-Version: Ntrip/2.0\r\nContent-Type: gnss/data\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n"
+            if v2
+            else b"ICY 200 OK\r\n"
+        )
         pending = rest
         sent_here = 0
         while True:
@@ -162,8 +176,17 @@ def caster_factory() -> Iterator[Any]:
 
 
 def ntrip_section(caster: Caster, **kw: Any) -> dict[str, Any]:
-    return {"caster": "127.0.0.1", "port": caster.port, "mountpoint": MOUNT, "user": "rover",
-            "password_env": "SOV_TEST_NTRIP_PASSWORD", "backoff_s": 0.1, "gga_interval_s": 0.5, "timeout_s": 1.0, **kw}
+    return {
+        "caster": "127.0.0.1",
+        "port": caster.port,
+        "mountpoint": MOUNT,
+        "user": "rover",
+        "password_env": "SOV_TEST_NTRIP_PASSWORD",
+        "backoff_s": 0.1,
+        "gga_interval_s": 0.5,
+        "timeout_s": 1.0,
+        **kw,
+    }
 
 
 def run_client(config: NtripConfig, seconds: float, gga: bytes | None = GGA) -> tuple[NtripClient, bytes]:
@@ -186,9 +209,13 @@ def test_v2_through_the_driver_corrections_reach_the_receiver_and_gga_goes_back(
     monkeypatch.setenv("SOV_TEST_NTRIP_PASSWORD", "secret")
     caster = caster_factory(frames=25, drop_after=8)
     fake = FakeGnss(tmp_path / "gnss", rate=10.0, need_corrections=True)
-    rig = {"rig": "ntrip", "output": {"flush_seconds": 0.5},
-           "devices": {"gnss": {"kind": "nmea-serial", "port": str(fake.pty.link),
-                                "ntrip": ntrip_section(caster, timeout_s=10.0)}}}
+    rig = {
+        "rig": "ntrip",
+        "output": {"flush_seconds": 0.5},
+        "devices": {
+            "gnss": {"kind": "nmea-serial", "port": str(fake.pty.link), "ntrip": ntrip_section(caster, timeout_s=10.0)}
+        },
+    }
     reports: list[Any] = []
     thread = threading.Thread(target=lambda: reports.append(fake.run(4.0)))
     thread.start()
@@ -223,8 +250,10 @@ def test_v2_through_the_driver_corrections_reach_the_receiver_and_gga_goes_back(
     rtk = [q for q in quals if q.quality == 4]
     ages = [q.age_of_corrections_s for q in rtk]
     assert min(ages) < 0.5 and all(a >= 0 for a in ages)  # the age of the last correction the receiver got
-    diags = [decoder("diagnostic_msgs/msg/DiagnosticArray")(m.data)
-             for _, m in LogReader(tmp_path / "ntrip.mcap").messages(["/diagnostics"])]
+    diags = [
+        decoder("diagnostic_msgs/msg/DiagnosticArray")(m.data)
+        for _, m in LogReader(tmp_path / "ntrip.mcap").messages(["/diagnostics"])
+    ]
     rates = [float(v.value) for d in diags for s in d.status for v in s.values if v.key == "ntrip_bytes_per_s"]
     states = {v.value for d in diags for s in d.status for v in s.values if v.key == "ntrip_state"}
     assert max(rates) > 0 and "streaming" in states
@@ -271,8 +300,16 @@ def test_unreachable_caster_is_retried_with_growing_delays() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens here once closed
-    cfg = parse_cfg({"caster": "127.0.0.1", "port": port, "mountpoint": MOUNT, "send_gga": "never",
-                     "backoff_s": 0.05, "backoff_max_s": 0.4})
+    cfg = parse_cfg(
+        {
+            "caster": "127.0.0.1",
+            "port": port,
+            "mountpoint": MOUNT,
+            "send_gga": "never",
+            "backoff_s": 0.05,
+            "backoff_max_s": 0.4,
+        }
+    )
     client, _ = run_client(cfg, 1.0)
     assert 4 <= client.errors <= 8 and client.connects == 0  # 0.05, 0.1, 0.2, 0.4, 0.4 ...
     assert client.stats()["ntrip_state"] == "stopped"

@@ -32,8 +32,13 @@ def to_enu(origin: Origin, lat: np.ndarray, lon: np.ndarray, h: np.ndarray) -> n
     def ecef(la: Any, lo: Any, hh: Any) -> np.ndarray:
         la, lo = np.radians(la), np.radians(lo)
         n = WGS84_A / np.sqrt(1 - WGS84_E2 * np.sin(la) ** 2)
-        return np.array([(n + hh) * np.cos(la) * np.cos(lo), (n + hh) * np.cos(la) * np.sin(lo),
-                         (n * (1 - WGS84_E2) + hh) * np.sin(la)])
+        return np.array(
+            [
+                (n + hh) * np.cos(la) * np.cos(lo),
+                (n + hh) * np.cos(la) * np.sin(lo),
+                (n * (1 - WGS84_E2) + hh) * np.sin(la),
+            ]
+        )
 
     d = ecef(lat, lon, h) - ecef(origin.lat, origin.lon, origin.alt)[:, None]
     la, lo = np.radians(origin.lat), np.radians(origin.lon)
@@ -52,11 +57,15 @@ def test_enu_to_wgs84_round_trips_to_a_millimetre() -> None:
 
 
 def test_route_geometry_arcs_and_laps() -> None:
-    sc = scenario(route=[{"road": "asphalt", "length": 100.0},
-                         {"road": "brick", "length": 50 * np.pi, "turn_deg": 180.0},
-                         {"road": "asphalt", "length": 100.0},
-                         {"road": "dirt", "length": 50 * np.pi, "turn_deg": 180.0}],
-                  gnss={"heading_deg": 90.0})  # east first
+    sc = scenario(
+        route=[
+            {"road": "asphalt", "length": 100.0},
+            {"road": "brick", "length": 50 * np.pi, "turn_deg": 180.0},
+            {"road": "asphalt", "length": 100.0},
+            {"road": "dirt", "length": 50 * np.pi, "turn_deg": 180.0},
+        ],
+        gnss={"heading_deg": 90.0},
+    )  # east first
     path = RoutePath(sc)
     e, n, h = path.pose(np.array([0.0, 100.0, 100 + 25 * np.pi, 100 + 50 * np.pi, 200 + 50 * np.pi]))
     assert e == pytest.approx([0, 100, 150, 100, 0], abs=1e-9)
@@ -73,8 +82,11 @@ def test_route_geometry_arcs_and_laps() -> None:
 
 
 def test_rtk_noise_quality_changes_and_outages() -> None:
-    quality = [{"start": 100, "end": 200, "fix": "rtk-float"}, {"start": 200, "end": 205, "fix": "none"},
-               {"start": 205, "end": 260, "fix": "single"}]
+    quality = [
+        {"start": 100, "end": 200, "fix": "rtk-float"},
+        {"start": 200, "end": 205, "fix": "none"},
+        {"start": 205, "end": 260, "fix": "single"},
+    ]
     sc = scenario(gnss={"quality": quality})
     g = GnssTrajectory(sc, SpeedProfile(sc.speed), T0)
     errors: dict[int, list[tuple[float, float]]] = {4: [], 5: [], 1: []}

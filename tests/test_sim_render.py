@@ -24,8 +24,13 @@ W, H = 320, 180
 
 
 def scenario(route: list[dict[str, Any]], **extra: Any) -> Any:
-    data = {"scenario": "r", "route": route, "speed": [{"phase": "cruise", "duration": 5}],
-            "camera": {"width": W, "height": H, "max_distance": 12.0}, **extra}
+    data = {
+        "scenario": "r",
+        "route": route,
+        "speed": [{"phase": "cruise", "duration": 5}],
+        "camera": {"width": W, "height": H, "max_distance": 12.0},
+        **extra,
+    }
     return parse_scenario(data)
 
 
@@ -61,8 +66,10 @@ def test_texture_statistics_differ_by_road_type_and_lighting() -> None:
     correct = 0
     for k in keys:  # leave-one-out nearest centroid
         for j, f in enumerate(feats[k]):
-            cents = {kk: np.mean([g for jj, g in enumerate(v) if not (kk == k and jj == j)], axis=0)
-                     for kk, v in feats.items()}
+            cents = {
+                kk: np.mean([g for jj, g in enumerate(v) if not (kk == k and jj == j)], axis=0)
+                for kk, v in feats.items()
+            }
             best = min(cents, key=lambda kk: float(np.sum(((cents[kk] - f) / scale) ** 2)))
             correct += best == k
     assert correct >= 0.95 * len(allf), f"{correct} of {len(allf)} frames classified right"
@@ -115,8 +122,13 @@ def test_nearest_fallback_matches_bilinear() -> None:
 
 def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
     t0 = now_ns() - 2_000_000_000  # the drive started 2 s ago
-    data = {"scenario": "cam", "seed": 2, "t0_ns": t0, "route": [{"road": "gravel", "length": 500}],
-            "speed": [{"phase": "accelerate", "to": 8.0, "accel": 2.0}, {"phase": "cruise", "duration": 60}]}
+    data = {
+        "scenario": "cam",
+        "seed": 2,
+        "t0_ns": t0,
+        "route": [{"road": "gravel", "length": 500}],
+        "speed": [{"phase": "accelerate", "to": 8.0, "accel": 2.0}, {"phase": "cruise", "duration": 60}],
+    }
     path = tmp_path / "scenario.yaml"
     path.write_text(yaml.safe_dump(data))
     src = SimFrameSource(str(path), 160, 90, 20.0, None)  # the fake camera's own start would be ignored

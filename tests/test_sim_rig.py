@@ -33,8 +33,10 @@ SCENARIO: dict[str, Any] = {
     "route": [{"road": "asphalt", "length": 30}, {"road": "gravel", "length": 60}],
     "speed": [{"phase": "accelerate", "to": 7.0, "accel": 3.5}, {"phase": "cruise", "duration": 60}],
     "gnss": {"quality": [{"start": 3.0, "end": 4.0, "fix": "rtk-float"}]},
-    "tires": [{"wheel": "fr", "device": "tire_fr"},  # serial (frame-v1 on a pty) and CAN (fake slcan adapter)
-              {"wheel": "fl", "device": "tire_fl", "link": "can", "clock": {"drift_ppm": -25.0}}],
+    "tires": [
+        {"wheel": "fr", "device": "tire_fr"},  # serial (frame-v1 on a pty) and CAN (fake slcan adapter)
+        {"wheel": "fl", "device": "tire_fl", "link": "can", "clock": {"drift_ppm": -25.0}},
+    ],
     "camera": {"width": 160, "height": 90, "max_distance": 15.0},
 }
 RECORD_S = 4.0
@@ -64,13 +66,20 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     scenario = tmp / "hil.yaml"
     scenario.write_text(yaml.safe_dump(SCENARIO))
     rig = tmp / "rig.yaml"
-    fake = subprocess.Popen(sov_cmd("fake", "rig", str(scenario), "--rig-out", str(rig), "--lead", "0.2",
-                                    "--seconds", "60"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    fake = subprocess.Popen(
+        sov_cmd("fake", "rig", str(scenario), "--rig-out", str(rig), "--lead", "0.2", "--seconds", "60"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
         wait_for(rig, timeout=30.0)
         recorded = tmp / "recorded.mcap"
-        rec = subprocess.run(sov_cmd("record", str(rig), "--out", str(recorded), "--duration", str(RECORD_S), "-q"),
-                             capture_output=True, timeout=90, check=False)
+        rec = subprocess.run(
+            sov_cmd("record", str(rig), "--out", str(recorded), "--duration", str(RECORD_S), "-q"),
+            capture_output=True,
+            timeout=90,
+            check=False,
+        )
         assert rec.returncode == 0, rec.stderr.decode()
     finally:
         fake.send_signal(signal.SIGTERM)
@@ -82,8 +91,22 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     last = max(m.log_time for ms in rec_log["msgs"].values() for m in ms)
     simulated = tmp / "simulated.mcap"
     drive_s = (last - pinned.t0_ns) / 1e9 + 1.5
-    assert main(["simulate", str(scenario), "--out", str(simulated), "--t0-ns", str(pinned.t0_ns),
-                 "--duration", f"{drive_s:.3f}", "-q"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(scenario),
+                "--out",
+                str(simulated),
+                "--t0-ns",
+                str(pinned.t0_ns),
+                "--duration",
+                f"{drive_s:.3f}",
+                "-q",
+            ]
+        )
+        == 0
+    )
     return {"rec": rec_log, "sim": read(simulated), "t0": pinned.t0_ns, "rec_path": recorded}
 
 

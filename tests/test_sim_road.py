@@ -90,8 +90,10 @@ def test_brick_joints_and_cement_slabs_are_periodic_in_the_tire_track() -> None:
 
 
 def test_potholes_and_bumps_are_where_the_scenario_puts_them() -> None:
-    events = [{"kind": "pothole", "at": 40.0, "y": TRACK_Y, "depth": 0.05, "length": 0.6, "width": 0.6},
-              {"kind": "bump", "at": 70.0, "height": 0.08, "length": 0.5}]
+    events = [
+        {"kind": "pothole", "at": 40.0, "y": TRACK_Y, "depth": 0.05, "length": 0.6, "width": 0.6},
+        {"kind": "bump", "at": 70.0, "height": 0.08, "length": 0.5},
+    ]
     road = RoadSurface(scenario([{"road": "asphalt", "length": 200}], events=events), cache=4)
     h = road.track(0, 6 * NX, TRACK_Y).astype(np.float64)
     x = np.arange(len(h)) * DX
@@ -112,8 +114,16 @@ def test_tiles_are_seamless_and_repeatable() -> None:
     for i in (0, 3, 1):
         assert np.array_equal(a.tile(i).height, b.tile(i).height)
         assert np.array_equal(a.tile(i).albedo, b.tile(i).albedo)
-    other = RoadSurface(parse_scenario({"scenario": "t", "seed": 99, "route": [{"road": "gravel", "length": 30}],
-                                        "speed": [{"phase": "cruise", "duration": 5}]}))
+    other = RoadSurface(
+        parse_scenario(
+            {
+                "scenario": "t",
+                "seed": 99,
+                "route": [{"road": "gravel", "length": 30}],
+                "speed": [{"phase": "cruise", "duration": 5}],
+            }
+        )
+    )
     assert not np.allclose(other.tile(0).height, a.tile(0).height)
     h = a.track(0, 4 * NX, TRACK_Y).astype(np.float64)
     steps = np.abs(np.diff(h))

@@ -12,8 +12,11 @@ from sovkit.errors import ConfigError
 from sovkit.sim.scenario import load_scenario, packaged_scenario, parse_scenario, scenario_yaml
 from sovkit.sim.vehicle import QuarterCar, SpeedProfile
 
-BASE: dict[str, Any] = {"scenario": "s", "route": [{"road": "asphalt", "length": 100}],
-                        "speed": [{"phase": "accelerate", "to": 10.0}, {"phase": "cruise", "duration": 10}]}
+BASE: dict[str, Any] = {
+    "scenario": "s",
+    "route": [{"road": "asphalt", "length": 100}],
+    "speed": [{"phase": "accelerate", "to": 10.0}, {"phase": "cruise", "duration": 10}],
+}
 
 
 @pytest.mark.parametrize("name", ["default", "night", "stop-and-go"])
@@ -76,10 +79,18 @@ def test_files_that_cannot_be_read(tmp_path: Path) -> None:
 
 
 def test_speed_profile_is_exact_and_repeats() -> None:
-    sc = parse_scenario({**BASE, "speed": [
-        {"phase": "stop", "duration": 2}, {"phase": "accelerate", "to": 10.0, "accel": 2.0},
-        {"phase": "cruise", "distance": 100}, {"phase": "brake", "to": 2.0, "decel": 4.0},
-        {"phase": "creep", "speed": 1.0, "duration": 3}]})
+    sc = parse_scenario(
+        {
+            **BASE,
+            "speed": [
+                {"phase": "stop", "duration": 2},
+                {"phase": "accelerate", "to": 10.0, "accel": 2.0},
+                {"phase": "cruise", "distance": 100},
+                {"phase": "brake", "to": 2.0, "decel": 4.0},
+                {"phase": "creep", "speed": 1.0, "duration": 3},
+            ],
+        }
+    )
     p = SpeedProfile(sc.speed)
     assert [pc.phase for pc in p.pieces] == ["stop", "accelerate", "cruise", "brake", "creep", "creep", "brake"]
     assert p.distance(2.0 + 5.0) == pytest.approx(25.0)  # 0.5 a t²

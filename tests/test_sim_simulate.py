@@ -27,8 +27,11 @@ SCENARIO: dict[str, Any] = {
     "scenario": "test-drive",
     "seed": 4,
     "route": [{"road": "asphalt", "length": 40}, {"road": "brick", "length": 40, "lighting": "night"}],
-    "speed": [{"phase": "accelerate", "to": 8.0, "accel": 4.0}, {"phase": "cruise", "duration": 5},
-              {"phase": "stop", "duration": 1}],
+    "speed": [
+        {"phase": "accelerate", "to": 8.0, "accel": 4.0},
+        {"phase": "cruise", "duration": 5},
+        {"phase": "stop", "duration": 1},
+    ],
     "tires": [{"wheel": "fr", "clock": {"drift_ppm": 80, "counter_start_us": 4294967000, "reset_at": 4.0}}],
     "gnss": {"quality": [{"start": 2.0, "end": 3.0, "fix": "rtk-float"}, {"start": 5.0, "end": 5.5, "fix": "none"}]},
     "camera": {"width": 160, "height": 90, "max_distance": 15.0},
@@ -49,8 +52,15 @@ def drive(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     for ch, msg in reader.messages():
         messages.setdefault(ch.topic, []).append(msg)
         schemas[ch.topic] = reader.contents.schemas[ch.schema_id]
-    return {"path": out, "scenario": path, "messages": messages, "schemas": schemas, "contents": reader.contents,
-            "truth": read_truth(out), "tmp": tmp}
+    return {
+        "path": out,
+        "scenario": path,
+        "messages": messages,
+        "schemas": schemas,
+        "contents": reader.contents,
+        "truth": read_truth(out),
+        "tmp": tmp,
+    }
 
 
 def test_topics_and_schemas_are_those_the_real_drivers_declare(drive: dict[str, Any]) -> None:
@@ -88,7 +98,7 @@ def test_tire_samples_decode_to_49_mg_steps_stamped_at_their_true_time(drive: di
     # while the 80 ppm drift is being learnt (first second of each clock segment) they are off by up
     # to 80 µs, then by a few µs
     assert abs(np.median(err)) < 50 and np.abs(err - np.median(err)).max() < 100
-    settled = (true_ns - T0 > 6.0e9)
+    settled = true_ns - T0 > 6.0e9
     assert np.ptp(err[settled]) < 5
     stats = log_info(drive["path"]).devices["tire_fr"]
     assert stats["resets"] == 1 and stats["crc_errors"] == 0 and stats["samples_lost"] == 0

@@ -24,8 +24,15 @@ def model(speed: float, road: str = "asphalt", **tire: Any) -> TireSignal:
     phases: list[dict[str, Any]] = [{"phase": "cruise", "duration": 30}]
     if speed > 0:
         phases.insert(0, {"phase": "accelerate", "to": speed, "accel": 4.0})
-    sc = parse_scenario({"scenario": "t", "seed": 5, "route": [{"road": road, "length": 3000}], "speed": phases,
-                         "tires": [{"wheel": "fr", **tire}]})
+    sc = parse_scenario(
+        {
+            "scenario": "t",
+            "seed": 5,
+            "route": [{"road": road, "length": 3000}],
+            "speed": phases,
+            "tires": [{"wheel": "fr", **tire}],
+        }
+    )
     profile = SpeedProfile(sc.speed)
     return TireSignal(sc, sc.tires[0], RoadSurface(sc, cache=3), profile)
 

@@ -131,8 +131,13 @@ def test_virtual_bus_every_sample_once_stamps_and_faults(
     rec = RecorderThread(can_rig(interface="virtual", channel=channel, fd=fd, rate=rate), out)
     layout = rec.recorder.drivers[0].protocol.layout  # type: ignore[attr-defined]
     faults = CanFaults(
-        drop_every=41, bad_dlc_every=67, unknown_every=29, error_every=97,
-        jitter_ms=2.0, drift_ppm=60.0, counter_start=counter_start,  # u16 / u32 counter wraps mid-drive
+        drop_every=41,
+        bad_dlc_every=67,
+        unknown_every=29,
+        error_every=97,
+        jitter_ms=2.0,
+        drift_ppm=60.0,
+        counter_start=counter_start,  # u16 / u32 counter wraps mid-drive
     )
     fake = FakeCanTire(BusSink("virtual", channel, fd=fd), layout, rate=rate, faults=faults, seed=3)
     report = fake.run(2.5)
@@ -174,4 +179,3 @@ def test_bus_off_reopens_the_bus_and_counts_the_frames_missed(tmp_path: Path) ->
     counts = np.array(report.counts, dtype=np.float64)
     np.testing.assert_allclose(log["values"], counts[seqs - seqs[0]] * LSB_G * G0, rtol=1e-12)
     assert len(seqs) > 0.8 * 1000
-

@@ -37,7 +37,9 @@ class CanFake:
         self.report = report
         self.proc = subprocess.Popen(
             sov_cmd("fake", "tire", "--report", str(report), *args),
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
 
     def wait(self, timeout: float = 60.0) -> dict[str, Any]:
@@ -71,9 +73,26 @@ def test_udp_multicast_fd_3200hz_across_processes(fake_can: Any, tmp_path: Path)
     rec = RecorderThread(
         can_rig(interface="udp_multicast", channel=group, fd=True, rate=3200.0, options={"port": port}), out
     )
-    fake = fake_can(f"udp_multicast:{group}", "--can-option", f"port={port}", "--fd", "--rate", "3200",
-                    "--seconds", "2.5", "--jitter-ms", "2", "--drop-every", "37", "--unknown-every", "19",
-                    "--error-every", "53", "--bad-dlc-every", "71")
+    fake = fake_can(
+        f"udp_multicast:{group}",
+        "--can-option",
+        f"port={port}",
+        "--fd",
+        "--rate",
+        "3200",
+        "--seconds",
+        "2.5",
+        "--jitter-ms",
+        "2",
+        "--drop-every",
+        "37",
+        "--unknown-every",
+        "19",
+        "--error-every",
+        "53",
+        "--bad-dlc-every",
+        "71",
+    )
     report = fake.wait()
     stats = rec.finish()
     log = read_log(out)
@@ -88,13 +107,16 @@ def test_sov_record_and_sov_fake_end_to_end(fake_can: Any, tmp_path: Path) -> No
     """Both commands as a user runs them; the log says what happened."""
     group, port = udp_endpoint()
     rig = tmp_path / "rig.yaml"
-    rig.write_text(yaml.safe_dump(can_rig(wheel="fl", interface="udp_multicast", channel=group,
-                                          rate=500.0, options={"port": port})))
+    rig.write_text(
+        yaml.safe_dump(
+            can_rig(wheel="fl", interface="udp_multicast", channel=group, rate=500.0, options={"port": port})
+        )
+    )
     out = tmp_path / "drive.mcap"
-    record = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out), "--duration", "4", "--quiet"),
-                              stderr=subprocess.PIPE, text=True)
-    fake = fake_can(f"udp_multicast:{group}", "--can-option", f"port={port}", "--seconds", "3",
-                    "--drop-every", "20")
+    record = subprocess.Popen(
+        sov_cmd("record", str(rig), "--out", str(out), "--duration", "4", "--quiet"), stderr=subprocess.PIPE, text=True
+    )
+    fake = fake_can(f"udp_multicast:{group}", "--can-option", f"port={port}", "--seconds", "3", "--drop-every", "20")
     fake.wait()
     _, err = record.communicate(timeout=60)
     assert record.returncode == 0, err
@@ -133,8 +155,20 @@ def vcan() -> Iterator[str]:
 def test_socketcan_vcan_fd_3200hz(vcan: str, fake_can: Any, tmp_path: Path) -> None:
     out = tmp_path / "vcan.mcap"
     rec = RecorderThread(can_rig(interface="socketcan", channel=vcan, fd=True, rate=3200.0), out)
-    fake = fake_can(f"socketcan:{vcan}", "--fd", "--rate", "3200", "--seconds", "2.5", "--jitter-ms", "2",
-                    "--drop-every", "37", "--unknown-every", "19")
+    fake = fake_can(
+        f"socketcan:{vcan}",
+        "--fd",
+        "--rate",
+        "3200",
+        "--seconds",
+        "2.5",
+        "--jitter-ms",
+        "2",
+        "--drop-every",
+        "37",
+        "--unknown-every",
+        "19",
+    )
     report = fake.wait()
     stats = rec.finish()
     log = read_log(out)

@@ -26,8 +26,15 @@ USER_SIGNALS = {"message": "WheelVib", "x": "Acc_Rad", "y": "Acc_Tan", "z": "Acc
 
 
 def test_defaults_and_yaml_round_trip() -> None:
-    rig = parse_rig(can_rig(interface="slcan", channel="/dev/ttyACM1", bitrate=250000,
-                            filters=[{"can_id": 0x375, "can_mask": 0x7FE}], options={"tty_baudrate": 2000000}))
+    rig = parse_rig(
+        can_rig(
+            interface="slcan",
+            channel="/dev/ttyACM1",
+            bitrate=250000,
+            filters=[{"can_id": 0x375, "can_mask": 0x7FE}],
+            options={"tty_baudrate": 2000000},
+        )
+    )
     cfg = rig.devices["tire_fr"]
     assert isinstance(cfg, TireCanConfig)
     assert (cfg.fd, cfg.dbc, cfg.rate, cfg.layout().frame_id) == (False, None, 500.0, 0x375)
@@ -45,17 +52,41 @@ def test_defaults_and_yaml_round_trip() -> None:
         ({"interface": "virtual", "channel": "x", "fd": "yes"}, r"devices\.tire_fr\.fd: expected true or false"),
         ({"interface": "virtual", "channel": "x", "timestamps": "gps"}, r"timestamps: expected one of 'auto', 'host'"),
         ({"interface": "virtual", "channel": "x", "dbc": str(USER_DBC)}, r"a user DBC needs 'signals'"),
-        ({"interface": "virtual", "channel": "x", "dbc": str(USER_DBC),
-          "signals": {**USER_SIGNALS, "message": "Nope"}}, r"'Nope' is not in .*WheelVib, WheelVibFd"),
-        ({"interface": "virtual", "channel": "x", "dbc": str(USER_DBC),
-          "signals": {**USER_SIGNALS, "units": "g"}}, r"devices\.tire_fr\.signals\.units: unknown key"),
-        ({"interface": "virtual", "channel": "x", "dbc": str(USER_DBC),
-          "signals": {**USER_SIGNALS, "accel_unit": "kg"}}, r"signals\.accel_unit: expected one of 'count', 'g'"),
-        ({"interface": "virtual", "channel": "x", "dbc": str(USER_DBC), "signals": {
-            "message": "WheelVibFd", "x": ["Ax_0"], "y": ["Ay_0"], "z": ["Az_0"], "time": "Time"}},
-         r"CAN FD frame \(16 bytes\); set fd: true"),
-        ({"interface": "virtual", "channel": "x", "dbc": "/nonexistent/tire.dbc", "signals": USER_SIGNALS},
-         r"no such file"),
+        (
+            {
+                "interface": "virtual",
+                "channel": "x",
+                "dbc": str(USER_DBC),
+                "signals": {**USER_SIGNALS, "message": "Nope"},
+            },
+            r"'Nope' is not in .*WheelVib, WheelVibFd",
+        ),
+        (
+            {"interface": "virtual", "channel": "x", "dbc": str(USER_DBC), "signals": {**USER_SIGNALS, "units": "g"}},
+            r"devices\.tire_fr\.signals\.units: unknown key",
+        ),
+        (
+            {
+                "interface": "virtual",
+                "channel": "x",
+                "dbc": str(USER_DBC),
+                "signals": {**USER_SIGNALS, "accel_unit": "kg"},
+            },
+            r"signals\.accel_unit: expected one of 'count', 'g'",
+        ),
+        (
+            {
+                "interface": "virtual",
+                "channel": "x",
+                "dbc": str(USER_DBC),
+                "signals": {"message": "WheelVibFd", "x": ["Ax_0"], "y": ["Ay_0"], "z": ["Az_0"], "time": "Time"},
+            },
+            r"CAN FD frame \(16 bytes\); set fd: true",
+        ),
+        (
+            {"interface": "virtual", "channel": "x", "dbc": "/nonexistent/tire.dbc", "signals": USER_SIGNALS},
+            r"no such file",
+        ),
         ({"interface": "virtual", "channel": "x", "rate": 0}, r"rate 0.0: expected 1..10000 Hz"),
     ],
 )

@@ -36,14 +36,26 @@ def fake_adapter(tmp_path: Path) -> Iterator[Any]:
         p.kill()
 
 
-@pytest.mark.parametrize(
-    ("fd", "rate"), [(False, 500.0), (True, 3200.0)], ids=["classic-500Hz", "fd-3200Hz"]
-)
+@pytest.mark.parametrize(("fd", "rate"), [(False, 500.0), (True, 3200.0)], ids=["classic-500Hz", "fd-3200Hz"])
 def test_slcan_pty_every_sample_once_stamps_and_faults(
     fake_adapter: Any, tmp_path: Path, fd: bool, rate: float
 ) -> None:
-    args = ["--rate", str(rate), "--seconds", "3", "--jitter-ms", "2", "--drop-every", "31",
-            "--bad-dlc-every", "59", "--unknown-every", "23", "--drift-ppm", "-40"]
+    args = [
+        "--rate",
+        str(rate),
+        "--seconds",
+        "3",
+        "--jitter-ms",
+        "2",
+        "--drop-every",
+        "31",
+        "--bad-dlc-every",
+        "59",
+        "--unknown-every",
+        "23",
+        "--drift-ppm",
+        "-40",
+    ]
     fake = fake_adapter(*args, *(["--fd", "--counter-start-us", str((1 << 32) - 1_500_000)] if fd else []))
     out = tmp_path / "slcan.mcap"
     rec = RecorderThread(
@@ -67,8 +79,20 @@ def test_slcan_pty_every_sample_once_stamps_and_faults(
 
 
 def test_adapter_unplugged_and_replugged_reconnects_and_counts_the_gap(fake_adapter: Any, tmp_path: Path) -> None:
-    fake = fake_adapter("--rate", "500", "--seconds", "3.2", "--jitter-ms", "1",
-                        "--unplug-at", "1.3", "--unplug-for", "0.8", "--drop-every", "50")
+    fake = fake_adapter(
+        "--rate",
+        "500",
+        "--seconds",
+        "3.2",
+        "--jitter-ms",
+        "1",
+        "--unplug-at",
+        "1.3",
+        "--unplug-for",
+        "0.8",
+        "--drop-every",
+        "50",
+    )
     out = tmp_path / "unplug.mcap"
     rig = can_rig(interface="slcan", channel=str(fake.link), rate=500.0, bitrate=250000, options=SLCAN_OPTIONS)
     rec = RecorderThread(rig, out)

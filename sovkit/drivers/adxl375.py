@@ -51,9 +51,7 @@ class CountScaler:
         self.gain = gain[self.index] * sign
         self.offset = self.offset[self.index]
 
-    def __call__(
-        self, counts: npt.NDArray[np.int16] | npt.NDArray[np.float64]
-    ) -> npt.NDArray[np.float64]:
+    def __call__(self, counts: npt.NDArray[np.int16] | npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Counts in sensor order -> m/s² in (radial, tangential, lateral) order."""
         out: npt.NDArray[np.float64] = (counts[:, self.index] - self.offset) * self.gain
         return out

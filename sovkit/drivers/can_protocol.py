@@ -29,8 +29,16 @@ from sovkit.record import Record, TopicSpec
 from sovkit.schemas.can_frame import frame_codec
 
 AccelUnit = Literal["count", "g", "mg", "m/s2"]
-G_PER_UNIT: dict[str, float] = {"count": LSB_G, "counts": LSB_G, "lsb": LSB_G, "g": 1.0, "mg": 1e-3,
-                                "m/s2": 1 / G0, "m/s^2": 1 / G0, "m/s²": 1 / G0}
+G_PER_UNIT: dict[str, float] = {
+    "count": LSB_G,
+    "counts": LSB_G,
+    "lsb": LSB_G,
+    "g": 1.0,
+    "mg": 1e-3,
+    "m/s2": 1 / G0,
+    "m/s^2": 1 / G0,
+    "m/s²": 1 / G0,
+}
 NS_PER_UNIT: dict[str, int] = {"s": 1_000_000_000, "ms": 1_000_000, "us": 1000, "µs": 1000, "μs": 1000}
 CAN_ERR_BUSOFF = 0x40  # error class bit of a bus-off error frame (linux/can/error.h)
 log = logging.getLogger(__name__)
@@ -305,11 +313,20 @@ class TireCanProtocol:
         data = bytes(msg.data)
         out = [
             Record(
-                self.raw_topic, host_ns, host_ns,
+                self.raw_topic,
+                host_ns,
+                host_ns,
                 self.raw_codec.encode(
-                    host_ns, msg.arbitration_id, data, dlc=msg.dlc, is_rtr=msg.is_remote_frame,
-                    is_extended=msg.is_extended_id, is_error=msg.is_error_frame, is_fd=msg.is_fd,
-                    brs=msg.bitrate_switch, esi=msg.error_state_indicator,
+                    host_ns,
+                    msg.arbitration_id,
+                    data,
+                    dlc=msg.dlc,
+                    is_rtr=msg.is_remote_frame,
+                    is_extended=msg.is_extended_id,
+                    is_error=msg.is_error_frame,
+                    is_fd=msg.is_fd,
+                    brs=msg.bitrate_switch,
+                    esi=msg.error_state_indicator,
                 ),
                 self.frames & 0xFFFFFFFF,
             )

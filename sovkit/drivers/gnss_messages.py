@@ -162,8 +162,31 @@ _SIZE = {"b": 1, "B": 1, "H": 2, "i": 4, "I": 4, "q": 8, "f": 4, "d": 8}
 HEADER = ("i", "I", "s")
 FIX_LAYOUT = (*HEADER, "b", "H", "d", "d", "d", "9d", "B")
 VELOCITY_LAYOUT = (*HEADER, "3d", "3d", "36d")
-QUALITY_LAYOUT = (*HEADER, "B", "s", "q", "s", "H", "f", "f", "f", "B", "f", "s", "d", "d", "f", "f", "f", "d", "d",
-                  "s", "s", "H", "H")
+QUALITY_LAYOUT = (
+    *HEADER,
+    "B",
+    "s",
+    "q",
+    "s",
+    "H",
+    "f",
+    "f",
+    "f",
+    "B",
+    "f",
+    "s",
+    "d",
+    "d",
+    "f",
+    "f",
+    "f",
+    "d",
+    "d",
+    "s",
+    "s",
+    "H",
+    "H",
+)
 
 
 @functools.lru_cache(maxsize=512)
@@ -195,8 +218,18 @@ def encode_fix(m: dict[str, Any]) -> bytes:
     h, st = m["header"], m["status"]
     n, fid = _text(h["frame_id"])
     return cdr_struct(FIX_LAYOUT, (n,)).pack(
-        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n, fid, st["status"], st["service"],
-        m["latitude"], m["longitude"], m["altitude"], *m["position_covariance"], m["position_covariance_type"],
+        CDR_LE,
+        h["stamp"]["sec"],
+        h["stamp"]["nanosec"],
+        n,
+        fid,
+        st["status"],
+        st["service"],
+        m["latitude"],
+        m["longitude"],
+        m["altitude"],
+        *m["position_covariance"],
+        m["position_covariance_type"],
     )
 
 
@@ -206,22 +239,69 @@ def encode_velocity(m: dict[str, Any]) -> bytes:
     lin, ang = tw["twist"]["linear"], tw["twist"]["angular"]
     n, fid = _text(h["frame_id"])
     return cdr_struct(VELOCITY_LAYOUT, (n,)).pack(
-        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n, fid,
-        lin["x"], lin["y"], lin["z"], ang["x"], ang["y"], ang["z"], *tw["covariance"],
+        CDR_LE,
+        h["stamp"]["sec"],
+        h["stamp"]["nanosec"],
+        n,
+        fid,
+        lin["x"],
+        lin["y"],
+        lin["z"],
+        ang["x"],
+        ang["y"],
+        ang["z"],
+        *tw["covariance"],
     )
 
 
 def encode_quality(m: dict[str, Any]) -> bytes:
     """CDR of a ``quality_message`` dict."""
     h = m["header"]
-    texts = [_text(v) for v in (h["frame_id"], m["quality_source"], m["date_source"], m["station_id"],
-                                m["mode_indicator"], m["talkers"])]
+    texts = [
+        _text(v)
+        for v in (
+            h["frame_id"],
+            m["quality_source"],
+            m["date_source"],
+            m["station_id"],
+            m["mode_indicator"],
+            m["talkers"],
+        )
+    ]
     (n0, fid), (n1, src), (n2, date), (n3, station), (n4, mode), (n5, talkers) = texts
     return cdr_struct(QUALITY_LAYOUT, (n0, n1, n2, n3, n4, n5)).pack(
-        CDR_LE, h["stamp"]["sec"], h["stamp"]["nanosec"], n0, fid, m["quality"], n1, src, m["utc_ns"], n2, date,
-        m["satellites"], m["hdop"], m["pdop"], m["vdop"], m["fix_mode"], m["age_of_corrections_s"], n3, station,
-        m["altitude_msl_m"], m["geoid_separation_m"], m["std_lat_m"], m["std_lon_m"], m["std_alt_m"],
-        m["speed_mps"], m["course_deg"], n4, mode, n5, talkers, m["sentences"], m["epochs_missed"],
+        CDR_LE,
+        h["stamp"]["sec"],
+        h["stamp"]["nanosec"],
+        n0,
+        fid,
+        m["quality"],
+        n1,
+        src,
+        m["utc_ns"],
+        n2,
+        date,
+        m["satellites"],
+        m["hdop"],
+        m["pdop"],
+        m["vdop"],
+        m["fix_mode"],
+        m["age_of_corrections_s"],
+        n3,
+        station,
+        m["altitude_msl_m"],
+        m["geoid_separation_m"],
+        m["std_lat_m"],
+        m["std_lon_m"],
+        m["std_alt_m"],
+        m["speed_mps"],
+        m["course_deg"],
+        n4,
+        mode,
+        n5,
+        talkers,
+        m["sentences"],
+        m["epochs_missed"],
     )
 
 

@@ -65,8 +65,17 @@ class CanFrameCodec:
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         n = len(data) if dlc is None else dlc
         return self._struct.pack(
-            CDR_LE, sec, nsec, len(self._fid), self._fid, arbitration_id,
-            is_rtr, is_extended, is_error, min(n, 255), bytes(data[:8]),
+            CDR_LE,
+            sec,
+            nsec,
+            len(self._fid),
+            self._fid,
+            arbitration_id,
+            is_rtr,
+            is_extended,
+            is_error,
+            min(n, 255),
+            bytes(data[:8]),
         )
 
     def decode(self, message: bytes) -> RawFrame:
@@ -105,8 +114,20 @@ class CanFdFrameCodec:
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         n = len(data) if dlc is None else dlc
         head = self._struct.pack(
-            CDR_LE, sec, nsec, len(self._fid), self._fid, arbitration_id,
-            is_rtr, is_extended, is_error, min(n, 255), is_fd, brs, esi, len(data),
+            CDR_LE,
+            sec,
+            nsec,
+            len(self._fid),
+            self._fid,
+            arbitration_id,
+            is_rtr,
+            is_extended,
+            is_error,
+            min(n, 255),
+            is_fd,
+            brs,
+            esi,
+            len(data),
         )
         return head + bytes(data)
 

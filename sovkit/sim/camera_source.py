@@ -52,8 +52,9 @@ class SimFrameSource:
         self._next = max(self._next, self._slot(now_ns(), up=True))
         self.skipped = 0
         self._stop = threading.Event()
-        threading.Thread(target=_prefetch, args=(weakref.ref(self), self._stop), daemon=True,
-                         name="sov-sim-camera-prefetch").start()
+        threading.Thread(
+            target=_prefetch, args=(weakref.ref(self), self._stop), daemon=True, name="sov-sim-camera-prefetch"
+        ).start()
 
     def close(self) -> None:
         """Stop the prefetch thread (it also ends when the source is garbage collected)."""

@@ -115,11 +115,13 @@ class TireDevice:
 class CanTireDevice(TireDevice):
     """The same MCU on CAN: frames in the DBC layout of the rig's ``tire-can`` device (python-can)."""
 
-    def __init__(self, scenario: Scenario, tire: Tire, signal: TireSignal, t0_ns: int, end_ns: int, *,
-                 layout: Any, bitrate: int) -> None:
+    def __init__(
+        self, scenario: Scenario, tire: Tire, signal: TireSignal, t0_ns: int, end_ns: int, *, layout: Any, bitrate: int
+    ) -> None:
         self.layout, self.bitrate = layout, bitrate
-        super().__init__(scenario, replace(tire, frame_samples=min(tire.frame_samples, layout.slots)),
-                         signal, t0_ns, end_ns)
+        super().__init__(
+            scenario, replace(tire, frame_samples=min(tire.frame_samples, layout.slots)), signal, t0_ns, end_ns
+        )
 
     def encode(self, k: int, counts: npt.NDArray[np.int16]) -> tuple[Any, int]:
         """A python-can message as the fake CAN tire sends it, and its time on the bus."""
@@ -130,8 +132,13 @@ class CanTireDevice(TireDevice):
         ticks = start_raw + k * self.period_us * 1000 // lay.time_tick_ns
         period_raw = round(self.period_us * 1000 / lay.period_tick_ns) if lay.period_tick_ns else None
         data = lay.encode(ticks, period_raw, counts)
-        msg = can.Message(arbitration_id=lay.frame_id, is_extended_id=lay.is_extended, is_fd=lay.is_fd,
-                          bitrate_switch=lay.is_fd, data=data)
+        msg = can.Message(
+            arbitration_id=lay.frame_id,
+            is_extended_id=lay.is_extended,
+            is_fd=lay.is_fd,
+            bitrate_switch=lay.is_fd,
+            data=data,
+        )
         return msg, round((64 + 8 * len(data)) / self.bitrate * 1e9)
 
 

@@ -320,8 +320,13 @@ class FakeCanTire:
         self.started = threading.Event()
         self.start_ns: int | None = None  # host ns of run()'s start: signal times are relative to it
         self.report = FakeCanReport(
-            rate, self.n, layout.message.name, layout.frame_id, asdict(self.faults),
-            HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns,
+            rate,
+            self.n,
+            layout.message.name,
+            layout.frame_id,
+            asdict(self.faults),
+            HOST.anchor_realtime_ns,
+            HOST.anchor_monotonic_ns,
         )
 
     def _message(self, data: bytes, arbitration_id: int | None = None) -> can.Message:
@@ -343,8 +348,10 @@ class FakeCanTire:
         period_ns = 1e9 / self.rate
         period_raw = round(period_ns / lay.period_tick_ns) if lay.period_tick_ns else None
         epoch, counter0 = start, f.counter_start
-        at = {k: None if v is None else start + int(v * 1e9) for k, v in
-              (("reset", f.reset_at), ("unplug", f.unplug_at), ("bus_off", f.bus_off_at))}
+        at = {
+            k: None if v is None else start + int(v * 1e9)
+            for k, v in (("reset", f.reset_at), ("unplug", f.unplug_at), ("bus_off", f.bus_off_at))
+        }
         replug_ns: int | None = None
         end_ns = None if seconds is None else start + int(seconds * 1e9)
         last_send, k = start, 0

@@ -231,10 +231,19 @@ class FakeGnss:
             sent = self._send(k, send_at, pieces)
             self.report.epochs.append(
                 {
-                    "k": k, "utc_ns": utc, "quality": epoch.quality, "lat": epoch.lat, "lon": epoch.lon,
-                    "alt": epoch.alt, "speed_mps": epoch.speed_mps, "course_deg": epoch.course_deg,
-                    "true_lat": truth.lat, "true_lon": truth.lon, "true_alt": truth.alt,
-                    "talker": truth.talker or self.talker, **sent,
+                    "k": k,
+                    "utc_ns": utc,
+                    "quality": epoch.quality,
+                    "lat": epoch.lat,
+                    "lon": epoch.lon,
+                    "alt": epoch.alt,
+                    "speed_mps": epoch.speed_mps,
+                    "course_deg": epoch.course_deg,
+                    "true_lat": truth.lat,
+                    "true_lon": truth.lon,
+                    "true_alt": truth.alt,
+                    "talker": truth.talker or self.talker,
+                    **sent,
                 }
             )
             k += 1

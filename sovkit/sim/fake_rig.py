@@ -61,8 +61,18 @@ class ScenarioTrajectory:
         quality = FIX_QUALITY[self.traj.fix_mode(tau)]
         sats, hdop = RECEIVER[quality][4:6] if quality in RECEIVER else (5, 99.9)
         age = 1.0 if quality in (4, 5) else None
-        return TrajectoryPoint(tau, float(tr.lat[0]), float(tr.lon[0]), float(tr.alt[0]), float(tr.speed[0]),
-                               float(tr.course_deg[0]), quality, sats, hdop, age)
+        return TrajectoryPoint(
+            tau,
+            float(tr.lat[0]),
+            float(tr.lon[0]),
+            float(tr.alt[0]),
+            float(tr.speed[0]),
+            float(tr.course_deg[0]),
+            quality,
+            sats,
+            hdop,
+            age,
+        )
 
 
 def tire_signal(fake: FakeTire | Any, model: TireSignal, t0_ns: int) -> SignalFn:
@@ -113,8 +123,11 @@ class FakeRig:
         # the real-time fakes add no transfer time of their own; the pty adds ~0.1 ms
         self.rig_data = sim_rig(sc, ports, str(self.scenario_path), calibration=link_calibration(sc, transfer=False))
         self.rig_data["devices"].update(
-            {t.device: {**self.rig_data["devices"][t.device], "options": {"sleep_after_open": 0.05}}
-             for t in sc.tires if t.link == "can"}
+            {
+                t.device: {**self.rig_data["devices"][t.device], "options": {"sleep_after_open": 0.05}}
+                for t in sc.tires
+                if t.link == "can"
+            }
         )
         self.rig = parse_rig(self.rig_data, str(self.rig_out))
         self.profile = SpeedProfile(sc.speed)
@@ -125,8 +138,14 @@ class FakeRig:
             self.fakes[tire.device] = self._tire(tire, Path(ports[tire.device]))
         g = sc.gnss
         traj = ScenarioTrajectory(self.gnss_traj)
-        gnss = FakeGnss(Path(ports[g.device]), rate=g.rate, trajectory=traj,  # type: ignore[arg-type]
-                        latency_ms=g.latency_ms, jitter_ms=g.jitter_ms, seed=sc.seed)
+        gnss = FakeGnss(
+            Path(ports[g.device]),
+            rate=g.rate,
+            trajectory=traj,  # type: ignore[arg-type]
+            latency_ms=g.latency_ms,
+            jitter_ms=g.jitter_ms,
+            seed=sc.seed,
+        )
         traj.fake = gnss
         self.fakes[g.device] = gnss
         self._threads: list[threading.Thread] = []
@@ -141,16 +160,29 @@ class FakeRig:
             from sovkit.sim.fake_can import CanFaults, FakeCanTire, SlcanAdapter  # python-can: the can extra
 
             layout = self.rig.devices[tire.device].layout()
-            faults = CanFaults(jitter_ms=tire.latency.jitter_ms, drift_ppm=c.drift_ppm, reset_at=reset_at,
-                               counter_start=c.counter_start_us * 1000 // layout.time_tick_ns)
+            faults = CanFaults(
+                jitter_ms=tire.latency.jitter_ms,
+                drift_ppm=c.drift_ppm,
+                reset_at=reset_at,
+                counter_start=c.counter_start_us * 1000 // layout.time_tick_ns,
+            )
             try:
-                fake: Any = FakeCanTire(SlcanAdapter(link), layout, rate=tire.rate,
-                                        frame_samples=min(tire.frame_samples, layout.slots), faults=faults)
+                fake: Any = FakeCanTire(
+                    SlcanAdapter(link),
+                    layout,
+                    rate=tire.rate,
+                    frame_samples=min(tire.frame_samples, layout.slots),
+                    faults=faults,
+                )
             except ValueError as exc:
                 raise ConfigError(f"tires: {tire.device}: {exc}") from exc
         else:
-            faults_s = TireFaults(jitter_ms=tire.latency.jitter_ms, drift_ppm=c.drift_ppm,
-                                  counter_start_us=c.counter_start_us, reset_at=reset_at)
+            faults_s = TireFaults(
+                jitter_ms=tire.latency.jitter_ms,
+                drift_ppm=c.drift_ppm,
+                counter_start_us=c.counter_start_us,
+                reset_at=reset_at,
+            )
             fake = FakeTire(link, rate=tire.rate, frame_samples=tire.frame_samples, faults=faults_s)
         fake.signal = tire_signal(fake, model, self.t0)
         return fake
@@ -166,8 +198,9 @@ class FakeRig:
         th = threading.Thread(target=self._prefetch, name="sov-fake-rig-tiles", daemon=True)
         th.start()
         self._threads.append(th)
-        links = [Path(self.rig_data["devices"][n].get("port") or self.rig_data["devices"][n]["channel"])
-                 for n in self.fakes]
+        links = [
+            Path(self.rig_data["devices"][n].get("port") or self.rig_data["devices"][n]["channel"]) for n in self.fakes
+        ]
         while not all(p.exists() for p in links):
             if self.stop_event.wait(0.01) or not any(t.is_alive() for t in self._threads[:-1]):
                 raise ConfigError(f"the fakes stopped before their links appeared in {self.link_dir}")

@@ -201,7 +201,18 @@ class GnssTrajectory:
             course = self._last_course if self._last_course is not None else course_true
         age = 1.0 if quality in (4, 5) else None
         epoch = GnssEpoch(
-            utc, float(lat[0]), float(lon[0]), float(alt[0]), speed, course, quality,
-            satellites=sats, hdop=hdop, std_lat_m=sh, std_lon_m=sh, std_alt_m=sv, age_s=age,
+            utc,
+            float(lat[0]),
+            float(lon[0]),
+            float(alt[0]),
+            speed,
+            course,
+            quality,
+            satellites=sats,
+            hdop=hdop,
+            std_lat_m=sh,
+            std_lon_m=sh,
+            std_alt_m=sv,
+            age_s=age,
         )
         return epoch, tr

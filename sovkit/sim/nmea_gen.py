@@ -88,30 +88,118 @@ def epoch_sentences(
     out = []
     for kind in sentences:
         if kind == "GGA":
-            out.append(_sentence(talker, "GGA", time=tod, **pos, quality=e.quality, numSV=sats, HDOP=hdop, alt=alt,
-                                 altUnit="M", sep=sep, sepUnit="M", diffAge=age, diffStation="0000" if age else ""))
+            out.append(
+                _sentence(
+                    talker,
+                    "GGA",
+                    time=tod,
+                    **pos,
+                    quality=e.quality,
+                    numSV=sats,
+                    HDOP=hdop,
+                    alt=alt,
+                    altUnit="M",
+                    sep=sep,
+                    sepUnit="M",
+                    diffAge=age,
+                    diffStation="0000" if age else "",
+                )
+            )
         elif kind == "RMC":
-            out.append(_sentence(talker, "RMC", time=tod, status="A" if fix else "V", **pos, spd=knots, cog=course,
-                                 date=date, mv="", mvEW="", posMode=mode, navStatus="V"))
+            out.append(
+                _sentence(
+                    talker,
+                    "RMC",
+                    time=tod,
+                    status="A" if fix else "V",
+                    **pos,
+                    spd=knots,
+                    cog=course,
+                    date=date,
+                    mv="",
+                    mvEW="",
+                    posMode=mode,
+                    navStatus="V",
+                )
+            )
         elif kind == "VTG":
-            out.append(_sentence(talker, "VTG", cogt=course, cogtUnit="T", cogm="", cogmUnit="M", sogn=knots,
-                                 sognUnit="N", sogk=kmh, sogkUnit="K", posMode=mode))
+            out.append(
+                _sentence(
+                    talker,
+                    "VTG",
+                    cogt=course,
+                    cogtUnit="T",
+                    cogm="",
+                    cogmUnit="M",
+                    sogn=knots,
+                    sognUnit="N",
+                    sogk=kmh,
+                    sogkUnit="K",
+                    posMode=mode,
+                )
+            )
         elif kind == "GST":
             lat_s, lon_s, alt_s = (_f(v, 3) if fix else "" for v in (e.std_lat_m, e.std_lon_m, e.std_alt_m))
             major = _f(max(e.std_lat_m or 0.0, e.std_lon_m or 0.0), 3) if fix and lat_s and lon_s else ""
-            out.append(_sentence(talker, "GST", time=tod, rangeRms="", stdMajor=major, stdMinor=major and
-                                 _f(min(e.std_lat_m or 0.0, e.std_lon_m or 0.0), 3), orient="0.0" if major else "",
-                                 stdLat=lat_s, stdLong=lon_s, stdAlt=alt_s))
+            out.append(
+                _sentence(
+                    talker,
+                    "GST",
+                    time=tod,
+                    rangeRms="",
+                    stdMajor=major,
+                    stdMinor=major and _f(min(e.std_lat_m or 0.0, e.std_lon_m or 0.0), 3),
+                    orient="0.0" if major else "",
+                    stdLat=lat_s,
+                    stdLong=lon_s,
+                    stdAlt=alt_s,
+                )
+            )
         elif kind == "ZDA":
-            out.append(_sentence(talker, "ZDA", time=tod, day=f"{date.day:02d}", month=f"{date.month:02d}",
-                                 year=f"{date.year:04d}", ltzh="00", ltzn="00"))
+            out.append(
+                _sentence(
+                    talker,
+                    "ZDA",
+                    time=tod,
+                    day=f"{date.day:02d}",
+                    month=f"{date.month:02d}",
+                    year=f"{date.year:04d}",
+                    ltzh="00",
+                    ltzn="00",
+                )
+            )
         elif kind == "GSA":
             ids = {f"svid_{i:02d}": f"{i:02d}" if fix and i <= min(sats, 12) else "" for i in range(1, 13)}
-            out.append(_sentence(talker, "GSA", opMode="A", navMode=3 if fix else 1, **ids, PDOP=_f(e.hdop * 1.8, 2)
-                                 if fix else "", HDOP=hdop, VDOP=_f(e.hdop * 1.5, 2) if fix else "", systemId="1"))
+            out.append(
+                _sentence(
+                    talker,
+                    "GSA",
+                    opMode="A",
+                    navMode=3 if fix else 1,
+                    **ids,
+                    PDOP=_f(e.hdop * 1.8, 2) if fix else "",
+                    HDOP=hdop,
+                    VDOP=_f(e.hdop * 1.5, 2) if fix else "",
+                    systemId="1",
+                )
+            )
         elif kind == "GNS":
-            out.append(_sentence(talker, "GNS", time=tod, **pos, posMode=mode * 2, numSV=sats, HDOP=hdop, alt=alt,
-                                 sep=sep, diffAge=age, diffStation="0000" if age else "", navStatus="V"))
+            out.append(
+                _sentence(
+                    talker,
+                    "GNS",
+                    time=tod,
+                    **pos,
+                    posMode=mode * 2,
+                    numSV=sats,
+                    HDOP=hdop,
+                    alt=alt,
+                    sep=sep,
+                    diffAge=age,
+                    diffStation="0000" if age else "",
+                    navStatus="V",
+                )
+            )
         elif kind == "GLL":
             out.append(_sentence(talker, "GLL", **pos, time=tod, status="A" if fix else "V", posMode=mode))
         else:
@@ -201,8 +289,9 @@ class Trajectory:
         a = rows[i]
         b = rows[i + 1] if i + 1 < len(rows) else a
         lat, lon, speed, course, f = _advance(a, b, t)
-        return TrajectoryPoint(t, lat, lon, a.alt + f * (b.alt - a.alt), speed, course, a.quality,
-                               a.satellites, a.hdop, a.age_s, a.talker)
+        return TrajectoryPoint(
+            t, lat, lon, a.alt + f * (b.alt - a.alt), speed, course, a.quality, a.satellites, a.hdop, a.age_s, a.talker
+        )
 
 
 def _advance(a: TrajectoryPoint, b: TrajectoryPoint, t: float) -> tuple[float, float, float, float, float]:
@@ -234,8 +323,10 @@ def load_trajectory(path: str | Path) -> Trajectory:
     missing = [c for c in TRAJECTORY_COLUMNS if c not in names]
     unknown = [c for c in names if c not in TRAJECTORY_COLUMNS + OPTIONAL_COLUMNS]
     if missing or unknown:
-        raise ConfigError(f"{p}: columns {', '.join(missing)} missing / {', '.join(unknown)} unknown; "
-                          f"expected {', '.join(TRAJECTORY_COLUMNS)} and optionally {', '.join(OPTIONAL_COLUMNS)}")
+        raise ConfigError(
+            f"{p}: columns {', '.join(missing)} missing / {', '.join(unknown)} unknown; "
+            f"expected {', '.join(TRAJECTORY_COLUMNS)} and optionally {', '.join(OPTIONAL_COLUMNS)}"
+        )
     rows: list[TrajectoryPoint] = []
     for n, row in enumerate(reader, start=2):
         try:
@@ -263,7 +354,13 @@ def _row(row: dict[str, str | None], prev: TrajectoryPoint | None) -> Trajectory
         raise ValueError("the first row needs lat_deg and lon_deg")
     alt = float(get("alt_m")) if get("alt_m") else (prev.alt if prev else 0.0)
     return TrajectoryPoint(
-        t, lat, lon, alt, speed, course, quality,
+        t,
+        lat,
+        lon,
+        alt,
+        speed,
+        course,
+        quality,
         int(get("satellites")) if get("satellites") else 20,
         float(get("hdop")) if get("hdop") else 0.6,
         float(get("age_s")) if get("age_s") else None,
@@ -271,8 +368,15 @@ def _row(row: dict[str, str | None], prev: TrajectoryPoint | None) -> Trajectory
     )
 
 
-def noisy_epoch(truth: TrajectoryPoint, utc_ns: int, quality: int, rng: random.Random, *, scale: float = 1.0,
-                age_s: float | None = None) -> GnssEpoch:
+def noisy_epoch(
+    truth: TrajectoryPoint,
+    utc_ns: int,
+    quality: int,
+    rng: random.Random,
+    *,
+    scale: float = 1.0,
+    age_s: float | None = None,
+) -> GnssEpoch:
     """What a receiver with ``quality`` reports for ``truth``: position/speed noise and its GST sigmas."""
     sh, sv, ss = NOISE.get(quality, NOISE_DEFAULT)
     sh, sv, ss = sh * scale, sv * scale, ss * scale
@@ -280,6 +384,17 @@ def noisy_epoch(truth: TrajectoryPoint, utc_ns: int, quality: int, rng: random.R
     speed = max(0.0, truth.speed_mps + (rng.gauss(0.0, ss) if ss else 0.0))
     course = truth.course_deg + (math.degrees(rng.gauss(0.0, ss / max(truth.speed_mps, 0.5))) if ss else 0.0)
     return GnssEpoch(
-        utc_ns, lat, lon, truth.alt + (rng.gauss(0.0, sv) if sv else 0.0), speed, course % 360.0, quality,
-        truth.satellites, truth.hdop, max(sh, 0.001), max(sh, 0.001), max(sv, 0.001), age_s,
+        utc_ns,
+        lat,
+        lon,
+        truth.alt + (rng.gauss(0.0, sv) if sv else 0.0),
+        speed,
+        course % 360.0,
+        quality,
+        truth.satellites,
+        truth.hdop,
+        max(sh, 0.001),
+        max(sh, 0.001),
+        max(sv, 0.001),
+        age_s,
     )

@@ -49,19 +49,30 @@ def sim_rig(
         port = ports.get(tire.device, f"sim://{tire.device}")
         if tire.link == "can":
             devices[tire.device] = {
-                "kind": "tire-can", "interface": can_interface, "channel": port, "wheel": tire.wheel,
+                "kind": "tire-can",
+                "interface": can_interface,
+                "channel": port,
+                "wheel": tire.wheel,
                 "rate": tire.rate,
             }
         else:
             devices[tire.device] = {
-                "kind": "tire-serial", "port": port, "baud": 921600, "format": "frame-v1",
-                "wheel": tire.wheel, "rate": tire.rate,
+                "kind": "tire-serial",
+                "port": port,
+                "baud": 921600,
+                "format": "frame-v1",
+                "wheel": tire.wheel,
+                "rate": tire.rate,
             }
     g, cam = scenario.gnss, scenario.camera
     devices[g.device] = {"kind": "nmea-serial", "port": ports.get(g.device, f"sim://{g.device}"), "baud": g.baud}
     devices[cam.device] = {
-        "kind": "camera", "backend": "fake", "device": f"sim:{scenario_path}",
-        "width": cam.width, "height": cam.height, "fps": cam.fps,
+        "kind": "camera",
+        "backend": "fake",
+        "device": f"sim:{scenario_path}",
+        "width": cam.width,
+        "height": cam.height,
+        "fps": cam.fps,
     }
     for name, extra in (calibration or {}).items():
         if name in devices:

@@ -178,7 +178,8 @@ class SurfaceFeatures:
             stones = self._stones(road, i)[rows]
             dh = dh + stones
             alb = alb + (stones * np.float32(0.6 / STONES[road][3]))[..., None] * np.array(
-                [0.12, 0.12, 0.11], dtype=np.float32)
+                [0.12, 0.12, 0.11], dtype=np.float32
+            )
         if self.markings and road in ("asphalt", "cement"):
             c = coverage(np.abs(y), 100.0, 0.12, HALF_WIDTH - 0.14).astype(np.float32)
             cols = np.nonzero(c > 0)[0]

@@ -123,8 +123,11 @@ class Simulation:
         for tire in scenario.tires:
             signal = TireSignal(scenario, tire, self.surface, self.profile)
             cfg = self.rig.devices[tire.device]
-            device = (CanTireDevice(scenario, tire, signal, self.t0, self.end, layout=cfg.layout(), bitrate=cfg.bitrate)
-                      if tire.link == "can" else TireDevice(scenario, tire, signal, self.t0, self.end))
+            device = (
+                CanTireDevice(scenario, tire, signal, self.t0, self.end, layout=cfg.layout(), bitrate=cfg.bitrate)
+                if tire.link == "can"
+                else TireDevice(scenario, tire, signal, self.t0, self.end)
+            )
             self.tires.append((tire, device, self.drivers[tire.device].protocol))
         g, cam = scenario.gnss, scenario.camera
         self.gnss_traj = GnssTrajectory(scenario, self.profile, self.t0)
@@ -135,8 +138,14 @@ class Simulation:
         self.images = self.drivers[cam.device].records[""]
         measuring: dict[str, Any] = {tire.device: dev for tire, dev, _ in self.tires}
         measuring.update({g.device: self.gnss, cam.device: self.camera})
-        self.truth = TruthStream(profile=self.profile, route=self.surface.route, gnss=self.gnss_traj,
-                                 devices=measuring, t0_ns=self.t0, end_ns=self.end)
+        self.truth = TruthStream(
+            profile=self.profile,
+            route=self.surface.route,
+            gnss=self.gnss_traj,
+            devices=measuring,
+            t0_ns=self.t0,
+            end_ns=self.end,
+        )
         self.bytes: dict[str, int] = {}
 
     def stats(self) -> dict[str, dict[str, Any]]:
@@ -151,8 +160,12 @@ class Simulation:
         """Generate, decode and write the whole drive; returns counts and stage timings."""
         wall0 = time.perf_counter()
         timer = _Timer()
-        with LogWriter(self.out, compression=self.rig.output.compression, chunk_size=self.rig.output.chunk_size,
-                       flush_seconds=self.rig.output.flush_seconds) as writer:
+        with LogWriter(
+            self.out,
+            compression=self.rig.output.compression,
+            chunk_size=self.rig.output.chunk_size,
+            flush_seconds=self.rig.output.flush_seconds,
+        ) as writer:
             self._start(writer)
             streams = [
                 _tagged(timer.timed(f"tire {t.device}", dev.events()), i, t.device)
@@ -184,8 +197,9 @@ class Simulation:
                         if progress is not None:
                             progress((t - self.t0) / 1e9)
                 else:
-                    self.bytes[tag] = self.bytes.get(tag, 0) + len(payload if isinstance(payload, bytes)
-                                                                   else payload.data)
+                    self.bytes[tag] = self.bytes.get(tag, 0) + len(
+                        payload if isinstance(payload, bytes) else payload.data
+                    )
                     proto = protocols.get(tag)
                     records = proto.feed(payload, t) if proto is not None else self.nmea.feed(payload, t)
                 if records:
@@ -200,8 +214,17 @@ class Simulation:
             writer.write(diagnostics_record(self.end, stats, previous, diag_seq))
             writer.add_metadata(SUMMARY_METADATA, summary_metadata(self.t0, self.end, "end of scenario", stats))
         tire_samples = sum(int(p.stats()["samples"]) for _, _, p in self.tires)  # serial and CAN alike
-        return SimResult(self.out, writer.messages, self.drive_s, time.perf_counter() - wall0, self.t0,
-                         self.images.frames, tire_samples, self.nmea.epochs, timer.totals)
+        return SimResult(
+            self.out,
+            writer.messages,
+            self.drive_s,
+            time.perf_counter() - wall0,
+            self.t0,
+            self.images.frames,
+            tire_samples,
+            self.nmea.epochs,
+            timer.totals,
+        )
 
     def _start(self, writer: LogWriter) -> None:
         sc = self.scenario
@@ -215,22 +238,31 @@ class Simulation:
         if self.scenario_text:
             writer.add_attachment("scenario.yaml", "application/yaml", self.scenario_text.encode(), self.t0)
         tire_info = {
-            t.device: {"wheel": t.wheel, "phase_deg": t.phase_deg, "rate": t.rate, "drift_ppm": t.clock.drift_ppm,
-                       "counter_start_us": t.clock.counter_start_us, "reset_at": t.clock.reset_at}
+            t.device: {
+                "wheel": t.wheel,
+                "phase_deg": t.phase_deg,
+                "rate": t.rate,
+                "drift_ppm": t.clock.drift_ppm,
+                "counter_start_us": t.clock.counter_start_us,
+                "reset_at": t.clock.reset_at,
+            }
             for t in sc.tires
         }
-        writer.add_metadata(SIM_METADATA, {
-            "scenario": sc.scenario,
-            "seed": str(sc.seed),
-            "t0_ns": str(self.t0),
-            "end_ns": str(self.end),
-            "drive_seconds": str(self.drive_s),
-            "truth_topic": TRUTH_SPEC.topic,
-            "truth_period_ns": str(TRUTH_PERIOD_NS),
-            "wheel_radius_m": str(sc.vehicle.wheel_radius),
-            "tires": json.dumps(tire_info),
-            "geometry": json.dumps(self.rig_data["geometry"]),
-        })
+        writer.add_metadata(
+            SIM_METADATA,
+            {
+                "scenario": sc.scenario,
+                "seed": str(sc.seed),
+                "t0_ns": str(self.t0),
+                "end_ns": str(self.end),
+                "drive_seconds": str(self.drive_s),
+                "truth_topic": TRUTH_SPEC.topic,
+                "truth_period_ns": str(TRUTH_PERIOD_NS),
+                "wheel_radius_m": str(sc.vehicle.wheel_radius),
+                "tires": json.dumps(tire_info),
+                "geometry": json.dumps(self.rig_data["geometry"]),
+            },
+        )
         for _, _, proto in self.tires:
             for spec in proto.describe():
                 writer.register(spec)

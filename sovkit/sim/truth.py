@@ -149,9 +149,20 @@ class Truth:
 def read_truth(path: str | Path, topic: str = TOPIC) -> Truth:
     """Read ``/sim/truth`` of a simulated log into arrays."""
     decode = decoder(SCHEMA)
-    cols: dict[str, list[object]] = {k: [] for k in (
-        "stamp_ns", "distance_m", "speed_mps", "road_type", "lighting", "segment_index", "gnss_fix",
-        "latitude_deg", "longitude_deg")}
+    cols: dict[str, list[object]] = {
+        k: []
+        for k in (
+            "stamp_ns",
+            "distance_m",
+            "speed_mps",
+            "road_type",
+            "lighting",
+            "segment_index",
+            "gnss_fix",
+            "latitude_deg",
+            "longitude_deg",
+        )
+    }
     dev: dict[str, dict[str, list[Sequence[float]] | str]] = {}
     for _, message in LogReader(path).messages([topic]):
         m = decode(message.data)

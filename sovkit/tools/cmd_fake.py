@@ -89,8 +89,10 @@ def run_can_tire(args: argparse.Namespace) -> int:
     else:
         interface, _, channel = args.can.partition(":")
         if interface == "virtual":
-            raise ConfigError("--can virtual:...: python-can's virtual bus lives inside one process; "
-                              "use udp_multicast:GROUP or socketcan:vcan0")
+            raise ConfigError(
+                "--can virtual:...: python-can's virtual bus lives inside one process; "
+                "use udp_multicast:GROUP or socketcan:vcan0"
+            )
         if not channel:
             raise ConfigError(f"--can {args.can!r}: expected INTERFACE:CHANNEL, e.g. udp_multicast:ff01::5ac:1")
         if args.unplug_at is not None:
@@ -98,10 +100,17 @@ def run_can_tire(args: argparse.Namespace) -> int:
         sink, where = BusSink(interface, channel, fd=fd, **_options(args.can_option)), args.can
     tick_ns = layout.time_tick_ns
     faults = CanFaults(
-        drop_every=args.drop_every, bad_dlc_every=args.bad_dlc_every, unknown_every=args.unknown_every,
-        error_every=args.error_every, bus_off_at=args.bus_off_at, jitter_ms=args.jitter_ms,
-        drift_ppm=args.drift_ppm, counter_start=args.counter_start_us * 1000 // tick_ns,
-        reset_at=args.reset_at, unplug_at=args.unplug_at, unplug_for=args.unplug_for,
+        drop_every=args.drop_every,
+        bad_dlc_every=args.bad_dlc_every,
+        unknown_every=args.unknown_every,
+        error_every=args.error_every,
+        bus_off_at=args.bus_off_at,
+        jitter_ms=args.jitter_ms,
+        drift_ppm=args.drift_ppm,
+        counter_start=args.counter_start_us * 1000 // tick_ns,
+        reset_at=args.reset_at,
+        unplug_at=args.unplug_at,
+        unplug_for=args.unplug_for,
     )
     try:
         fake = FakeCanTire(
@@ -153,10 +162,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     where = t.add_mutually_exclusive_group(required=True)
     where.add_argument("--link", help="path of the symlink to the pty slave (the rig's port)")
-    where.add_argument("--can", metavar="INTERFACE:CHANNEL", help="send CAN frames on a python-can bus that crosses "
-                       "processes, e.g. udp_multicast:ff01::5ac:1 (loopback only) or socketcan:vcan0")
-    where.add_argument("--slcan-link", metavar="PATH", help="be an slcan (Lawicel) USB-CAN adapter on a pty "
-                       "symlinked at PATH (read it with interface: slcan)")
+    where.add_argument(
+        "--can",
+        metavar="INTERFACE:CHANNEL",
+        help="send CAN frames on a python-can bus that crosses "
+        "processes, e.g. udp_multicast:ff01::5ac:1 (loopback only) or socketcan:vcan0",
+    )
+    where.add_argument(
+        "--slcan-link",
+        metavar="PATH",
+        help="be an slcan (Lawicel) USB-CAN adapter on a pty symlinked at PATH (read it with interface: slcan)",
+    )
     t.add_argument("--rate", type=float, default=500.0, help="samples/s (default 500, up to 3200)")
     t.add_argument("--seconds", type=float, help="stop after this long (default: until interrupted)")
     t.add_argument("--report", help="write JSON of everything sent to this file")
@@ -176,8 +192,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     c.add_argument("--fd", action="store_true", help="CAN FD layout (0x376, up to 9 samples per frame)")
     c.add_argument("--rig", help="take the DBC and signal map from this rig's tire-can --device")
     c.add_argument("--device", help="the tire-can device of --rig")
-    c.add_argument("--can-option", action="append", default=[], metavar="KEY=VALUE",
-                   help="python-can bus argument, e.g. port=43114 (repeatable)")
+    c.add_argument(
+        "--can-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="python-can bus argument, e.g. port=43114 (repeatable)",
+    )
     c.add_argument("--unknown-every", type=int, default=0, metavar="N", help="a foreign frame before every Nth")
     c.add_argument("--bad-dlc-every", type=int, default=0, metavar="N", help="every Nth frame two bytes short")
     c.add_argument("--error-every", type=int, default=0, metavar="N", help="an error frame before every Nth (bus)")

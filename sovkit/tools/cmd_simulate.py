@@ -26,8 +26,9 @@ def run(args: argparse.Namespace) -> int:
         from dataclasses import replace
 
         try:
-            cam = replace(scenario.camera, width=args.width or scenario.camera.width,
-                          height=args.height or scenario.camera.height)
+            cam = replace(
+                scenario.camera, width=args.width or scenario.camera.width, height=args.height or scenario.camera.height
+            )
         except ValueError as exc:
             raise ConfigError(f"--width/--height: {exc}") from exc
         scenario = replace(scenario, camera=cam)
@@ -38,8 +39,14 @@ def run(args: argparse.Namespace) -> int:
             cv2.setNumThreads(1)
         except ImportError:
             pass
-    sim = Simulation(scenario, out, scenario_text=text, scenario_path=str(path or packaged_scenario()),
-                     duration=args.duration, t0_ns=args.t0_ns)
+    sim = Simulation(
+        scenario,
+        out,
+        scenario_text=text,
+        scenario_path=str(path or packaged_scenario()),
+        duration=args.duration,
+        t0_ns=args.t0_ns,
+    )
     interactive = sys.stderr.isatty() and not args.quiet
 
     def progress(done: float) -> None:
@@ -88,4 +95,3 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--summary", action="store_true", help="print `sov info` of the log at the end")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
     p.set_defaults(func=run)
-

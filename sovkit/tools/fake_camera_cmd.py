@@ -36,7 +36,7 @@ class FrameSink:
         if out.suffix.lower() in VIDEO_SUFFIXES:
             if out.exists():
                 raise LogExistsError(f"{out} exists already, not overwriting.")
-            import av  # noqa: PLC0415 - PyAV is optional (sovkit[camera]); `sov` must start without it
+            import av
 
             self.container = av.open(str(out), "w")
             self.stream = self.container.add_stream("mjpeg", rate=Fraction(fps).limit_denominator(1001))
@@ -72,10 +72,18 @@ def run(args: argparse.Namespace) -> int:
     config = build(
         CameraConfig,
         {
-            "kind": "camera", "backend": "fake", "device": args.source, "width": args.width,
-            "height": args.height, "fps": args.fps, "drop_every": args.drop_every,
-            "jitter_ms": args.jitter_ms, "stamp_jitter_ms": args.stamp_jitter_ms,
-            "loop": not args.no_loop, "seed": args.seed, "report": args.report,
+            "kind": "camera",
+            "backend": "fake",
+            "device": args.source,
+            "width": args.width,
+            "height": args.height,
+            "fps": args.fps,
+            "drop_every": args.drop_every,
+            "jitter_ms": args.jitter_ms,
+            "stamp_jitter_ms": args.stamp_jitter_ms,
+            "loop": not args.no_loop,
+            "seed": args.seed,
+            "report": args.report,
         },
         "fake camera",
     )

@@ -88,8 +88,11 @@ def add_parser(devices: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
     g.add_argument("--latency-ms", type=float, default=20.0, help="output delay after the epoch (default 20)")
     g.add_argument("--jitter-ms", type=float, default=0.0, help="random extra output delay up to this")
     g.add_argument("--noise", type=float, default=1.0, help="scale of the RTK/GPS position noise (0: exact)")
-    g.add_argument("--need-corrections", action="store_true",
-                   help="report RTK fixed/float only while the host sends RTCM3 corrections (else GPS)")
+    g.add_argument(
+        "--need-corrections",
+        action="store_true",
+        help="report RTK fixed/float only while the host sends RTCM3 corrections (else GPS)",
+    )
     g.add_argument("--bad-checksum-every", type=int, default=0, metavar="N", help="corrupt every Nth checksum")
     g.add_argument("--truncate-every", type=int, default=0, metavar="N", help="cut every Nth epoch's last sentence")
     g.add_argument("--garbage-every", type=int, default=0, metavar="N", help="binary garbage before every Nth epoch")

@@ -27,8 +27,11 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     rig.start()
     names = ", ".join(rig.fakes)
-    print(f"fake rig of {rig.scenario.scenario!r}: {names} in {rig.link_dir}; camera renders {rig.scenario_path}; "
-          f"t0_ns={rig.t0}; rig -> {args.rig_out}", flush=True)
+    print(
+        f"fake rig of {rig.scenario.scenario!r}: {names} in {rig.link_dir}; camera renders {rig.scenario_path}; "
+        f"t0_ns={rig.t0}; rig -> {args.rig_out}",
+        flush=True,
+    )
     done.wait(args.seconds)
     result = rig.stop()
     if args.report:

@@ -79,8 +79,10 @@ def load_zed_conf(path: str | Path, width: int, height: int, eye: str) -> Camera
     p = Path(path)
     res = ZED_SECTION.get((width, height))
     if res is None:
-        raise ConfigError(f"{p}: no ZED calibration section for {width}x{height}; sizes: "
-                          + ", ".join(f"{w}x{h}" for w, h in ZED_SECTION))
+        raise ConfigError(
+            f"{p}: no ZED calibration section for {width}x{height}; sizes: "
+            + ", ".join(f"{w}x{h}" for w, h in ZED_SECTION)
+        )
     ini = configparser.ConfigParser()
     try:
         with p.open(encoding="utf-8") as f:

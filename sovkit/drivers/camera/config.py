@@ -71,8 +71,7 @@ class CameraConfig:
             rates = ZED_MODES.get((self.width, self.height))
             if rates is None or self.fps not in rates:
                 raise ValueError(
-                    f"a ZED offers no {self.width}x{self.height}@{self.fps:g} per eye; "
-                    f"modes: {zed_modes_text()}"
+                    f"a ZED offers no {self.width}x{self.height}@{self.fps:g} per eye; modes: {zed_modes_text()}"
                 )
         elif self.eyes != ["left"]:
             raise ValueError(f"eyes: only for backend zed (this camera is {self.backend})")

@@ -173,8 +173,15 @@ class FakeSource:
             frame = CapturedFrame(jpeg, k, capture + noise, now_ns())
             if c.report is not None:
                 self.sent.append(
-                    {"sequence": k, "true_ns": capture, "stamp_ns": frame.stamp_ns, "sent_ns": frame.log_ns,
-                     "index": index, "size": len(jpeg), "sha256": hashlib.sha256(jpeg).hexdigest()}
+                    {
+                        "sequence": k,
+                        "true_ns": capture,
+                        "stamp_ns": frame.stamp_ns,
+                        "sent_ns": frame.log_ns,
+                        "index": index,
+                        "size": len(jpeg),
+                        "sha256": hashlib.sha256(jpeg).hexdigest(),
+                    }
                 )
             yield frame
         self.ended = True
@@ -185,11 +192,19 @@ class FakeSource:
         if c.report is None or not self._opened:
             return
         report = {
-            "device": c.device, "fps": c.fps, "width": c.width, "height": c.height,
-            "drop_every": c.drop_every, "jitter_ms": c.jitter_ms, "stamp_jitter_ms": c.stamp_jitter_ms,
+            "device": c.device,
+            "fps": c.fps,
+            "width": c.width,
+            "height": c.height,
+            "drop_every": c.drop_every,
+            "jitter_ms": c.jitter_ms,
+            "stamp_jitter_ms": c.stamp_jitter_ms,
             "timebase_anchor_realtime_ns": HOST.anchor_realtime_ns,
             "timebase_anchor_monotonic_ns": HOST.anchor_monotonic_ns,
-            "frames": self.sent, "dropped": self.dropped, "loops": self.loops, "ended": self.ended,
+            "frames": self.sent,
+            "dropped": self.dropped,
+            "loops": self.loops,
+            "ended": self.ended,
         }
         Path(c.report).write_text(json.dumps(report))
 
@@ -204,4 +219,3 @@ class FakeSource:
             "fake_dropped": len(self.dropped),
             "loops": self.loops,
         }
-

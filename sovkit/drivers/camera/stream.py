@@ -97,8 +97,13 @@ class CameraRecords:
         if not is_jpeg(jpeg):
             self.rejected += 1
             if self.rejected <= 10 or self.rejected % 1000 == 0:
-                log.warning("%s: frame %d is not a complete JPEG (%d bytes); rejected (%d so far)",
-                            self.name, sequence, len(jpeg), self.rejected)
+                log.warning(
+                    "%s: frame %d is not a complete JPEG (%d bytes); rejected (%d so far)",
+                    self.name,
+                    sequence,
+                    len(jpeg),
+                    self.rejected,
+                )
             return []
         self._count_drops(sequence, stamp_ns)
         seq = sequence & 0xFFFFFFFF

@@ -155,8 +155,11 @@ class PacketReader:
             return "monotonic"
         if pts_ns is not None and abs(pts_ns - time.time_ns()) < NEAR_NS:
             return "realtime"
-        log.warning("%s: packet times are not on a host clock; stamping frames with their receive "
-                    "time (USB/scheduling jitter included)", self.name)
+        log.warning(
+            "%s: packet times are not on a host clock; stamping frames with their receive "
+            "time (USB/scheduling jitter included)",
+            self.name,
+        )
         return "receive"
 
     def packets(self, stop: threading.Event) -> Iterator[tuple[bytes, int, int, int]]:
@@ -220,8 +223,13 @@ class UvcSource:
             except FormatNotOffered:
                 if any(fmt == "mjpeg" for fmt, _, _ in offered_formats(self.path)):
                     raise
-                log.warning("%s: %s offers no MJPEG; recording YUYV and encoding JPEG on the host "
-                            "(q=%d, about 6.5 ms of CPU per 1280x720 frame)", self.name, self.path, c.jpeg_quality)
+                log.warning(
+                    "%s: %s offers no MJPEG; recording YUYV and encoding JPEG on the host "
+                    "(q=%d, about 6.5 ms of CPU per 1280x720 frame)",
+                    self.name,
+                    self.path,
+                    c.jpeg_quality,
+                )
                 container, choice = open_v4l2(self.path, c.width, c.height, c.fps, "yuyv422"), "yuyv422"
             else:
                 choice = "mjpeg"

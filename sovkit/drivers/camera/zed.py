@@ -80,9 +80,11 @@ class ZedSource:
                     raise missing_sdk("zed", "pyzed") from exc
         self.exposure = self.sl is not None
         self.encoders = {eye: YuyvJpegEncoder(config.width, config.height, config.jpeg_quality) for eye in self.eyes}
-        self._file_cal = {
-            eye: load_calibration(config.calibration, config.width, config.height, eye) for eye in self.eyes
-        } if config.calibration else {}
+        self._file_cal = (
+            {eye: load_calibration(config.calibration, config.width, config.height, eye) for eye in self.eyes}
+            if config.calibration
+            else {}
+        )
         self._sdk_cal: dict[str, CameraCalibration] = {}
         self.reader: PacketReader | None = None
         self.camera: Any = None
@@ -102,8 +104,9 @@ class ZedSource:
             return
         path = find_zed_uvc(c.device)
         container = open_v4l2(path, 2 * c.width, c.height, c.fps, "yuyv422")
-        self.reader = PacketReader(container, period_ns=c.period_ns,
-                                   stamp_offset_ns=round(c.stamp_offset_ms * 1e6), name=self.name)
+        self.reader = PacketReader(
+            container, period_ns=c.period_ns, stamp_offset_ns=round(c.stamp_offset_ms * 1e6), name=self.name
+        )
 
     def frames(self, stop: threading.Event) -> Iterator[CapturedFrame]:
         """Each recorded eye of every frame, with the frame's stamp and number."""
@@ -152,8 +155,10 @@ class ZedSource:
         if c.device.isdigit():
             (init.set_from_serial_number if int(c.device) >= 1000 else init.set_from_camera_id)(int(c.device))
         elif c.device != "auto":
-            raise ConfigError(f"{self.name}: with the ZED SDK, device is auto, a camera id or a serial number "
-                              f"(got {c.device!r}; for a /dev/video path set zed_sdk: never)")
+            raise ConfigError(
+                f"{self.name}: with the ZED SDK, device is auto, a camera id or a serial number "
+                f"(got {c.device!r}; for a /dev/video path set zed_sdk: never)"
+            )
         camera = sl.Camera()
         err = camera.open(init)
         if err != sl.ERROR_CODE.SUCCESS:
