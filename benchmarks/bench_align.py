@@ -2,18 +2,20 @@
 
 Prints:
   1. reading the tactile stream (vectorised reader) vs mcap-ros2-support's generic decoder;
-  2. reading every topic alignment needs vs the whole alignment of the log (one core), ratio;
-  3. `sov align --workers 2` vs 1 on several logs (speedup).
+  2. reading every topic alignment needs (the same decoding alignment does) vs the whole
+     alignment of the log (one core), ratio;
+  3. `sov align --workers 2` vs 1 on several logs (hard links to the same drive; speedup).
 
 The drives are simulated once into benchmarks/out/ (64x36 camera frames: alignment copies
 JPEG bytes and never decodes them, so the image size does not change its cost).
 
-Run: python benchmarks/bench_align.py [--hours 1] [--logs 4] [--log-minutes 5]
+Run: python benchmarks/bench_align.py [--hours 1] [--logs 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 import sys
@@ -27,17 +29,11 @@ from mcap_ros2.decoder import DecoderFactory
 from sovkit.alignment.dataset import SplitParams
 from sovkit.alignment.mcap_fast import read_topics
 from sovkit.alignment.pipeline import align_log, align_logs
+from sovkit.alignment.streams import STREAM_TOPICS, stream_fields
 from sovkit.alignment.windows import WindowParams
 
 OUT = Path(__file__).parent / "out"
-TOPICS = [
-    "/tire/fr/accel",
-    "/gnss/velocity",
-    "/gnss/quality",
-    "/gnss/fix",
-    "/camera/front/image/compressed",
-    "/sim/truth",
-]
+FIELDS = stream_fields("fr")
 
 
 def simulated(name: str, seconds: float) -> Path:
@@ -79,12 +75,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--logs", type=int, default=4, help="logs for the --workers comparison")
-    ap.add_argument("--log-minutes", type=float, default=5.0)
     args = ap.parse_args()
     big = simulated(f"drive-{args.hours:g}h", args.hours * 3600)
     params = WindowParams()
 
-    t_tac, log = cpu(lambda: read_topics(big, ["/tire/fr/accel"]))
+    t_tac, log = cpu(lambda: read_topics(big, ["/tire/fr/accel"], fields=FIELDS))
     n_tac = len(log.topics["/tire/fr/accel"])
     sample = 30_000
     with big.open("rb") as f:
@@ -94,7 +89,7 @@ def main() -> None:
             if i + 1 >= sample:
                 break
         t_generic = time.process_time() - t
-    t_read, log = cpu(lambda: read_topics(big, TOPICS))
+    t_read, log = cpu(lambda: read_topics(big, STREAM_TOPICS, fields=FIELDS))
     frames = len(log.topics["/camera/front/image/compressed"])
     t_align, pairs = cpu(lambda: align_log(big, params))
     print(
@@ -111,7 +106,12 @@ def main() -> None:
         f"({len(pairs.rows):,} pairs, {sum(pairs.rejected.values()):,} rejected keyframes)"
     )
 
-    logs = [simulated(f"drive-{args.log_minutes:g}min-{i}", args.log_minutes * 60) for i in range(args.logs)]
+    logs = []
+    for i in range(args.logs):  # same content, different files: the workers' throughput on big logs
+        link = OUT / f"drive-{args.hours:g}h-copy{i}.mcap"
+        if not link.exists():
+            os.link(big, link)
+        logs.append(link)
     times = {}
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as d:
@@ -119,7 +119,7 @@ def main() -> None:
             align_logs(logs, Path(d) / "ds", params, SplitParams(), workers=workers)
             times[workers] = time.perf_counter() - t
     print(
-        f"{args.logs} logs of {args.log_minutes:g} min: --workers 1 {times[1]:.1f} s, --workers 2 {times[2]:.1f} s, "
+        f"{args.logs} logs of {args.hours:g} h: --workers 1 {times[1]:.1f} s, --workers 2 {times[2]:.1f} s, "
         f"speedup {times[1] / times[2]:.2f}x (wall clock, 2 cores)"
     )
     if "--clean" in sys.argv:

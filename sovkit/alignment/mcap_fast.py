@@ -13,11 +13,11 @@ record. Cross-checked against mcap's reader in the tests.
 from __future__ import annotations
 
 import io
-import itertools
 import mmap
 import struct
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Metadata, Schema
 
 from sovkit.errors import LogFormatError
+from sovkit.schemas.cdr_layout import cdr_dtype
 
 MAGIC = b"\x89MCAP0\r\n"
 MSG_HEADER = np.dtype(
@@ -67,11 +68,33 @@ class TopicArrays:
     log_time: npt.NDArray[np.int64]
     publish_time: npt.NDArray[np.int64]
     sequence: npt.NDArray[np.uint32]
-    fixed: npt.NDArray[np.uint8] | None  # [n, size] when all payloads have one size
+    fixed: npt.NDArray[np.uint8] | None  # [n, size] when all payloads have one size (a view)
     blobs: list[bytes] | None  # otherwise
+    records: np.ndarray | None = None  # fixed topics: the whole message records, header + payload
+    columns: dict[str, np.ndarray] = field(default_factory=dict)  # decoded fields asked for
 
     def __len__(self) -> int:
         return len(self.log_time)
+
+    def view(self, payload: np.dtype[np.void]) -> np.ndarray:
+        """The payloads of a fixed topic as a structured array of ``payload`` (no copy)."""
+        if self.records is None or self.fixed is None:
+            raise LogFormatError(f"{self.topic}: messages do not have one fixed size")
+        n, size = self.fixed.shape
+        if payload.itemsize > size:
+            raise LogFormatError(f"{self.topic}: layout of {payload.itemsize} bytes, messages have {size}")
+        fields: Mapping[str, Any] = payload.fields or {}
+        shifted = np.dtype(
+            {
+                "names": list(fields),
+                "formats": [fields[k][0] for k in fields],
+                "offsets": [fields[k][1] + MSG_HEADER_SIZE for k in fields],
+                "itemsize": self.records.dtype.itemsize,
+            }
+        )
+        return np.ndarray(
+            (n,), dtype=shifted, buffer=self.records.base if self.records.base is not None else self.records
+        )
 
     def payloads(self) -> list[bytes]:
         """Each payload as bytes."""
@@ -86,7 +109,10 @@ class _Parts:
     log: list[npt.NDArray[np.int64]] = field(default_factory=list)
     pub: list[npt.NDArray[np.int64]] = field(default_factory=list)
     seq: list[npt.NDArray[np.uint32]] = field(default_factory=list)
-    fixed: list[npt.NDArray[np.uint8]] = field(default_factory=list)
+    runs: list[bytes] = field(default_factory=list)  # fixed topics: contiguous message records
+    columns: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    dtype: np.dtype[np.void] | None = None  # header + the asked payload fields, per record
+    count: int = 0
     blobs: list[bytes] = field(default_factory=list)
     sizes: set[int] = field(default_factory=set)
 
@@ -124,8 +150,10 @@ def _parse(opcode: int, body: bytes) -> Schema | Channel | Metadata | None:
 
 
 class _Reader:
-    def __init__(self, topics: set[str] | None) -> None:
+    def __init__(self, topics: set[str] | None, fields: Mapping[str, Sequence[str]]) -> None:
         self.wanted = topics
+        self.patterns = [t for t in topics or () if "*" in t]
+        self.fields = fields
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -137,7 +165,7 @@ class _Reader:
             self.schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             self.channels[rec.id] = rec
-            if self.wanted is None or rec.topic in self.wanted:
+            if self.wanted is None or rec.topic in self.wanted or any(fnmatchcase(rec.topic, w) for w in self.patterns):
                 self.keep[rec.id] = rec.topic
                 self.parts.setdefault(rec.id, _Parts())
         elif isinstance(rec, Metadata):
@@ -166,9 +194,8 @@ class _Reader:
         length = int(lengths[0]) if len(lengths) else 0
         size = length - (MSG_HEADER_SIZE - 9)
         if p.blobs or not np.all(lengths == length) or (p.sizes and size not in p.sizes):
-            if p.fixed:  # the topic turned out variable: convert what we have
-                p.blobs.extend(row.tobytes() for arr in p.fixed for row in arr)
-                p.fixed.clear()
+            if p.runs:  # the topic turned out variable: convert what we have
+                self._runs_to_blobs(p)
             hdr = _gather(records, off.tolist(), MSG_HEADER_SIZE).view(MSG_HEADER).ravel()
             p.log.append(hdr["log_time"].astype(np.int64))
             p.pub.append(hdr["publish_time"].astype(np.int64))
@@ -177,19 +204,41 @@ class _Reader:
             start = off + MSG_HEADER_SIZE
             p.blobs.extend(records[a : a + n] for a, n in zip(start.tolist(), sizes.tolist(), strict=True))
             return
-        # fixed size: messages of one channel mostly come in contiguous runs; one frombuffer per run
+        # one size: byte runs of consecutive messages (one slice per run, not per message)
         p.sizes.add(size)
-        rec = np.dtype([*MSG_HEADER.descr, ("payload", "u1", (size,))])
-        breaks = np.flatnonzero(np.diff(off) != 9 + length) + 1
-        bounds = np.concatenate(([0], breaks, [len(off)])).tolist()
-        runs = [
-            np.frombuffer(records, dtype=rec, count=b - a, offset=int(off[a])) for a, b in itertools.pairwise(bounds)
-        ]
-        arr = np.concatenate(runs) if len(runs) > 1 else runs[0].copy()
+        rec = 9 + length
+        breaks = np.flatnonzero(np.diff(off) != rec) + 1
+        bounds = np.concatenate(([0], breaks, [len(off)]))
+        starts = off[bounds[:-1]].tolist()
+        stops = (off[bounds[1:] - 1] + rec).tolist()
+        runs = [records[a:b] for a, b in zip(starts, stops, strict=True)]
+        names = self.fields.get(self.keep[ch])
+        if names is None:
+            p.runs.extend(runs)
+            p.count += len(off)
+            return
+        # decode the asked fields per chunk: only they are kept (cache-sized copies)
+        if p.dtype is None:
+            schema = self.schemas.get(self.channels[ch].schema_id)
+            sample = records[starts[0] + MSG_HEADER_SIZE : starts[0] + rec]
+            p.dtype = _columns_dtype(cdr_dtype(schema.name if schema else "", sample), names, rec)
+        arr = np.frombuffer(b"".join(runs), dtype=p.dtype)
         p.log.append(arr["log_time"].astype(np.int64))
         p.pub.append(arr["publish_time"].astype(np.int64))
         p.seq.append(arr["sequence"].astype(np.uint32))
-        p.fixed.append(arr["payload"])
+        for name in names:
+            p.columns.setdefault(name, []).append(arr[name].copy())
+
+    @staticmethod
+    def _runs_to_blobs(p: _Parts) -> None:
+        size = next(iter(p.sizes)) + MSG_HEADER_SIZE
+        arr = np.frombuffer(b"".join(p.runs), dtype=_record_dtype(size - MSG_HEADER_SIZE))
+        p.log.append(arr["log_time"].astype(np.int64))
+        p.pub.append(arr["publish_time"].astype(np.int64))
+        p.seq.append(arr["sequence"].astype(np.uint32))
+        p.blobs.extend(row.tobytes() for row in arr["payload"])
+        p.runs.clear()
+        p.count = 0
 
     def _scan(self, records: bytes, pos: int, end: int) -> None:
         """Record-by-record walk of a region (gaps, or a chunk with no index)."""
@@ -217,24 +266,85 @@ class _Reader:
         for ch, p in self.parts.items():
             topic = self.keep[ch]
             schema = self.schemas.get(self.channels[ch].schema_id)
-            fixed = None if p.blobs or not p.fixed else np.concatenate(p.fixed)
-            if not p.blobs and not p.fixed:
-                fixed = np.zeros((0, 0), dtype=np.uint8)
-            topics[topic] = TopicArrays(
-                topic,
-                schema.name if schema else "",
-                _cat(p.log, np.int64),
-                _cat(p.pub, np.int64),
-                _cat(p.seq, np.uint32),
-                fixed,
-                p.blobs if p.blobs else None,
-            )
+            name = schema.name if schema else ""
+            if p.runs and p.blobs:
+                self._runs_to_blobs(p)
+            if p.columns:
+                topics[topic] = TopicArrays(
+                    topic,
+                    name,
+                    _cat(p.log, np.int64),
+                    _cat(p.pub, np.int64),
+                    _cat(p.seq, np.uint32),
+                    None,
+                    None,
+                    columns={k: np.concatenate(v) for k, v in p.columns.items()},
+                )
+            elif p.runs:
+                size = next(iter(p.sizes))
+                records = np.frombuffer(b"".join(p.runs), dtype=_record_dtype(size))
+                fixed = np.lib.stride_tricks.as_strided(
+                    np.frombuffer(records.data, dtype=np.uint8, offset=MSG_HEADER_SIZE),
+                    shape=(len(records), size),
+                    strides=(records.dtype.itemsize, 1),
+                    writeable=False,
+                )
+                topics[topic] = TopicArrays(
+                    topic,
+                    name,
+                    records["log_time"].astype(np.int64),
+                    records["publish_time"].astype(np.int64),
+                    records["sequence"].astype(np.uint32),
+                    fixed,
+                    None,
+                    records,
+                )
+            else:
+                empty = None if p.blobs else np.zeros((0, 0), dtype=np.uint8)
+                topics[topic] = TopicArrays(
+                    topic,
+                    name,
+                    _cat(p.log, np.int64),
+                    _cat(p.pub, np.int64),
+                    _cat(p.seq, np.uint32),
+                    empty,
+                    p.blobs if p.blobs else None,
+                )
         return FastLog(topics, self.schemas, self.channels, self.metadata, truncated)
 
 
-def read_topics(path: str | Path, topics: Iterable[str] | None = None) -> FastLog:
-    """Messages of ``topics`` (default all) as arrays, in file order."""
-    reader = _Reader(None if topics is None else set(topics))
+def _columns_dtype(payload: np.dtype[np.void], names: Sequence[str], record_size: int) -> np.dtype[np.void]:
+    """Header fields plus the named payload fields, at their offsets in a whole record."""
+    header: Mapping[str, Any] = MSG_HEADER.fields or {}
+    fields: Mapping[str, Any] = payload.fields or {}
+    missing = [n for n in names if n not in fields]
+    if missing:
+        raise LogFormatError(f"no field {missing[0]!r} in the message layout")
+    return np.dtype(
+        {
+            "names": [*header, *names],
+            "formats": [header[k][0] for k in header] + [fields[n][0] for n in names],
+            "offsets": [header[k][1] for k in header] + [fields[n][1] + MSG_HEADER_SIZE for n in names],
+            "itemsize": record_size,
+        }
+    )
+
+
+def _record_dtype(size: int) -> np.dtype[np.void]:
+    """A whole message record: the 31-byte header and ``size`` payload bytes."""
+    return np.dtype([*MSG_HEADER.descr, ("payload", f"V{size}")] if size else MSG_HEADER.descr)
+
+
+def read_topics(
+    path: str | Path, topics: Iterable[str] | None = None, *, fields: Mapping[str, Sequence[str]] | None = None
+) -> FastLog:
+    """Messages of ``topics`` (default all; ``*`` patterns allowed) as arrays, in file order.
+
+    ``fields`` names, per fixed-layout topic, the payload fields to decode (dotted names as
+    in :func:`sovkit.schemas.cdr_layout.cdr_dtype`); those topics then carry ``columns``
+    instead of their raw payloads, which is much lighter on memory.
+    """
+    reader = _Reader(None if topics is None else set(topics), dict(fields or {}))
     path = Path(path)
     with path.open("rb") as f:
         try:

@@ -8,7 +8,7 @@ interpolated to any time; its inverse is only defined where the car moves forwar
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -73,6 +73,13 @@ class Odometry:
     t_ns: I64
     s_m: F64
     v_mps: F64  # signed speed at those times
+    _s_max: F64 | None = field(default=None, repr=False, compare=False)
+    _t_f: F64 | None = field(default=None, repr=False, compare=False)
+
+    def _tf(self) -> F64:
+        if self._t_f is None:
+            self._t_f = self.t_ns.astype(np.float64)
+        return self._t_f
 
     @classmethod
     def from_speed(cls, t_ns: I64, speed: F64, course_deg: F64 | None = None) -> Odometry:
@@ -98,15 +105,27 @@ class Odometry:
 
     def at(self, t_ns: npt.ArrayLike) -> F64:
         """s at any time (linear between samples, clamped at the ends)."""
-        return np.interp(np.asarray(t_ns, dtype=np.float64), self.t_ns.astype(np.float64), self.s_m)
+        return np.interp(np.asarray(t_ns, dtype=np.float64), self._tf(), self.s_m)
 
     def speed_at(self, t_ns: npt.ArrayLike) -> F64:
         """Signed speed at any time."""
-        return np.interp(np.asarray(t_ns, dtype=np.float64), self.t_ns.astype(np.float64), self.v_mps)
+        return np.interp(np.asarray(t_ns, dtype=np.float64), self._tf(), self.v_mps)
 
     def time_at(self, s: float, after_ns: int) -> int | None:
         """First time after ``after_ns`` at which s(t) reaches ``s`` (None if never)."""
         i0 = int(np.searchsorted(self.t_ns, after_ns, side="right"))
+        if self._s_max is None:
+            self._s_max = np.maximum.accumulate(self.s_m)
+        j = int(np.searchsorted(self._s_max, s, side="left"))
+        if j >= len(self.s_m):
+            return None
+        if j >= i0 and j > 0 and self.s_m[j - 1] < s <= self.s_m[j]:
+            # the first new maximum reaching s lies after after_ns: interpolate there (fast path)
+            s0, s1 = self.s_m[j - 1], self.s_m[j]
+            t0, t1 = self.t_ns[j - 1], self.t_ns[j]
+            t = int(t0 + (s - s0) / (s1 - s0) * (t1 - t0))
+            if t >= after_ns:
+                return t
         seg_s = self.s_m[max(i0 - 1, 0) :]
         seg_t = self.t_ns[max(i0 - 1, 0) :]
         above = np.flatnonzero(seg_s >= s)

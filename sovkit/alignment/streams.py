@@ -77,14 +77,16 @@ def _image_data(message: bytes) -> bytes:
     return message[pos + 4 : pos + 4 + n]
 
 
-def _fixed(arrays: TopicArrays) -> np.ndarray:
+def _fixed(arrays: TopicArrays) -> Any:
+    if arrays.columns:
+        return arrays.columns
     if len(arrays) == 0:
         return np.zeros(0)
     if arrays.fixed is None:
         payloads = arrays.payloads()
         return np.concatenate([np.frombuffer(p, dtype=cdr_dtype(arrays.schema_name, p)) for p in payloads])
     sample = arrays.fixed[0].tobytes()
-    return arrays.fixed.reshape(-1).view(cdr_dtype(arrays.schema_name, sample))
+    return arrays.view(cdr_dtype(arrays.schema_name, sample))
 
 
 def _quality(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
@@ -105,10 +107,33 @@ def _quality(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
     return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
 
 
+STREAM_TOPICS = (
+    "/tire/*/accel",
+    "/gnss/velocity",
+    "/gnss/fix",
+    "/gnss/quality",
+    "/camera/*/image/compressed",
+    "/sov/labels",
+    "/sim/truth",
+)
+
+
+def stream_fields(wheel: str = "") -> dict[str, list[str]]:
+    """The payload fields alignment decodes, per fixed-layout topic."""
+    stamp = ["header.stamp.sec", "header.stamp.nanosec"]
+    tire = [*stamp, "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z"]
+    wheels = {"fr", "fl", "rr", "rl", *([wheel] if wheel else [])}
+    return {
+        "/gnss/velocity": [*stamp, "twist.twist.linear.x", "twist.twist.linear.y"],
+        "/gnss/fix": [*stamp, "latitude", "longitude", "altitude", "status.status"],
+        **{f"/tire/{w}/accel": tire for w in sorted(wheels)},
+    }
+
+
 def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
     """Read what alignment needs from one log (truncated logs: up to the cut)."""
     path = Path(path)
-    log = read_topics(path)  # one pass; topics not needed are cheap (no payload copies)
+    log = read_topics(path, STREAM_TOPICS, fields=stream_fields(wheel))  # one pass; fixed topics decoded per chunk
     tires = sorted(t.split("/")[2] for t in log.topics if t.startswith("/tire/") and t.endswith("/accel"))
     cams = sorted(t.split("/")[2] for t in log.topics if t.startswith("/camera/") and t.endswith("/image/compressed"))
     if not tires:

@@ -9,13 +9,15 @@ crosses those points when the antenna is at s0 + (x_ref - x_wheel) + d, so
 and each tactile sample in [t1, t2] sits at road distance u = s(t) - s(t1) in [0, d_far - d_near].
 The samples are resampled onto L uniform points in u. Where the samples are denser than
 the grid (slow driving), the signal is first interpolated onto a grid q times finer,
-low-passed with a zero-phase windowed-sinc FIR at the output Nyquist (scipy.signal.firwin
-+ filtfilt), and decimated by q, so the distance-domain spectrum does not alias; where they
-are sparser, linear interpolation is used directly (nothing above the grid's Nyquist).
+low-passed with a symmetric (zero-phase) Hamming-windowed sinc FIR at the output Nyquist
+(scipy.signal.firwin, 16q+1 taps, evaluated only at the kept points) and decimated by q,
+so the distance-domain spectrum does not alias; where they are sparser, linear
+interpolation is used directly (nothing above the grid's Nyquist).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
@@ -30,6 +32,7 @@ from sovkit.alignment.odometry import Odometry
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 
+FILTER_MARGIN_M = 0.3  # road beyond each end of a window used by the anti-aliasing filter
 REASONS = (
     "slow",  # speed below min_speed somewhere in [t0, t2]
     "not_forward",  # reversing or standing still inside the window
@@ -104,20 +107,33 @@ def select_keyframes(frame_t_ns: I64, odo: Odometry, every_m: float) -> npt.NDAr
 
 def resample(u: F64, values: F64, length: int, span: float) -> F64:
     """Values [n, c] at increasing distances u -> [c, length] on a uniform grid over [0, span)."""
-    grid = np.arange(length) * (span / length)
     step = span / length
-    du = float(np.median(np.diff(u))) if len(u) > 1 else step
+    grid = np.arange(length) * step
+    du = float(u[-1] - u[0]) / (len(u) - 1) if len(u) > 1 else step
     q = math.ceil(step / du) if du > 0 else 1
     if q <= 1:
         return np.stack([np.interp(grid, u, values[:, c]) for c in range(values.shape[1])])
-    fine = np.arange(length * q) * (step / q)
-    taps = sps.firwin(8 * q + 1, 1.0 / q, window="hamming")
-    out = []
+    taps = _taps(q)
+    half = len(taps) // 2
+    fine = np.arange(-half, length * q + half) * (step / q)  # with the filter's margin at both ends
+    out = np.empty((values.shape[1], length))
+    lo, hi = fine < u[0], fine > u[-1]
     for c in range(values.shape[1]):
-        x = np.interp(fine, u, values[:, c])
-        y = sps.filtfilt(taps, [1.0], x, padlen=min(3 * len(taps), len(x) - 1))
-        out.append(y[::q])
-    return np.stack(out)
+        v = values[:, c]
+        x = np.interp(fine, u, v)
+        # beyond the samples: odd extension (as filtfilt pads), so the ends keep their level and slope
+        x[lo] = 2 * v[0] - np.interp(2 * u[0] - fine[lo], u, v)
+        x[hi] = 2 * v[-1] - np.interp(2 * u[-1] - fine[hi], u, v)
+        # zero-phase (symmetric) FIR evaluated only at the decimated points
+        out[c] = np.lib.stride_tricks.sliding_window_view(x, len(taps))[::q] @ taps
+    return out
+
+
+@functools.cache
+def _taps(q: int) -> F64:
+    """Hamming-windowed sinc low-pass at 1/q of the fine grid's Nyquist, 16q+1 taps, unit DC gain."""
+    taps: F64 = sps.firwin(16 * q + 1, 1.0 / q, window="hamming")
+    return taps
 
 
 def cut_windows(
@@ -142,7 +158,10 @@ def cut_windows(
     keys = select_keyframes(frame_t_ns, odo, params.keyframe_every_m)
     t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1])) if len(tactile_t_ns) else int(odo.t_ns[-1])
     gnss_dt = np.diff(odo.t_ns)
-    accepted = {"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]
+    accepted = np.zeros(256, dtype=bool)
+    accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]] = True
+    period = float(np.median(np.diff(tactile_t_ns))) if len(tactile_t_ns) > 1 else 0.0
+    max_gap = max(params.max_tactile_gap_s * 1e9, 2.5 * period)
     for k in keys.tolist():
         t0 = int(frame_t_ns[k])
         s0 = float(odo.at(t0))
@@ -169,7 +188,7 @@ def cut_windows(
             qa = int(np.searchsorted(quality_t_ns, t0, side="right")) - 1
             qb = int(np.searchsorted(quality_t_ns, t2, side="right"))
             q = quality[max(qa, 0) : qb]
-            if len(q) == 0 or not np.all(np.isin(q, accepted)):
+            if len(q) == 0 or not accepted[np.clip(q, 0, 255)].all():
                 res.rejected["fix_quality"] += 1
                 continue
         if labels_at is not None:
@@ -184,13 +203,17 @@ def cut_windows(
         if len(ts) < 4:
             res.rejected["tactile_gap"] += 1
             continue
-        period = float(np.median(np.diff(tactile_t_ns[max(j1 - 50, 0) : j2 + 50])))
-        if np.diff(ts).max() > max(params.max_tactile_gap_s * 1e9, 2.5 * period):
+        if np.diff(ts).max() > max_gap:
             res.rejected["tactile_gap"] += 1
             continue
-        vals = tactile[max(j1 - 1, 0) : j2 + 1]
-        u = odo.at(ts) - a
-        data = resample(u, vals, params.length, span).astype(np.float32)
+        # samples a little beyond the window feed the anti-aliasing filter at its ends
+        m1 = odo.time_at(a - FILTER_MARGIN_M, t0) or t1
+        m2 = odo.time_at(a + span + FILTER_MARGIN_M, t1) or t2
+        k1 = int(np.searchsorted(tactile_t_ns, min(m1, t1), side="left"))
+        k2 = int(np.searchsorted(tactile_t_ns, max(m2, t2), side="right"))
+        tk = tactile_t_ns[max(k1 - 1, 0) : k2 + 1]
+        u = odo.at(tk) - a
+        data = resample(u, tactile[max(k1 - 1, 0) : k2 + 1], params.length, span).astype(np.float32)
         inside = (ts >= t1) & (ts <= t2)
         res.windows.append(Window(t0, s0, t1, t2, span / ((t2 - t1) / 1e9), int(inside.sum()), data))
         res.keyframes.append(k)
