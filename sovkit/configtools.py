@@ -10,7 +10,10 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
+from pathlib import Path
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+
+import yaml
 
 from sovkit.errors import ConfigError
 
@@ -130,6 +133,19 @@ def build_dataclass(cls: Any, data: Any, path: str) -> Any:
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:  # __post_init__ checks
         raise ConfigError(f"{path or '<top>'}: {exc}") from exc
+
+
+def read_yaml(path: str | Path, what: str) -> tuple[Any, str]:
+    """Parsed YAML and text of a config file; ConfigError naming the file if it cannot be read."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read {what} ({exc.strerror})") from exc
+    try:
+        return yaml.safe_load(text), text
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
 
 
 def to_dict(obj: Any) -> Any:

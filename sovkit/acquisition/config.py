@@ -7,9 +7,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from sovkit.configtools import build
+from sovkit.configtools import build, read_yaml
 from sovkit.drivers.registry import DEVICE_KINDS, config_class
 from sovkit.errors import ConfigError
 
@@ -93,14 +91,7 @@ def parse_rig(data: Any, source: str = "<rig>") -> RigConfig:
 def load_rig(path: str | Path) -> tuple[RigConfig, str]:
     """Load and validate a rig file; returns the config and the file's text."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read rig file ({exc.strerror})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+    data, text = read_yaml(p, "rig file")
     try:
         return parse_rig(data, str(p)), text
     except ConfigError as exc:

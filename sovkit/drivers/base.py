@@ -7,7 +7,9 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
 
+from sovkit.errors import DeviceError
 from sovkit.record import Record, TopicSpec
+from sovkit.timebase import now_ns
 
 Emit = Callable[[Sequence[Record]], None]
 log = logging.getLogger(__name__)
@@ -33,6 +35,26 @@ class Driver(Protocol):
 
     def stats(self) -> dict[str, float | int | str]:
         """Counters for diagnostics and the session summary."""
+
+
+def reopen_with_backoff(
+    open_device: Callable[[], None], stop: threading.Event, backoff: tuple[float, float]
+) -> int | None:
+    """Call ``open_device`` until it stops raising DeviceError, doubling the wait up to the limit.
+
+    Returns the ns spent offline, or None if ``stop`` was set first.
+    """
+    delay, limit = backoff
+    t0 = now_ns()
+    while not stop.is_set():
+        try:
+            open_device()
+        except DeviceError:
+            stop.wait(delay)
+            delay = min(delay * 2, limit)
+            continue
+        return now_ns() - t0
+    return None
 
 
 class ThreadedDriver:

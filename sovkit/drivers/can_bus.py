@@ -26,6 +26,7 @@ from typing import Any
 
 import can
 
+from sovkit.drivers.base import reopen_with_backoff
 from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
@@ -179,17 +180,10 @@ class CanLink:
         return batch
 
     def _reopen(self, stop: threading.Event) -> bool:
-        delay, limit = self.backoff
-        t0 = now_ns()
-        while not stop.is_set():
-            try:
-                self.open()
-            except DeviceError:
-                stop.wait(delay)
-                delay = min(delay * 2, limit)
-                continue
-            self.reconnects += 1
-            self.offline_ns += now_ns() - t0
-            self._event(f"reopened {self.where} after {(now_ns() - t0) / 1e9:.2f} s")
-            return True
-        return False
+        offline = reopen_with_backoff(self.open, stop, self.backoff)
+        if offline is None:
+            return False
+        self.reconnects += 1
+        self.offline_ns += offline
+        self._event(f"reopened {self.where} after {offline / 1e9:.2f} s")
+        return True

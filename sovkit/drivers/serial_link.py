@@ -10,6 +10,7 @@ from typing import Any
 
 import serial
 
+from sovkit.drivers.base import reopen_with_backoff
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
 
@@ -93,17 +94,10 @@ class SerialLink:
                 on_data(data, host)
 
     def _reopen(self, stop: threading.Event) -> bool:
-        delay, limit = self.backoff
-        t0 = now_ns()
-        while not stop.is_set():
-            try:
-                self.open()
-            except DeviceError:
-                stop.wait(delay)
-                delay = min(delay * 2, limit)
-                continue
-            self.reconnects += 1
-            self.offline_ns += now_ns() - t0
-            self._event(f"reconnected to {self.url} after {(now_ns() - t0) / 1e9:.2f} s")
-            return True
-        return False
+        offline = reopen_with_backoff(self.open, stop, self.backoff)
+        if offline is None:
+            return False
+        self.reconnects += 1
+        self.offline_ns += offline
+        self._event(f"reconnected to {self.url} after {offline / 1e9:.2f} s")
+        return True

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import yaml
 
 from sovkit.acquisition.config import CameraMount, Geometry, Point
-from sovkit.configtools import build, to_dict
+from sovkit.configtools import build, read_yaml, to_dict
 from sovkit.errors import ConfigError
 
 RoadType = Literal["asphalt", "cement", "brick", "dirt", "gravel", "muddy"]
@@ -322,14 +322,7 @@ def packaged_scenario(name: str = "default") -> Path:
 def load_scenario(path: str | Path | None = None) -> tuple[Scenario, str]:
     """Load and validate a scenario file (None: the packaged default); returns it and its text."""
     p = packaged_scenario() if path is None else Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read scenario file ({exc.strerror})") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {exc}") from exc
+    data, text = read_yaml(p, "scenario file")
     try:
         return parse_scenario(data, str(p)), text
     except ConfigError as exc:
