@@ -242,3 +242,29 @@ def test_torch_dataset_reads_the_pairs(drives: dict[str, Path], tmp_path: Path) 
     ds: Any = TorchPairedDataset(tmp_path / "ds", split="train", image_size=(32, 64))
     image, tactile, _ = ds[0]
     assert image.shape == (3, 32, 64) and tactile.shape == (3, 1024) and isinstance(tactile, torch.Tensor)
+
+
+def test_a_labels_file_replaces_the_logs_labels(drives: dict[str, Path], tmp_path: Path) -> None:
+    from sovkit.alignment.labels import load_labels
+
+    yml = tmp_path / "labels.yaml"
+    yml.write_text("- {start_s: 0, road_type: dirt, lighting: night}\n")
+    pairs = align_log(drives["eventful"], WindowParams(keyframe_every_m=1.0), load_labels(yml))
+    assert {(r["road_type"], r["lighting"]) for r in pairs.rows} == {("dirt", "night")}
+    assert pairs.rejected.get("label_change", 0) == 0  # the file has no change, so none is rejected
+    csv_file = tmp_path / "labels.csv"
+    name = drives["eventful"].name
+    csv_file.write_text(
+        f"log,start_s,road_type,lighting\n{name},0,brick,day\n{name},10,cement,day\nother.mcap,0,mud,night\n"
+    )
+    pairs = align_log(drives["eventful"], WindowParams(keyframe_every_m=1.0), load_labels(csv_file))
+    roads = [r["road_type"] for r in pairs.rows]
+    assert set(roads) == {"brick", "cement"} and roads.index("cement") > 0
+    assert pairs.rejected["label_change"] > 0
+    bad = tmp_path / "bad.csv"
+    bad.write_text("log,start,road_type\n,0,asphalt\n")
+    with pytest.raises(Exception, match="unknown column 'start'"):
+        load_labels(bad)
+    bad.write_text("start_s,road_type\nsoon,asphalt\n")
+    with pytest.raises(Exception, match="start_s must be a number"):
+        load_labels(bad)

@@ -112,3 +112,29 @@ def test_variable_length_messages_have_no_fixed_layout() -> None:
     )
     with pytest.raises(NotFixedLayout, match="data is a sequence"):
         cdr_dtype("sensor_msgs/msg/CompressedImage", data)
+
+
+def test_decoded_columns_equal_the_generic_decoder_and_sov_labels_are_read(tmp_path: Path) -> None:
+    from sovkit.acquisition.writer import LogWriter
+    from sovkit.alignment.streams import _labels, stream_fields
+    from sovkit.record import Record, TopicSpec
+    from sovkit.schemas.registry import decoder, encoder, header
+
+    path = tmp_path / "a.mcap"
+    records = write_log(path, n=3000, chunk_size=20_000)
+    log = read_topics(path, fields=stream_fields("fr"))
+    cols = log.topics["/tire/fr/accel"].columns
+    dec = decoder("sensor_msgs/msg/Imu")
+    for i in (0, 1234, 2999):
+        m = dec(records[i].data)
+        assert cols["linear_acceleration.y"][i] == m.linear_acceleration.y
+        assert cols["header.stamp.nanosec"][i] == m.header.stamp.nanosec
+    labelled = tmp_path / "labels.mcap"
+    enc = encoder("sov_msgs/msg/Label")
+    with LogWriter(labelled) as w:
+        w.register(TopicSpec("/sov/labels", "sov_msgs/msg/Label"))
+        for t, road, light in ((200, "gravel", "night"), (100, "asphalt", "day")):
+            data = enc({"header": header(t, ""), "distance_m": -1.0, "road_type": road, "lighting": light, "text": ""})
+            w.write(Record("/sov/labels", t, t, data))
+    t, labels = _labels(read_topics(labelled))
+    assert t.tolist() == [100, 200] and labels == [("asphalt", "day"), ("gravel", "night")]

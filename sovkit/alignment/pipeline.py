@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from sovkit.alignment.dataset import DatasetWriter, LogPairs, SplitParams, sha256_file
+from sovkit.alignment.labels import LabelRow, labels_for
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
 from sovkit.alignment.streams import Streams, load_streams
 from sovkit.alignment.windows import WindowParams, cut_windows
@@ -53,12 +54,15 @@ def align_streams(streams: Streams, params: WindowParams) -> tuple[Any, Odometry
     return res, odo, drift
 
 
-def align_log(path: str | Path, params: WindowParams) -> LogPairs:
+def align_log(path: str | Path, params: WindowParams, labels: list[LabelRow] | None = None) -> LogPairs:
     """All pairs of one log (run in a worker)."""
     path = Path(path)
     sha = sha256_file(path)
     try:
         streams = load_streams(path, wheel=params.wheel, camera=params.camera)
+        if labels is not None and len(streams.tactile_t):
+            starts, values = labels_for(labels, path.name, int(streams.tactile_t[0]))
+            streams.label_t, streams.labels = np.asarray(starts, dtype=np.int64), values
     except SovError as exc:
         return LogPairs(path.name, sha, [], np.zeros((0, 3, params.length), np.float32), [], error=str(exc))
     res, _, drift = align_streams(streams, params)
@@ -102,9 +106,13 @@ def align_logs(
     *,
     workers: int = 1,
     progress: Callable[[str], None] | None = None,
+    labels: list[LabelRow] | None = None,
 ) -> dict[str, Any]:
     """Align ``logs`` into the dataset ``out`` (incremental); returns a summary."""
-    writer = DatasetWriter(out, asdict(params), params.length)
+    settings = asdict(params)
+    if labels is not None:  # a labels file changes the pairs: it is part of the parameters
+        settings["labels"] = [asdict(r) for r in labels]
+    writer = DatasetWriter(out, settings, params.length)
     todo, skipped = [], []
     for log in logs:
         p = Path(log)
@@ -117,13 +125,13 @@ def align_logs(
     results: list[LogPairs] = []
     if workers > 1 and len(todo) > 1:
         with ProcessPoolExecutor(max_workers=min(workers, len(todo), os.cpu_count() or 1)) as pool:
-            for pairs in pool.map(align_log, todo, [params] * len(todo)):
+            for pairs in pool.map(align_log, todo, [params] * len(todo), [labels] * len(todo)):
                 results.append(pairs)
                 if progress:
                     progress(pairs.source)
     else:
         for p in todo:
-            results.append(align_log(p, params))
+            results.append(align_log(p, params, labels))
             if progress:
                 progress(p.name)
     failed = {r.source: r.error for r in results if r.error}

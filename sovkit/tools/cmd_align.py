@@ -10,6 +10,7 @@ import yaml
 from tqdm import tqdm
 
 from sovkit.alignment.dataset import SplitParams
+from sovkit.alignment.labels import load_labels
 from sovkit.alignment.pipeline import align_logs
 from sovkit.alignment.windows import WindowParams
 from sovkit.configtools import build
@@ -46,7 +47,10 @@ def run(args: argparse.Namespace) -> int:
         },
     )
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
-    summary = align_logs(args.logs, args.out, params, splits, workers=args.workers, progress=lambda _: bar.update())
+    labels = load_labels(args.labels) if args.labels else None
+    summary = align_logs(
+        args.logs, args.out, params, splits, workers=args.workers, progress=lambda _: bar.update(), labels=labels
+    )
     bar.close()
     if not args.quiet:
         print(
@@ -79,5 +83,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument(
         "--fix", choices=["rtk-fixed", "rtk-float", "any"], help="least GNSS fix accepted (default rtk-fixed)"
     )
+    p.add_argument("--labels", help="CSV/YAML of road type and lighting by time (replaces the logs' /sov/labels)")
     p.add_argument("--quiet", "-q", action="store_true")
     p.set_defaults(func=run)
