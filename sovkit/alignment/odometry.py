@@ -111,6 +111,28 @@ class Odometry:
         """Signed speed at any time."""
         return np.interp(np.asarray(t_ns, dtype=np.float64), self._tf(), self.v_mps)
 
+    def times_at(self, s: npt.ArrayLike, after_ns: npt.ArrayLike) -> I64:
+        """Vectorised :meth:`time_at`; -1 where s is never reached."""
+        s = np.asarray(s, dtype=np.float64)
+        after = np.broadcast_to(np.asarray(after_ns, dtype=np.int64), s.shape)
+        if self._s_max is None:
+            self._s_max = np.maximum.accumulate(self.s_m)
+        n = len(self.s_m)
+        i0 = np.searchsorted(self.t_ns, after, side="right")
+        j = np.searchsorted(self._s_max, s, side="left")
+        jc = np.clip(j, 1, n - 1)
+        s0, s1 = self.s_m[jc - 1], self.s_m[jc]
+        t0, t1 = self.t_ns[jc - 1], self.t_ns[jc]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(s1 != s0, (s - s0) / (s1 - s0), 0.0)
+        t = (t0 + frac * (t1 - t0)).astype(np.int64)
+        fast = (j < n) & (j >= i0) & (j > 0) & (s0 < s) & (s <= s1) & (t >= after)
+        out = np.where(fast, t, -1)
+        for k in np.flatnonzero(~fast & (j < n)).tolist():  # the general case, one by one
+            found = self.time_at(float(s[k]), int(after[k]))
+            out[k] = -1 if found is None else found
+        return out
+
     def time_at(self, s: float, after_ns: int) -> int | None:
         """First time after ``after_ns`` at which s(t) reaches ``s`` (None if never)."""
         i0 = int(np.searchsorted(self.t_ns, after_ns, side="right"))

@@ -136,6 +136,29 @@ def _taps(q: int) -> F64:
     return taps
 
 
+class _RangeQuery:
+    """min or max of ``values[lo:hi]`` for many (lo, hi) at once (sparse table, O(1) per query)."""
+
+    def __init__(self, values: npt.NDArray[np.floating | np.integer], op: np.ufunc) -> None:
+        self.op = op
+        self.levels = [values]
+        width = 1
+        while 2 * width <= len(values):
+            prev = self.levels[-1]
+            self.levels.append(op(prev[:-width], prev[width:]))
+            width *= 2
+
+    def __call__(self, lo: npt.NDArray[np.intp], hi: npt.NDArray[np.intp]) -> npt.NDArray[np.float64]:
+        """Queries with hi > lo."""
+        out = np.empty(len(lo))
+        k = np.floor(np.log2(np.maximum(hi - lo, 1))).astype(np.intp)
+        for level in np.unique(k).tolist():
+            sel = k == level
+            table = self.levels[level]
+            out[sel] = self.op(table[lo[sel]], table[hi[sel] - (1 << level)])
+        return out
+
+
 def cut_windows(
     odo: Odometry,
     tactile_t_ns: I64,
@@ -151,70 +174,87 @@ def cut_windows(
     """Windows for every keyframe; ``lever_m`` = x_reference - x_wheel (vehicle frame, m).
 
     ``labels_at(t_ns_array) -> list of hashable labels`` marks a label change when the label
-    at t0 differs from the label at any time up to t2.
+    at t0 differs from the label at any of 16 times up to t2. The checks run for all
+    keyframes at once; only the accepted windows are resampled one by one.
     """
     res = WindowResult()
     span = params.d_far - params.d_near
     keys = select_keyframes(frame_t_ns, odo, params.keyframe_every_m)
-    t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1])) if len(tactile_t_ns) else int(odo.t_ns[-1])
-    gnss_dt = np.diff(odo.t_ns)
-    accepted = np.zeros(256, dtype=bool)
-    accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]] = True
-    period = float(np.median(np.diff(tactile_t_ns))) if len(tactile_t_ns) > 1 else 0.0
+    n_odo = len(odo.t_ns)
+    if len(keys) == 0 or n_odo < 2 or len(tactile_t_ns) < 2:
+        res.rejected["past_end"] += len(keys)
+        return res
+    t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1]))
+    t0 = frame_t_ns[keys].astype(np.int64)
+    s0 = odo.at(t0)
+    a = s0 + lever_m + params.d_near
+    t1 = odo.times_at(a, t0)
+    t2 = odo.times_at(a + span, np.where(t1 >= 0, t1, t0))
+    reason = np.full(len(keys), "", dtype=object)
+    reason[(t1 < 0) | (t2 < 0) | (t2 > t_end) | (t0 < odo.t_ns[0])] = "past_end"
+
+    def reject(mask: npt.NDArray[np.bool_], why: str) -> None:
+        reason[(reason == "") & mask] = why
+
+    alive = reason == ""
+    i0 = np.searchsorted(odo.t_ns, t0, side="left")
+    i2 = np.searchsorted(odo.t_ns, np.where(alive, t2, t0), side="right")
+    lo = np.maximum(i0 - 1, 0)
+    hi = np.minimum(i2 + 1, n_odo)
+    vmin = _RangeQuery(odo.v_mps, np.minimum)(lo, np.maximum(hi, lo + 1))
+    reject(vmin <= 0.05, "not_forward")
+    reject(vmin < params.min_speed, "slow")
+    gnss_dt = np.diff(odo.t_ns).astype(np.float64)
+    gap_hi = np.minimum(i2, n_odo - 1)
+    has_gaps = gap_hi > lo
+    gmax = np.zeros(len(keys))
+    if has_gaps.any():
+        gmax[has_gaps] = _RangeQuery(gnss_dt, np.maximum)(lo[has_gaps], gap_hi[has_gaps])
+    reject(gmax > params.max_gnss_gap_s * 1e9, "gnss_gap")
+    if quality_t_ns is not None and quality is not None and len(quality_t_ns):
+        accepted = np.zeros(256, dtype=bool)
+        accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]] = True
+        bad = np.concatenate(([0], np.cumsum(~accepted[np.clip(quality, 0, 255)])))
+        qa = np.maximum(np.searchsorted(quality_t_ns, t0, side="right") - 1, 0)
+        qb = np.searchsorted(quality_t_ns, t2, side="right")
+        reject((qb <= qa) | (bad[np.maximum(qb, qa)] - bad[qa] > 0), "fix_quality")
+    if labels_at is not None:
+        live = np.flatnonzero(reason == "")
+        if len(live):
+            ts = np.linspace(t0[live], t2[live], 16, axis=1).astype(np.int64)  # [n, 16]
+            labels = labels_at(ts.ravel())  # type: ignore[operator]
+            changed = np.zeros(len(keys), dtype=bool)
+            for row, idx in enumerate(live.tolist()):
+                first = labels[16 * row]
+                changed[idx] = any(lab != first for lab in labels[16 * row + 1 : 16 * row + 16])
+            reject(changed, "label_change")
+    period = float(np.median(np.diff(tactile_t_ns)))
     max_gap = max(params.max_tactile_gap_s * 1e9, 2.5 * period)
-    for k in keys.tolist():
-        t0 = int(frame_t_ns[k])
-        s0 = float(odo.at(t0))
-        a = s0 + lever_m + params.d_near
-        t1 = odo.time_at(a, t0)
-        t2 = None if t1 is None else odo.time_at(a + span, t1)
-        if t1 is None or t2 is None or t2 > t_end or t0 < odo.t_ns[0]:
-            res.rejected["past_end"] += 1
-            continue
-        i0 = int(np.searchsorted(odo.t_ns, t0, side="left"))
-        i2 = int(np.searchsorted(odo.t_ns, t2, side="right"))
-        v = odo.v_mps[max(i0 - 1, 0) : i2 + 1]
-        if np.any(v <= 0.05):
-            res.rejected["not_forward"] += 1
-            continue
-        if np.any(v < params.min_speed):
-            res.rejected["slow"] += 1
-            continue
-        gaps = gnss_dt[max(i0 - 1, 0) : i2]
-        if len(gaps) and gaps.max() > params.max_gnss_gap_s * 1e9:
-            res.rejected["gnss_gap"] += 1
-            continue
-        if quality_t_ns is not None and quality is not None and len(quality_t_ns):
-            qa = int(np.searchsorted(quality_t_ns, t0, side="right")) - 1
-            qb = int(np.searchsorted(quality_t_ns, t2, side="right"))
-            q = quality[max(qa, 0) : qb]
-            if len(q) == 0 or not accepted[np.clip(q, 0, 255)].all():
-                res.rejected["fix_quality"] += 1
-                continue
-        if labels_at is not None:
-            ts = np.linspace(t0, t2, 16).astype(np.int64)
-            labels = labels_at(ts)  # type: ignore[operator]
-            if any(lab != labels[0] for lab in labels):
-                res.rejected["label_change"] += 1
-                continue
-        j1 = int(np.searchsorted(tactile_t_ns, t1, side="left"))
-        j2 = int(np.searchsorted(tactile_t_ns, t2, side="right"))
-        ts = tactile_t_ns[max(j1 - 1, 0) : j2 + 1]
-        if len(ts) < 4:
-            res.rejected["tactile_gap"] += 1
-            continue
-        if np.diff(ts).max() > max_gap:
-            res.rejected["tactile_gap"] += 1
-            continue
-        # samples a little beyond the window feed the anti-aliasing filter at its ends
-        m1 = odo.time_at(a - FILTER_MARGIN_M, t0) or t1
-        m2 = odo.time_at(a + span + FILTER_MARGIN_M, t1) or t2
-        k1 = int(np.searchsorted(tactile_t_ns, min(m1, t1), side="left"))
-        k2 = int(np.searchsorted(tactile_t_ns, max(m2, t2), side="right"))
-        tk = tactile_t_ns[max(k1 - 1, 0) : k2 + 1]
-        u = odo.at(tk) - a
-        data = resample(u, tactile[max(k1 - 1, 0) : k2 + 1], params.length, span).astype(np.float32)
-        inside = (ts >= t1) & (ts <= t2)
-        res.windows.append(Window(t0, s0, t1, t2, span / ((t2 - t1) / 1e9), int(inside.sum()), data))
-        res.keyframes.append(k)
+    j1 = np.searchsorted(tactile_t_ns, t1, side="left")
+    j2 = np.searchsorted(tactile_t_ns, t2, side="right")
+    tlo = np.maximum(j1 - 1, 0)
+    thi = np.minimum(j2 + 1, len(tactile_t_ns))
+    gap_at = np.flatnonzero(np.diff(tactile_t_ns) > max_gap)  # gap between sample g and g + 1
+    gaps_inside = np.searchsorted(gap_at, thi - 1, side="left") - np.searchsorted(gap_at, tlo, side="left")
+    reject((thi - tlo < 4) | (gaps_inside > 0), "tactile_gap")
+    for why in reason[reason != ""].tolist():
+        res.rejected[why] += 1
+    ok = np.flatnonzero(reason == "")
+    if not len(ok):
+        return res
+    # samples a little beyond the window feed the anti-aliasing filter at its ends
+    m1 = odo.times_at(a[ok] - FILTER_MARGIN_M, t0[ok])
+    m2 = odo.times_at(a[ok] + span + FILTER_MARGIN_M, t1[ok])
+    m1 = np.where(m1 >= 0, np.minimum(m1, t1[ok]), t1[ok])
+    m2 = np.where(m2 >= 0, np.maximum(m2, t2[ok]), t2[ok])
+    k1 = np.maximum(np.searchsorted(tactile_t_ns, m1, side="left") - 1, 0)
+    k2 = np.searchsorted(tactile_t_ns, m2, side="right") + 1
+    for n, i in enumerate(ok.tolist()):
+        tk = tactile_t_ns[k1[n] : k2[n]]
+        u = odo.at(tk) - a[i]
+        data = resample(u, tactile[k1[n] : k2[n]], params.length, span).astype(np.float32)
+        w1, w2 = int(t1[i]), int(t2[i])
+        samples = int(j2[i] - j1[i])
+        res.windows.append(Window(int(t0[i]), float(s0[i]), w1, w2, span / ((w2 - w1) / 1e9), samples, data))
+        res.keyframes.append(int(keys[i]))
     return res
