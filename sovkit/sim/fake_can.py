@@ -26,12 +26,12 @@ import numpy as np
 from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF, CanTireLayout
 from sovkit.sim.can_sinks import BusSink, CanSink, SlcanAdapter, lawicel_line
 from sovkit.sim.fake_tire import SignalFn, to_counts, wheel_signal
+from sovkit.sim.timing import sleep_until
 from sovkit.timebase import HOST, now_ns
 
 __all__ = ["BusSink", "CanFaults", "CanSink", "FakeCanReport", "FakeCanTire", "SlcanAdapter", "lawicel_line"]
 
 UNKNOWN_ID = 0x123  # the id of injected foreign frames
-SPIN_NS = 300_000  # the fake sleeps until this close to a send, then spins
 CAN_ERR_CRTL = 0x04  # controller problem error class (linux/can/error.h)
 
 
@@ -227,11 +227,5 @@ class FakeCanTire:
         self.stop_event.set()
 
     def _sleep_until(self, t_ns: int) -> None:
-        """Sleep, serving the host side, then spin the last 0.3 ms: a device sends on time."""
-        while not self.stop_event.is_set():
-            remaining = t_ns - now_ns()
-            if remaining <= 0:
-                return
-            if remaining > SPIN_NS:
-                self.sink.poll()
-                time.sleep(min((remaining - SPIN_NS + 50_000) / 1e9, 0.02))
+        """Sleep, serving the host side, then spin: a device sends on time."""
+        sleep_until(t_ns, self.stop_event, serve=self.sink.poll, max_sleep=0.02)

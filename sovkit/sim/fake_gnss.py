@@ -28,6 +28,7 @@ from sovkit.drivers.gnss_epoch import TIMED
 from sovkit.drivers.gnss_time import DAY_NS, time_of_day_ns
 from sovkit.sim.nmea_gen import Trajectory, TrajectorySource, epoch_sentences, noisy_epoch
 from sovkit.sim.pty_link import PtyLink
+from sovkit.sim.timing import sleep_until
 from sovkit.timebase import HOST, now_ns
 
 SENTENCE = re.compile(rb"\$[^\r\n$]*(?:\r\n|\r|\n)?")
@@ -376,10 +377,4 @@ class FakeGnss:
             self._take_host_data()
 
     def _sleep_until(self, t_ns: int) -> None:
-        while not self.stop_event.is_set():
-            remaining = t_ns - now_ns()
-            if remaining <= 0:
-                return
-            self._take_host_data()
-            if remaining > 300_000:
-                time.sleep(min((remaining - 250_000) / 1e9, 0.02))
+        sleep_until(t_ns, self.stop_event, serve=self._take_host_data, max_sleep=0.02)

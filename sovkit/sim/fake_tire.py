@@ -24,6 +24,7 @@ import numpy.typing as npt
 from sovkit.drivers.adxl375 import COUNT_MAX, G0, LSB_G
 from sovkit.drivers.tire_frame import encode_frame_v1
 from sovkit.sim.pty_link import PtyLink
+from sovkit.sim.timing import sleep_until
 from sovkit.timebase import HOST, now_ns
 
 SignalFn = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]  # t [s] -> accel [n,3] m/s²
@@ -227,10 +228,5 @@ class FakeTire:
         self.stop_event.set()
 
     def _sleep_until(self, t_ns: int) -> None:
-        """Sleep, then spin for the last 0.3 ms: a device writes on time, not 0.1 ms late."""
-        while not self.stop_event.is_set():
-            remaining = t_ns - now_ns()
-            if remaining <= 0:
-                return
-            if remaining > 300_000:
-                time.sleep(min((remaining - 250_000) / 1e9, 0.05))
+        """A device writes on time, not 0.1 ms late."""
+        sleep_until(t_ns, self.stop_event)
