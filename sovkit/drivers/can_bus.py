@@ -26,7 +26,7 @@ from typing import Any
 
 import can
 
-from sovkit.drivers.base import reopen_with_backoff
+from sovkit.drivers.base import LinkHealth
 from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
@@ -36,7 +36,7 @@ Batch = list[tuple[can.Message, int]]
 BUS_TIME_WINDOW_NS = 1_000_000_000  # a Message.timestamp this far behind "now" is not realtime
 
 
-class CanLink:
+class CanLink(LinkHealth):
     """Transport for CAN devices: open, read batches of (message, host ns), reconnect."""
 
     def __init__(
@@ -54,26 +54,21 @@ class CanLink:
         backoff: tuple[float, float] = (0.05, 2.0),
         max_batch: int = 256,
     ) -> None:
+        super().__init__(name, backoff)
         self.interface = interface
         self.channel = channel
-        self.name = name
         self.bitrate = bitrate
         self.fd = fd
         self.filters = [dict(f) for f in filters]
         self.options = dict(options or {})
         self.use_bus_time = timestamps == "auto"
         self.poll = poll
-        self.backoff = backoff
         self.max_batch = max_batch
         self.bus: can.BusABC | None = None
         self._fd: int | None = None
         self.frames = 0
-        self.disconnects = 0
-        self.reconnects = 0
         self.recoveries = 0  # reopened after a bus-off error frame
         self.recv_errors = 0  # interface failed to parse a frame (garbage on the adapter link)
-        self.offline_ns = 0
-        self.events: list[tuple[int, str]] = []
 
     @property
     def where(self) -> str:
@@ -106,10 +101,6 @@ class CanLink:
                 bus.shutdown()
             except Exception as exc:  # a dead adapter may fail any way on shutdown
                 log.debug("%s: shutdown of %s failed: %s", self.name, self.where, exc)
-
-    def _event(self, text: str) -> None:
-        self.events.append((now_ns(), text))
-        log.warning("%s: %s", self.name, text)
 
     def run(
         self,
@@ -180,10 +171,4 @@ class CanLink:
         return batch
 
     def _reopen(self, stop: threading.Event) -> bool:
-        offline = reopen_with_backoff(self.open, stop, self.backoff)
-        if offline is None:
-            return False
-        self.reconnects += 1
-        self.offline_ns += offline
-        self._event(f"reopened {self.where} after {offline / 1e9:.2f} s")
-        return True
+        return self._reopen_with_backoff(self.open, stop, f"reopened {self.where}")

@@ -10,14 +10,14 @@ from typing import Any
 
 import serial
 
-from sovkit.drivers.base import reopen_with_backoff
+from sovkit.drivers.base import LinkHealth
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
 
 log = logging.getLogger(__name__)
 
 
-class SerialLink:
+class SerialLink(LinkHealth):
     """Transport for serial devices, opened with ``serial.serial_for_url``.
 
     ``loop://``, ``spy://``, ``socket://`` and plain device paths all work. Reads never wait
@@ -34,17 +34,12 @@ class SerialLink:
         read_timeout: float = 0.05,
         backoff: tuple[float, float] = (0.05, 2.0),
     ) -> None:
+        super().__init__(name, backoff)
         self.url = url
         self.baud = baud
-        self.name = name
         self.read_timeout = read_timeout
-        self.backoff = backoff
         self.port: Any = None
-        self.disconnects = 0
-        self.reconnects = 0
         self.bytes_read = 0
-        self.offline_ns = 0  # time spent unplugged
-        self.events: list[tuple[int, str]] = []  # (host ns, what happened)
 
     def open(self) -> None:
         """Open the port or raise DeviceError naming it."""
@@ -68,10 +63,6 @@ class SerialLink:
                 self.port.close()
             self.port = None
 
-    def _event(self, text: str) -> None:
-        self.events.append((now_ns(), text))
-        log.warning("%s: %s", self.name, text)
-
     def run(self, on_data: Callable[[bytes, int], None], stop: threading.Event) -> None:
         """Read until ``stop``; calls ``on_data(chunk, host_receive_ns)`` per read."""
         while not stop.is_set():
@@ -94,10 +85,4 @@ class SerialLink:
                 on_data(data, host)
 
     def _reopen(self, stop: threading.Event) -> bool:
-        offline = reopen_with_backoff(self.open, stop, self.backoff)
-        if offline is None:
-            return False
-        self.reconnects += 1
-        self.offline_ns += offline
-        self._event(f"reconnected to {self.url} after {offline / 1e9:.2f} s")
-        return True
+        return self._reopen_with_backoff(self.open, stop, f"reconnected to {self.url}")
