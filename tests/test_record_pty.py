@@ -47,7 +47,7 @@ def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_
         "--rate",
         "3200",
         "--seconds",
-        "4",
+        "8",  # 4 s left the drift estimate (checked below) within only ~2 sigma of its +-40 ppm
         "--jitter-ms",
         "4",
         "--drift-ppm",
