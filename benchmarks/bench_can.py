@@ -26,8 +26,8 @@ import numpy as np
 
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.recorder import Recorder
-from sovkit.drivers.can_protocol import CanTireLayout, TireCanProtocol, packaged_dbc
-from sovkit.sim.fake_can import BusSink, FakeCanTire
+from sovkit.drivers.tire.can_protocol import CanTireLayout, TireCanProtocol, packaged_dbc
+from sovkit.sim.fakes.can import BusSink, FakeCanTire
 
 T0 = 1_800_000_000_000_000_000
 

@@ -25,12 +25,12 @@ from pathlib import Path
 
 from pynmeagps import NMEAReader
 
-from sovkit.drivers.gnss_epoch import DECODED
-from sovkit.drivers.gnss_time import DAY_NS
-from sovkit.drivers.nmea_protocol import NmeaProtocol, SentenceFramer, decode_sentence
-from sovkit.drivers.nmea_serial import NmeaSerialConfig
-from sovkit.sim.fake_gnss import split_bursts, strip_comments
-from sovkit.sim.nmea_gen import GnssEpoch, epoch_sentences
+from sovkit.drivers.gnss.config import NmeaSerialConfig
+from sovkit.drivers.gnss.epoch import DECODED
+from sovkit.drivers.gnss.nmea import NmeaProtocol, SentenceFramer, decode_sentence
+from sovkit.drivers.gnss.time import DAY_NS
+from sovkit.sim.fakes.gnss import split_bursts, strip_comments
+from sovkit.sim.world.nmea import GnssEpoch, epoch_sentences
 
 ROOT = Path(__file__).resolve().parents[1]
 LINE = re.compile(rb"\$[^\r\n$]*\r?\n")

@@ -25,8 +25,9 @@ def bench_renderer(scenario: object, width: int, height: int, frames: int = 120)
     """ms per frame: our inverse-perspective render, cv2.warpPerspective of the same strip, JPEG."""
     import cv2
 
-    from sovkit.sim.render import FrameRenderer
-    from sovkit.sim.road import DX, RoadSurface
+    from sovkit.sim.world.render import FrameRenderer
+    from sovkit.sim.world.road import RoadSurface
+    from sovkit.sim.world.route import DX
 
     surface = RoadSurface(scenario)  # type: ignore[arg-type]
     r = FrameRenderer(scenario, surface, width, height)  # type: ignore[arg-type]

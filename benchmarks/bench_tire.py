@@ -30,8 +30,8 @@ from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.recorder import Recorder
 from sovkit.acquisition.writer import LogWriter
 from sovkit.configtools import build
-from sovkit.drivers.tire_frame import FrameV1Parser, encode_frame_v1
-from sovkit.drivers.tire_serial import TireSerialConfig, TireSerialProtocol
+from sovkit.drivers.tire.frame import FrameV1Parser, encode_frame_v1
+from sovkit.drivers.tire.serial import TireSerialConfig, TireSerialProtocol
 from sovkit.schemas.registry import header, msgdef
 
 N_FRAMES = 6000  # x 32 samples = 192 000 samples

@@ -6,11 +6,11 @@ from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from sovkit.drivers.nmea_protocol import NmeaProtocol
-from sovkit.drivers.nmea_serial import NmeaSerialConfig
+from sovkit.drivers.gnss.config import NmeaSerialConfig
+from sovkit.drivers.gnss.nmea import NmeaProtocol
 from sovkit.record import Record
 from sovkit.schemas.registry import decoder
-from sovkit.sim.nmea_gen import GnssEpoch, epoch_sentences
+from sovkit.sim.world.nmea import GnssEpoch, epoch_sentences
 
 T0 = 1_797_000_000_000_000_000  # 2026-12-11 14:40 UTC, on the UTC grid (ns)
 SCHEMAS = {

@@ -196,8 +196,8 @@ def test_frames_of_another_size_are_refused(tmp_path: Path) -> None:
 
 
 def test_sim_source_needs_the_simulator_renderer(tmp_path: Path) -> None:
-    if importlib.util.find_spec("sovkit.sim.camera_source") is None:
-        with pytest.raises(ConfigError, match=r"simulator's camera renderer \(sovkit.sim.camera_source\)"):
+    if importlib.util.find_spec("sovkit.sim.fakes.camera") is None:
+        with pytest.raises(ConfigError, match=r"simulator's camera renderer \(sovkit.sim.fakes.camera\)"):
             make_driver(device="sim:road.yaml")
     else:
         with pytest.raises(DeviceError, match="no scenario file"):

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sovkit.drivers.can_protocol import CanTireLayout, TireCanProtocol
+from sovkit.drivers.tire.can_protocol import CanTireLayout, TireCanProtocol
 from sovkit.schemas.can_frame import FD_FRAME_SCHEMA, FRAME_SCHEMA, CanFdFrameCodec, CanFrameCodec
 from sovkit.schemas.registry import decoder, encoder, header
 

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sovkit.drivers.adxl375 import G0, LSB_G
-from sovkit.drivers.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol, packaged_dbc
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol, packaged_dbc
 from sovkit.record import Record
 from sovkit.schemas.can_frame import CanFdFrameCodec, CanFrameCodec
 from sovkit.schemas.imu import ImuCodec

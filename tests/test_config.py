@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from sovkit.acquisition.config import load_rig, packaged_rig, parse_rig
-from sovkit.drivers.tire_serial import TireSerialConfig
+from sovkit.drivers.tire.serial import TireSerialConfig
 from sovkit.errors import ConfigError
 
 GOOD = {

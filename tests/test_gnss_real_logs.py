@@ -28,9 +28,9 @@ import pytest
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
-from sovkit.drivers.nmea_protocol import NmeaProtocol
+from sovkit.drivers.gnss.nmea import NmeaProtocol
 from sovkit.schemas.registry import decoder
-from sovkit.sim.fake_gnss import FakeGnss, GnssFaults, split_bursts, strip_comments
+from sovkit.sim.fakes.gnss import FakeGnss, GnssFaults, split_bursts, strip_comments
 from tests.gnss_helpers import config, decoded
 
 DATA = Path(__file__).parent / "data" / "nmea"

@@ -16,8 +16,8 @@ from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
 from sovkit.errors import DeviceError
 from sovkit.schemas.registry import decoder
-from sovkit.sim.fake_gnss import FakeGnss, GnssFaults
-from sovkit.sim.nmea_gen import load_trajectory
+from sovkit.sim.fakes.gnss import FakeGnss, GnssFaults
+from sovkit.sim.world.nmea import load_trajectory
 from sovkit.tools.info import log_info
 from tests.conftest import FakeProcess
 
@@ -214,7 +214,8 @@ def test_sov_fake_gnss_subprocess_feeds_a_recording(tmp_path: Path) -> None:
 
 def test_driver_and_registry_satisfy_the_driver_protocol() -> None:
     from sovkit.drivers.base import Driver
-    from sovkit.drivers.nmea_serial import NmeaSerialConfig, NmeaSerialDriver
+    from sovkit.drivers.gnss.config import NmeaSerialConfig
+    from sovkit.drivers.gnss.serial import NmeaSerialDriver
     from sovkit.drivers.registry import config_class, driver_class
 
     assert config_class("nmea-serial") is NmeaSerialConfig and driver_class("nmea-serial") is NmeaSerialDriver

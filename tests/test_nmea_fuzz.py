@@ -7,8 +7,8 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sovkit.drivers.gnss_messages import SentenceCodec
-from sovkit.drivers.nmea_protocol import NmeaProtocol
+from sovkit.drivers.gnss.messages import SentenceCodec
+from sovkit.drivers.gnss.nmea import NmeaProtocol
 from sovkit.record import Record
 from sovkit.schemas.registry import encoder, header
 from tests.gnss_helpers import T0, bursts, config, decoded, epochs
@@ -152,7 +152,7 @@ def test_valid_checksums_around_any_field_contents_never_raise(
 def test_precompiled_fix_velocity_quality_codecs_are_byte_identical(
     *, frame_id: str, stamp: int, numbers: list[float], ints: list[int], utc: int, texts: list[str]
 ) -> None:
-    from sovkit.drivers.gnss_messages import (
+    from sovkit.drivers.gnss.messages import (
         FIX_SCHEMA,
         QUALITY_SCHEMA,
         VELOCITY_SCHEMA,

@@ -13,8 +13,8 @@ import pytest
 from pynmeagps import NMEAReader
 
 from sovkit.errors import ConfigError
-from sovkit.sim.fake_gnss import Burst, corrupt_checksum, split_bursts, strip_comments
-from sovkit.sim.nmea_gen import (
+from sovkit.sim.fakes.gnss import Burst, corrupt_checksum, split_bursts, strip_comments
+from sovkit.sim.world.nmea import (
     SUPPORTED,
     GnssEpoch,
     Trajectory,

@@ -9,10 +9,10 @@ from typing import Any
 import pytest
 from pynmeagps.nmeahelpers import calc_checksum
 
-from sovkit.drivers.gnss_time import DAY_NS
-from sovkit.drivers.nmea_protocol import NmeaProtocol
-from sovkit.sim.fake_gnss import corrupt_checksum
-from sovkit.sim.nmea_gen import GnssEpoch, epoch_sentences
+from sovkit.drivers.gnss.nmea import NmeaProtocol
+from sovkit.drivers.gnss.time import DAY_NS
+from sovkit.sim.fakes.gnss import corrupt_checksum
+from sovkit.sim.world.nmea import GnssEpoch, epoch_sentences
 from tests.gnss_helpers import T0, bursts, config, decoded, epochs, run, stamp_ns
 
 KNOT = 1852 / 3600

@@ -20,10 +20,10 @@ from pynmeagps import NMEAReader
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
-from sovkit.drivers.ntrip import ChunkedDecoder, NtripClient, NtripConfig, NtripError, parse_sourcetable
+from sovkit.drivers.gnss.ntrip import ChunkedDecoder, NtripClient, NtripConfig, NtripError, parse_sourcetable
 from sovkit.schemas.registry import decoder
-from sovkit.sim.fake_gnss import FakeGnss
-from sovkit.sim.nmea_gen import GnssEpoch, epoch_sentences
+from sovkit.sim.fakes.gnss import FakeGnss
+from sovkit.sim.world.nmea import GnssEpoch, epoch_sentences
 
 MOUNT = "SOVTEST"
 GGA = epoch_sentences(GnssEpoch(1_797_000_000_000_000_000, 31.2, 121.4, 10.0, 0.0, 0.0, 1), sentences=("GGA",))

@@ -12,7 +12,7 @@ import numpy as np
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
-from sovkit.drivers.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
 from sovkit.schemas.imu import ImuCodec
 from sovkit.tools.info import log_info
 from tests.conftest import tire_rig

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from pynmeagps import NMEAReader
 
-from sovkit.sim.gnss_traj import WGS84_A, WGS84_E2, GnssTrajectory, RoutePath, enu_to_wgs84
-from sovkit.sim.nmea_gen import epoch_sentences
 from sovkit.sim.scenario import Origin, parse_scenario
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.gnss import WGS84_A, WGS84_E2, GnssTrajectory, RoutePath, enu_to_wgs84
+from sovkit.sim.world.nmea import epoch_sentences
+from sovkit.sim.world.vehicle import SpeedProfile
 
 T0 = 1_700_000_000_000_000_000
 

@@ -13,11 +13,11 @@ import yaml
 from PIL import Image
 from scipy.ndimage import uniform_filter
 
-from sovkit.sim.camera_source import SimFrameSource
 from sovkit.sim.devices import CAMERA_PHASE
-from sovkit.sim.render import FrameRenderer
-from sovkit.sim.road import RoadSurface
+from sovkit.sim.fakes.camera import SimFrameSource
 from sovkit.sim.scenario import ROAD_TYPES, parse_scenario
+from sovkit.sim.world.render import FrameRenderer
+from sovkit.sim.world.road import RoadSurface
 from sovkit.timebase import now_ns
 
 W, H = 320, 180

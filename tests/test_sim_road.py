@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from sovkit.sim.road import DX, ISO_GD, NX, ROAD_CLASS, TILE_LEN, RoadSurface, class_gd
 from sovkit.sim.scenario import parse_scenario
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.route import DX, ISO_GD, NX, ROAD_CLASS, TILE_LEN, class_gd
 
 TRACK_Y = -0.78  # the front-right wheel
 

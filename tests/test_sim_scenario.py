@@ -10,7 +10,7 @@ import pytest
 
 from sovkit.errors import ConfigError
 from sovkit.sim.scenario import load_scenario, packaged_scenario, parse_scenario, scenario_yaml
-from sovkit.sim.vehicle import QuarterCar, SpeedProfile
+from sovkit.sim.world.vehicle import QuarterCar, SpeedProfile
 
 BASE: dict[str, Any] = {
     "scenario": "s",

@@ -13,7 +13,7 @@ import yaml
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import build_drivers
-from sovkit.drivers.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
 from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.registry import decoder, msgdef
 from sovkit.sim.rig import sim_rig

@@ -7,14 +7,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sovkit.drivers.adxl375 import COUNT_MAX, G0, LSB_G
-from sovkit.drivers.tire_frame import FrameV1Parser
+from sovkit.drivers.tire.adxl375 import COUNT_MAX, G0, LSB_G
+from sovkit.drivers.tire.frame import FrameV1Parser
 from sovkit.sim.devices import TireDevice
-from sovkit.sim.fake_tire import to_counts
-from sovkit.sim.road import RoadSurface
+from sovkit.sim.fakes.tire import to_counts
 from sovkit.sim.scenario import parse_scenario
-from sovkit.sim.tire_model import TireSignal
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.tire import TireSignal
+from sovkit.sim.world.vehicle import SpeedProfile
 
 RATE = 500.0
 

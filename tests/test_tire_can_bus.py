@@ -20,10 +20,10 @@ import pytest
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
-from sovkit.drivers.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
 from sovkit.schemas.can_frame import FD_FRAME_SCHEMA, FRAME_SCHEMA, frame_codec
 from sovkit.schemas.imu import ImuCodec
-from sovkit.sim.fake_can import UNKNOWN_ID, BusSink, CanFaults, FakeCanTire
+from sovkit.sim.fakes.can import UNKNOWN_ID, BusSink, CanFaults, FakeCanTire
 
 STAMP_LIMIT_NS = 500_000
 

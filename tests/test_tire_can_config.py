@@ -14,10 +14,10 @@ import yaml
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.recorder import Recorder
 from sovkit.configtools import to_dict
-from sovkit.drivers.adxl375 import G0, LSB_G
-from sovkit.drivers.tire_can import TireCanConfig, TireCanDriver
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.can import TireCanConfig, TireCanDriver
 from sovkit.errors import ConfigError, DeviceError
-from sovkit.sim.fake_can import BusSink, CanFaults, FakeCanTire
+from sovkit.sim.fakes.can import BusSink, CanFaults, FakeCanTire
 from tests.conftest import sov_cmd
 from tests.test_tire_can_bus import RecorderThread, can_rig, check_against_truth, read_log, session_anchors
 

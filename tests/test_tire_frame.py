@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sovkit.drivers.tire_frame import (
+from sovkit.drivers.tire.frame import (
     AsciiParser,
     FrameV1Parser,
     crc16_ccitt_false,

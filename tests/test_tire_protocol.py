@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from sovkit.configtools import build
-from sovkit.drivers.adxl375 import G0, LSB_G
-from sovkit.drivers.tire_frame import encode_frame_v1
-from sovkit.drivers.tire_serial import TireSerialConfig, TireSerialProtocol
+from sovkit.drivers.tire.adxl375 import G0, LSB_G
+from sovkit.drivers.tire.frame import encode_frame_v1
+from sovkit.drivers.tire.serial import TireSerialConfig, TireSerialProtocol
 from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.raw import RawChunkCodec
 

@@ -7,9 +7,7 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
 
-from sovkit.errors import DeviceError
 from sovkit.record import Record, TopicSpec
-from sovkit.timebase import now_ns
 
 Emit = Callable[[Sequence[Record]], None]
 log = logging.getLogger(__name__)
@@ -35,43 +33,6 @@ class Driver(Protocol):
 
     def stats(self) -> dict[str, float | int | str]:
         """Counters for diagnostics and the session summary."""
-
-
-class LinkHealth:
-    """What a device link counts about its connection (serial and CAN links share it)."""
-
-    def __init__(self, name: str, backoff: tuple[float, float]) -> None:
-        self.name = name
-        self.backoff = backoff
-        self.disconnects = 0
-        self.reconnects = 0
-        self.offline_ns = 0  # time spent unplugged
-        self.events: list[tuple[int, str]] = []  # (host ns, what happened)
-
-    def _event(self, text: str) -> None:
-        self.events.append((now_ns(), text))
-        log.warning("%s: %s", self.name, text)
-
-    def _reopen_with_backoff(self, open_device: Callable[[], None], stop: threading.Event, what: str) -> bool:
-        """Call ``open_device`` until it stops raising DeviceError, doubling the wait up to the limit.
-
-        Counts the reconnect and the time offline; False if ``stop`` was set first.
-        """
-        delay, limit = self.backoff
-        t0 = now_ns()
-        while not stop.is_set():
-            try:
-                open_device()
-            except DeviceError:
-                stop.wait(delay)
-                delay = min(delay * 2, limit)
-                continue
-            offline = now_ns() - t0
-            self.reconnects += 1
-            self.offline_ns += offline
-            self._event(f"{what} after {offline / 1e9:.2f} s")
-            return True
-        return False
 
 
 class ThreadedDriver:

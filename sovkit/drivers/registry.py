@@ -12,9 +12,9 @@ from typing import Any
 from sovkit.errors import ConfigError
 
 DEVICE_KINDS: dict[str, tuple[str, str, str]] = {
-    "tire-serial": ("sovkit.drivers.tire_serial", "TireSerialConfig", "TireSerialDriver"),
-    "tire-can": ("sovkit.drivers.tire_can", "TireCanConfig", "TireCanDriver"),
-    "nmea-serial": ("sovkit.drivers.nmea_serial", "NmeaSerialConfig", "NmeaSerialDriver"),
+    "tire-serial": ("sovkit.drivers.tire.serial", "TireSerialConfig", "TireSerialDriver"),
+    "tire-can": ("sovkit.drivers.tire.can", "TireCanConfig", "TireCanDriver"),
+    "nmea-serial": ("sovkit.drivers.gnss.serial", "NmeaSerialConfig", "NmeaSerialDriver"),
     "camera": ("sovkit.drivers.camera", "CameraConfig", "CameraDriver"),
 }
 

@@ -19,15 +19,15 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.drivers.tire_frame import encode_frame_v1
-from sovkit.sim.fake_tire import to_counts
-from sovkit.sim.gnss_traj import GnssTrajectory
-from sovkit.sim.nmea_gen import epoch_sentences
-from sovkit.sim.render import FrameRenderer
-from sovkit.sim.road import Route
+from sovkit.drivers.tire.frame import encode_frame_v1
+from sovkit.sim.fakes.tire import to_counts
 from sovkit.sim.scenario import Latency, Scenario, Tire
-from sovkit.sim.tire_model import TireSignal
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.gnss import GnssTrajectory
+from sovkit.sim.world.nmea import epoch_sentences
+from sovkit.sim.world.render import FrameRenderer
+from sovkit.sim.world.route import Route
+from sovkit.sim.world.tire import TireSignal
+from sovkit.sim.world.vehicle import SpeedProfile
 
 I64 = npt.NDArray[np.int64]
 GNSS_SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")  # what a typical RTK receiver sends per epoch

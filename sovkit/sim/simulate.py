@@ -31,16 +31,16 @@ from sovkit.drivers.registry import driver_class
 from sovkit.errors import ConfigError
 from sovkit.record import Record
 from sovkit.sim.devices import CameraDevice, CanTireDevice, GnssDevice, TireDevice
-from sovkit.sim.gnss_traj import GnssTrajectory
-from sovkit.sim.render import FrameRenderer
 from sovkit.sim.rig import link_calibration, sim_rig
-from sovkit.sim.road import RoadSurface
 from sovkit.sim.scenario import Scenario
-from sovkit.sim.tire_model import TireSignal
 from sovkit.sim.truth import PERIOD_NS as TRUTH_PERIOD_NS
 from sovkit.sim.truth import SPEC as TRUTH_SPEC
 from sovkit.sim.truth import TruthStream
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.gnss import GnssTrajectory
+from sovkit.sim.world.render import FrameRenderer
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.tire import TireSignal
+from sovkit.sim.world.vehicle import SpeedProfile
 from sovkit.timebase import now_ns
 
 SIM_METADATA = "sov_sim"

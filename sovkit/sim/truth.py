@@ -22,9 +22,9 @@ import numpy.typing as npt
 from sovkit.acquisition.reader import LogReader
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import decoder, encoder, header
-from sovkit.sim.gnss_traj import GnssTrajectory
-from sovkit.sim.road import Route
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.gnss import GnssTrajectory
+from sovkit.sim.world.route import Route
+from sovkit.sim.world.vehicle import SpeedProfile
 
 TOPIC = "/sim/truth"
 SCHEMA = "sov_msgs/msg/SimTruth"

@@ -19,7 +19,6 @@ COMMANDS = [
     "sovkit.tools.cmd_simulate",
     "sovkit.tools.cmd_align",
     "sovkit.tools.cmd_dataset",
-    "sovkit.tools.cmd_devices",
     "sovkit.tools.cmd_fake",
 ]
 
@@ -42,15 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def iter_modules(names: Sequence[str]) -> list[object]:
-    """Import the command modules that exist in this installation, in order."""
-    modules: list[object] = []
-    for name in names:
-        try:
-            modules.append(importlib.import_module(name))
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # the module exists but needs something missing: say so
-                raise
-    return modules
+    """Import the command modules, in order.
+
+    Every listed module must import: one that cannot is an error at start (with the missing
+    package named), never a command that is silently absent. Commands that need an optional
+    extra import it inside their function, so ``sov --help`` works without it.
+    """
+    return [importlib.import_module(name) for name in names]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.alignment.pipeline import align_logs
     from sovkit.alignment.report import format_stats, stats
     from sovkit.alignment.windows import WindowParams
-    from sovkit.sim.fake_rig import FakeRig
+    from sovkit.sim.fakes.rig import FakeRig
     from sovkit.sim.scenario import load_scenario, packaged_scenario, scenario_yaml
     from sovkit.sim.simulate import Simulation
     from sovkit.tools.info import format_info, log_info

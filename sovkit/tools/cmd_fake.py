@@ -14,13 +14,13 @@ from types import FrameType
 import yaml
 
 from sovkit.errors import ConfigError
-from sovkit.sim.fake_tire import FakeTire, TireFaults
+from sovkit.sim.fakes.tire import FakeTire, TireFaults
 from sovkit.tools.cli import iter_modules
 
 FAKE_DEVICES = [
-    "sovkit.tools.fake_gnss_cmd",
-    "sovkit.tools.fake_camera_cmd",
-    "sovkit.tools.fake_rig_cmd",
+    "sovkit.tools.cmd_fake_gnss",
+    "sovkit.tools.cmd_fake_camera",
+    "sovkit.tools.cmd_fake_rig",
 ]
 
 
@@ -60,11 +60,11 @@ def run_tire(args: argparse.Namespace) -> int:
 
 
 def run_can_tire(args: argparse.Namespace) -> int:
-    """``--can INTERFACE:CHANNEL`` or ``--slcan-link PATH``: the tire MCU on CAN (sovkit.sim.fake_can)."""
+    """``--can INTERFACE:CHANNEL`` or ``--slcan-link PATH``: the tire MCU on CAN (sovkit.sim.fakes.can)."""
     # imported here: python-can and cantools are the optional 'can' extra
     from sovkit.acquisition.config import load_rig
-    from sovkit.drivers.can_protocol import CanTireLayout, LayoutError
-    from sovkit.sim.fake_can import BusSink, CanFaults, CanSink, FakeCanTire, SlcanAdapter
+    from sovkit.drivers.tire.can_protocol import CanTireLayout, LayoutError
+    from sovkit.sim.fakes.can import BusSink, CanFaults, CanSink, FakeCanTire, SlcanAdapter
 
     if args.corrupt_every or args.garbage_every:
         raise ConfigError("--corrupt-every/--garbage-every are serial faults; on CAN: --bad-dlc-every/--unknown-every")

@@ -30,7 +30,7 @@ from sovkit.errors import ConfigError, DeviceError
 from sovkit.timebase import HOST, now_ns
 
 log = logging.getLogger(__name__)
-SIM_MODULE = "sovkit.sim.camera_source"
+SIM_MODULE = "sovkit.sim.fakes.camera"
 IMAGE_SUFFIXES = (".jpg", ".jpeg")
 
 

@@ -17,8 +17,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import gaussian_filter
 
-from sovkit.sim.road import DX, GD_UNIT, NX, NY, SEAM, TILE_LEN, Route, _rng, class_gd, segment_gd
 from sovkit.sim.scenario import ROAD_TYPES, Event, Scenario
+from sovkit.sim.world.route import DX, GD_UNIT, NX, NY, SEAM, TILE_LEN, Route, class_gd, seeded_rng, segment_gd
 
 F32 = npt.NDArray[np.float32]
 FloatArray = npt.NDArray[np.float64]
@@ -105,7 +105,7 @@ class SurfaceFeatures:
             a, b = route.bounds(k)
             weights[k] = 0.5 * (np.tanh((x - a) / tau) - np.tanh((x - b) / tau))
         total = sum(weights.values())
-        speckle = _rng(self.seed, 3, i).standard_normal((NX, NY), dtype=np.float32)
+        speckle = seeded_rng(self.seed, 3, i).standard_normal((NX, NY), dtype=np.float32)
         height = np.zeros((NX, NY), dtype=np.float32)
         albedo = np.zeros((NX, NY, 3), dtype=np.float32)
         amp = np.zeros(NX)
@@ -168,7 +168,7 @@ class SurfaceFeatures:
             mortar = np.array([0.50, 0.47, 0.43], dtype=np.float32)
             alb = alb * ((1 - c) * tone)[..., None] + c[..., None] * mortar
         elif road == "muddy":
-            rng = _rng(self.seed, 5, k)
+            rng = seeded_rng(self.seed, 5, k)
             ph, fr = rng.uniform(0, 2 * np.pi, 3), rng.uniform(0.05, 0.4, 3)
             vary = 1 + 0.35 * np.sin(2 * np.pi * fr[None, :] * xx + ph[None, :]).mean(axis=1)
             rut = np.exp(-0.5 * ((np.abs(yy) - abs(self.track_y)) / 0.14) ** 2)
@@ -197,7 +197,7 @@ class SurfaceFeatures:
         salt = ROAD_TYPES.index(road)
         area = TILE_LEN * 2 * (HALF_WIDTH + 0.2)
         for j in (i - 1, i, i + 1):
-            rng = _rng(self.seed, 4, j, salt)
+            rng = seeded_rng(self.seed, 4, j, salt)
             n = rng.poisson(density * area)
             px = (j - i) * NX + rng.uniform(0, NX, n) + pad
             py = (rng.uniform(-HALF_WIDTH - 0.2, HALF_WIDTH + 0.2, n) + NY * DX / 2) / DX - 0.5
@@ -223,7 +223,7 @@ class SurfaceFeatures:
             if seg.potholes_per_km <= 0:
                 continue
             a, b = self.route.bounds(k)
-            rng = _rng(self.seed, 6, k)
+            rng = seeded_rng(self.seed, 6, k)
             n = rng.poisson(seg.potholes_per_km * seg.length / 1000.0)
             for _ in range(n):
                 in_track = rng.random() < 0.5

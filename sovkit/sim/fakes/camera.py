@@ -20,10 +20,10 @@ from pathlib import Path
 
 from sovkit.errors import ConfigError
 from sovkit.sim.devices import CAMERA_PHASE
-from sovkit.sim.render import FrameRenderer
-from sovkit.sim.road import RoadSurface
 from sovkit.sim.scenario import load_scenario
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.render import FrameRenderer
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.vehicle import SpeedProfile
 from sovkit.timebase import now_ns
 
 

@@ -4,7 +4,7 @@
 ``sovkit/schemas/tire.dbc`` or a user's DBC with a signal map); cantools extracts the bits,
 the DBC's factor, offset and unit turn them into ADXL375 counts and device ticks.
 :class:`TireCanProtocol` logs every frame raw and feeds the samples to the shared
-:class:`~sovkit.drivers.tire_stream.TireSampleStream`, so CAN and serial give the same
+:class:`~sovkit.drivers.tire.stream.TireSampleStream`, so CAN and serial give the same
 guarantees (clock model, loss counting, resets, hold queue). Nothing here touches a bus.
 """
 
@@ -23,8 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.clock import ClockModel
-from sovkit.drivers.adxl375 import G0, LSB_G, TireCalibration
-from sovkit.drivers.tire_stream import TireSampleStream
+from sovkit.drivers.tire.adxl375 import G0, LSB_G, TireCalibration
+from sovkit.drivers.tire.stream import TireSampleStream
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.can_frame import frame_codec
 

@@ -14,7 +14,7 @@ Both are generated as periodic FFT fields twice a tile long and cross-faded with
 windows (w1² + w2² = 1 keeps the variance), so the road is seamless and unbounded: tile i
 is computed on demand from seeds (scenario seed, tile index) and cached. Road-type
 features (joints, bricks, stones, ruts) and potholes/bumps are added on top
-(:mod:`sovkit.sim.road_features`). The tire feels the same field the camera renders.
+(:mod:`sovkit.sim.world.features`). The tire feels the same field the camera renders.
 """
 
 from __future__ import annotations
@@ -27,73 +27,16 @@ import numpy as np
 import numpy.typing as npt
 import scipy.fft
 
-from sovkit.sim.scenario import Scenario, Segment
+from sovkit.sim.scenario import Scenario
+from sovkit.sim.world.features import SurfaceFeatures
+from sovkit.sim.world.route import DX, GD_UNIT, NX, NY, TILE_LEN, WIDTH, Route, iso_psd, seeded_rng
 
 FloatArray = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
 
-N0 = 0.1  # cycles/m
-GD_UNIT = 1e-6  # m³: unit fields have Gd(n0) = 1e-6
-ISO_GD = {c: 16e-6 * 4**i for i, c in enumerate("ABCDEFGH")}
-ROAD_CLASS = {"asphalt": "A", "cement": "A-B", "brick": "B", "dirt": "C", "gravel": "D", "muddy": "D-E"}
 N_MIN = 0.01  # lowest road frequency generated (cycles/m)
 N_SPLIT = 0.25  # 1D below, 2D above
-DX = 0.02  # texel (m), along and across
-TILE_LEN = 16.0  # m
-NX = round(TILE_LEN / DX)  # 800 rows per tile
-WIDTH = 10.24  # m across (y from -5.12 to +5.12, left positive)
-NY = round(WIDTH / DX)  # 512 columns
 LOW_TILE = 512.0  # m, tiles of the 1D long-wave part
-SEAM = 0.5  # m, cross-fade between segments
-
-
-def class_gd(iso_class: str) -> float:
-    """Gd(n0) (m³) of a class 'A'..'H' or of a range 'A-B' (geometric mean of the two)."""
-    parts = iso_class.split("-")
-    return float(np.exp(np.mean([np.log(ISO_GD[p]) for p in parts])))
-
-
-def segment_gd(seg: Segment) -> float:
-    """Gd(n0) of a segment: its ``iso_class`` or its road type's default class."""
-    return class_gd(seg.iso_class or ROAD_CLASS[seg.road])
-
-
-def iso_psd(n: npt.ArrayLike, gd0: float, w: float = 2.0) -> FloatArray:
-    """ISO 8608 one-sided displacement PSD (m³) at spatial frequency ``n`` (cycles/m)."""
-    return gd0 * (np.asarray(n, dtype=np.float64) / N0) ** -w
-
-
-def _rng(seed: int, *key: int) -> np.random.Generator:
-    return np.random.default_rng([seed & 0xFFFFFFFF, *[k & 0xFFFFFFFF for k in key]])
-
-
-class Route:
-    """Segments laid end to end along s; the route repeats (lap 1, 2, ... and -1 before 0)."""
-
-    def __init__(self, scenario: Scenario) -> None:
-        self.segments = scenario.route
-        lengths = np.array([s.length for s in scenario.route])
-        self.starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
-        self.length = float(lengths.sum())
-        self.n = len(lengths)
-
-    def locate(self, s: npt.ArrayLike) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], FloatArray]:
-        """Per distance: global segment index (lap * n + j), local index j, distance into it."""
-        s = np.asarray(s, dtype=np.float64)
-        lap = np.floor(s / self.length)
-        u = s - lap * self.length
-        j = np.clip(np.searchsorted(self.starts, u, side="right") - 1, 0, self.n - 1)
-        return (lap.astype(np.int64) * self.n + j), j.astype(np.int64), u - self.starts[j]
-
-    def segment(self, k: int) -> Segment:
-        """Segment of global index ``k``."""
-        return self.segments[k % self.n]
-
-    def bounds(self, k: int) -> tuple[float, float]:
-        """[start, end) in s of global segment ``k``."""
-        lap, j = divmod(k, self.n)
-        start = lap * self.length + float(self.starts[j])
-        return start, start + self.segments[j].length
 
 
 @dataclass(frozen=True)
@@ -144,7 +87,7 @@ class UnitField:
     def _raw_2d(self, j: int) -> npt.NDArray[np.complex64]:
         raw = self._raw2.get(j)
         if raw is None:
-            rng = _rng(self.seed, 2, j)
+            rng = seeded_rng(self.seed, 2, j)
             shape = self._amp2.shape
             z = np.empty(shape, dtype=np.complex64)
             z.real = rng.standard_normal(shape, dtype=np.float32)
@@ -161,7 +104,7 @@ class UnitField:
     def _raw_1d(self, j: int) -> FloatArray:
         raw = self._raw1.get(j)
         if raw is None:
-            rng = _rng(self.seed, 1, j)
+            rng = seeded_rng(self.seed, 1, j)
             n = len(self._amp1)
             z = rng.standard_normal(n) + 1j * rng.standard_normal(n)
             raw = np.fft.ifft(z * self._amp1 / np.sqrt(2.0)).real
@@ -198,8 +141,6 @@ class RoadSurface:
     """The whole road of a scenario, tile by tile (cached), plus profiles along a track."""
 
     def __init__(self, scenario: Scenario, cache: int = 10) -> None:
-        from sovkit.sim.road_features import SurfaceFeatures  # avoids an import cycle
-
         self.scenario = scenario
         self.route = Route(scenario)
         self.unit = UnitField(scenario.seed)

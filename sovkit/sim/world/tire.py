@@ -19,7 +19,7 @@ sensor moves around the axle, lateral):
   patch length: the tire envelops the road), plus tread vibration that grows with speed
   and roughness;
 * sensor noise, then the ADXL375's output filter and ±200 g clipping. Quantisation to
-  49 mg/LSB happens where counts are made (``sovkit.sim.fake_tire.to_counts``).
+  49 mg/LSB happens where counts are made (``sovkit.sim.fakes.tire.to_counts``).
 """
 
 from __future__ import annotations
@@ -28,10 +28,11 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
-from sovkit.drivers.adxl375 import FULL_SCALE_G, G0
-from sovkit.sim.road import DX, ISO_GD, RoadSurface, _rng, segment_gd
+from sovkit.drivers.tire.adxl375 import FULL_SCALE_G, G0
 from sovkit.sim.scenario import Scenario, Tire
-from sovkit.sim.vehicle import QuarterCar, SpeedProfile
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.route import DX, ISO_GD, seeded_rng, segment_gd
+from sovkit.sim.world.vehicle import QuarterCar, SpeedProfile
 
 FloatArray = npt.NDArray[np.float64]
 EDGE = 0.12  # width of the edge peaks, in patch half-lengths
@@ -108,7 +109,7 @@ class TireSignal:
         peaks = (lead + trail) / (EDGE * np.sqrt(2 * np.pi))
         cent = (v / self.r_e) ** 2 * self.r_s
         cos, sin = np.cos(theta), np.sin(theta)
-        rng = _rng(self.scenario.seed, 7, self.salt, b)
+        rng = seeded_rng(self.scenario.seed, 7, self.salt, b)
         gd = self.gd[self.surface.route.locate(x)[1]]
         tread = self.tread_scale * (v / 10.0) * np.sqrt(np.sqrt(gd / ISO_GD["A"]))
         tread = tread * (0.5 + 1.5 * inside)

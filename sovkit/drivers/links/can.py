@@ -26,8 +26,8 @@ from typing import Any
 
 import can
 
-from sovkit.drivers.base import LinkHealth
-from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF
+from sovkit.drivers.links.health import LinkHealth
+from sovkit.drivers.tire.can_protocol import CAN_ERR_BUSOFF
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
 

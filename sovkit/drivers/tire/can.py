@@ -14,10 +14,10 @@ from typing import Literal
 
 import can
 
-from sovkit.drivers.adxl375 import TireCalibration
 from sovkit.drivers.base import ThreadedDriver
-from sovkit.drivers.can_bus import CanLink
-from sovkit.drivers.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol
+from sovkit.drivers.links.can import CanLink
+from sovkit.drivers.tire.adxl375 import TireCalibration
+from sovkit.drivers.tire.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol
 from sovkit.record import TopicSpec
 from sovkit.timebase import now_ns
 

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.clock import ClockModel
-from sovkit.drivers.adxl375 import CountScaler, TireCalibration
+from sovkit.drivers.tire.adxl375 import CountScaler, TireCalibration
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
 from sovkit.schemas.imu import ImuCodec

@@ -14,7 +14,7 @@ from sovkit.sim.scenario import packaged_scenario
 
 def run(args: argparse.Namespace) -> int:
     """Start the fakes, write the rig, run until --seconds or SIGINT/SIGTERM, write reports."""
-    from sovkit.sim.fake_rig import FakeRig  # the simulator loads numpy/scipy; only when run
+    from sovkit.sim.fakes.rig import FakeRig  # the simulator loads numpy/scipy; only when run
 
     scenario = Path(args.scenario) if args.scenario else packaged_scenario()
     rig = FakeRig(scenario, args.rig_out, link_dir=args.link_dir, t0_ns=args.t0_ns, lead_s=args.lead)

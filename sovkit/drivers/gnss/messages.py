@@ -13,7 +13,7 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
-from sovkit.drivers.gnss_epoch import GnssSolution
+from sovkit.drivers.gnss.epoch import GnssSolution
 from sovkit.schemas.registry import header
 
 FIX_SCHEMA = "sensor_msgs/msg/NavSatFix"

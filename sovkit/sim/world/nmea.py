@@ -19,7 +19,7 @@ from typing import Protocol
 
 from pynmeagps import GET, NMEAMessage
 
-from sovkit.drivers.gnss_epoch import KNOT_MPS
+from sovkit.drivers.gnss.epoch import KNOT_MPS
 from sovkit.errors import ConfigError
 
 DAY_NS = 86_400_000_000_000

@@ -8,8 +8,8 @@ from pathlib import Path
 from types import FrameType
 
 from sovkit.errors import ConfigError
-from sovkit.sim.fake_gnss import FakeGnss, GnssFaults
-from sovkit.sim.nmea_gen import SUPPORTED, load_trajectory
+from sovkit.sim.fakes.gnss import FakeGnss, GnssFaults
+from sovkit.sim.world.nmea import SUPPORTED, load_trajectory
 
 
 def run_gnss(args: argparse.Namespace) -> int:

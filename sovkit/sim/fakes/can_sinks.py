@@ -19,7 +19,7 @@ from typing import Any, Protocol
 
 import can
 
-from sovkit.sim.pty_link import PtyLink
+from sovkit.sim.fakes.pty import PtyLink
 
 
 class CanSink(Protocol):

@@ -24,11 +24,11 @@ from typing import Any
 
 from pynmeagps import NMEAReader
 
-from sovkit.drivers.gnss_epoch import TIMED
-from sovkit.drivers.gnss_time import DAY_NS, time_of_day_ns
-from sovkit.sim.nmea_gen import Trajectory, TrajectorySource, epoch_sentences, noisy_epoch
-from sovkit.sim.pty_link import PtyLink
-from sovkit.sim.timing import sleep_until
+from sovkit.drivers.gnss.epoch import TIMED
+from sovkit.drivers.gnss.time import DAY_NS, time_of_day_ns
+from sovkit.sim.fakes.pty import PtyLink
+from sovkit.sim.fakes.timing import sleep_until
+from sovkit.sim.world.nmea import Trajectory, TrajectorySource, epoch_sentences, noisy_epoch
 from sovkit.timebase import HOST, now_ns
 
 SENTENCE = re.compile(rb"\$[^\r\n$]*(?:\r\n|\r|\n)?")

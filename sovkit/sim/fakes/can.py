@@ -23,10 +23,10 @@ from typing import Any
 import can
 import numpy as np
 
-from sovkit.drivers.can_protocol import CAN_ERR_BUSOFF, CanTireLayout
-from sovkit.sim.can_sinks import BusSink, CanSink, SlcanAdapter, lawicel_line
-from sovkit.sim.fake_tire import SignalFn, to_counts, wheel_signal
-from sovkit.sim.timing import sleep_until
+from sovkit.drivers.tire.can_protocol import CAN_ERR_BUSOFF, CanTireLayout
+from sovkit.sim.fakes.can_sinks import BusSink, CanSink, SlcanAdapter, lawicel_line
+from sovkit.sim.fakes.timing import sleep_until
+from sovkit.sim.fakes.tire import SignalFn, to_counts, wheel_signal
 from sovkit.timebase import HOST, now_ns
 
 __all__ = ["BusSink", "CanFaults", "CanSink", "FakeCanReport", "FakeCanTire", "SlcanAdapter", "lawicel_line"]

@@ -22,10 +22,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
-from sovkit.sim.nmea_gen import GnssEpoch
-from sovkit.sim.road import Route, _rng
 from sovkit.sim.scenario import Origin, Scenario
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.nmea import GnssEpoch
+from sovkit.sim.world.route import Route, seeded_rng
+from sovkit.sim.world.vehicle import SpeedProfile
 
 FloatArray = npt.NDArray[np.float64]
 WGS84_A = 6378137.0
@@ -165,7 +165,7 @@ class GnssTrajectory:
         """[3 modes, 4] errors of epoch k, from AR(1) processes seeded per block of epochs."""
         while len(self._noise) <= k:
             b = len(self._noise) // NOISE_BLOCK
-            white = _rng(self.scenario.seed, 8, b).standard_normal((NOISE_BLOCK, 3, 4))
+            white = seeded_rng(self.scenario.seed, 8, b).standard_normal((NOISE_BLOCK, 3, 4))
             dt = self.period_ns / 1e9
             block = np.empty_like(white)
             for m, q in enumerate((4, 5, 1)):

@@ -19,7 +19,7 @@ from pynmeagps import GET, NMEAMessage
 from pynmeagps.nmeahelpers import calc_checksum, get_parts
 
 from sovkit.clock import ClockFit
-from sovkit.drivers.gnss_epoch import (
+from sovkit.drivers.gnss.epoch import (
     BAD_CHECKSUM,
     DECODED,
     MALFORMED,
@@ -31,7 +31,7 @@ from sovkit.drivers.gnss_epoch import (
     Sentence,
     merge,
 )
-from sovkit.drivers.gnss_messages import (
+from sovkit.drivers.gnss.messages import (
     FIX_SCHEMA,
     QUALITY_SCHEMA,
     SENTENCE_SCHEMA,
@@ -44,13 +44,13 @@ from sovkit.drivers.gnss_messages import (
     quality_message,
     velocity_message,
 )
-from sovkit.drivers.gnss_time import UtcResolver, gnss_clock, time_of_day_ns
+from sovkit.drivers.gnss.time import UtcResolver, gnss_clock, time_of_day_ns
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
 
 if TYPE_CHECKING:
-    from sovkit.drivers.nmea_serial import NmeaSerialConfig
+    from sovkit.drivers.gnss.config import NmeaSerialConfig
 
 CANDIDATE = re.compile(rb"\$[^\r\n$]*")
 HEADER = re.compile(rb"\$[A-Z][A-Z0-9]{1,9}[,*]")

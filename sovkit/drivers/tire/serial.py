@@ -7,11 +7,11 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from sovkit.clock import ClockModel
-from sovkit.drivers.adxl375 import TireCalibration
 from sovkit.drivers.base import ThreadedDriver
-from sovkit.drivers.serial_link import SerialLink
-from sovkit.drivers.tire_frame import AsciiParser, FrameV1Parser
-from sovkit.drivers.tire_stream import TireSampleStream
+from sovkit.drivers.links.serial import SerialLink
+from sovkit.drivers.tire.adxl375 import TireCalibration
+from sovkit.drivers.tire.frame import AsciiParser, FrameV1Parser
+from sovkit.drivers.tire.stream import TireSampleStream
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec

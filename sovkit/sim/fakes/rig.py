@@ -3,14 +3,14 @@
 :class:`FakeRig` pins the scenario's ``t0_ns`` (host time of scenario t = 0) and writes that
 scenario next to the rig, then runs
 
-* each serial tire as :class:`sovkit.sim.fake_tire.FakeTire` on a pty, its signal the
+* each serial tire as :class:`sovkit.sim.fakes.tire.FakeTire` on a pty, its signal the
   scenario's rotating-tire model evaluated at the fake's true sample times;
-* each CAN tire as :class:`sovkit.sim.fake_can.FakeCanTire` behind a fake slcan adapter on
+* each CAN tire as :class:`sovkit.sim.fakes.can.FakeCanTire` behind a fake slcan adapter on
   a pty (``interface: slcan``), the same model;
-* the RTK receiver as :class:`sovkit.sim.fake_gnss.FakeGnss` on a pty, its trajectory the
+* the RTK receiver as :class:`sovkit.sim.fakes.gnss.FakeGnss` on a pty, its trajectory the
   scenario's antenna path and commanded fix quality (the fake adds its RTK noise);
 * the camera as ``backend: fake, device: sim:<pinned scenario>`` in the written rig: the
-  recorder's own camera driver renders the road (:mod:`sovkit.sim.camera_source`) with the
+  recorder's own camera driver renders the road (:mod:`sovkit.sim.fakes.camera`) with the
   same t0, so all devices agree on where the car is.
 
 The rig file is written once every link exists, so ``sov record RIG.yaml`` can start as
@@ -30,15 +30,15 @@ import yaml
 
 from sovkit.acquisition.config import parse_rig
 from sovkit.errors import ConfigError
-from sovkit.sim.fake_gnss import FakeGnss
-from sovkit.sim.fake_tire import FakeTire, TireFaults
-from sovkit.sim.gnss_traj import FIX_QUALITY, RECEIVER, GnssTrajectory
-from sovkit.sim.nmea_gen import TrajectoryPoint
+from sovkit.sim.fakes.gnss import FakeGnss
+from sovkit.sim.fakes.tire import FakeTire, TireFaults
 from sovkit.sim.rig import link_calibration, sim_rig
-from sovkit.sim.road import RoadSurface
 from sovkit.sim.scenario import Scenario, Tire, load_scenario, scenario_yaml
-from sovkit.sim.tire_model import TireSignal
-from sovkit.sim.vehicle import SpeedProfile
+from sovkit.sim.world.gnss import FIX_QUALITY, RECEIVER, GnssTrajectory
+from sovkit.sim.world.nmea import TrajectoryPoint
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.tire import TireSignal
+from sovkit.sim.world.vehicle import SpeedProfile
 from sovkit.timebase import now_ns
 
 SignalFn = Any
@@ -157,7 +157,7 @@ class FakeRig:
         c = tire.clock
         reset_at = None if c.reset_at is None else c.reset_at + (self.t0 - now_ns()) / 1e9
         if tire.link == "can":
-            from sovkit.sim.fake_can import CanFaults, FakeCanTire, SlcanAdapter  # python-can: the can extra
+            from sovkit.sim.fakes.can import CanFaults, FakeCanTire, SlcanAdapter  # python-can: the can extra
 
             layout = self.rig.devices[tire.device].layout()
             faults = CanFaults(

@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.drivers.adxl375 import COUNT_MAX, G0, LSB_G
-from sovkit.drivers.tire_frame import encode_frame_v1
-from sovkit.sim.pty_link import PtyLink
-from sovkit.sim.timing import sleep_until
+from sovkit.drivers.tire.adxl375 import COUNT_MAX, G0, LSB_G
+from sovkit.drivers.tire.frame import encode_frame_v1
+from sovkit.sim.fakes.pty import PtyLink
+from sovkit.sim.fakes.timing import sleep_until
 from sovkit.timebase import HOST, now_ns
 
 SignalFn = Callable[[npt.NDArray[np.float64]], npt.NDArray[np.float64]]  # t [s] -> accel [n,3] m/s²

@@ -27,9 +27,10 @@ import numpy.typing as npt
 from PIL import Image
 
 from sovkit.errors import SovError
-from sovkit.sim.road import DX, NY, TILE_LEN, WIDTH, RoadSurface
-from sovkit.sim.road_features import HALF_WIDTH
 from sovkit.sim.scenario import Scenario
+from sovkit.sim.world.features import HALF_WIDTH
+from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.route import DX, NY, TILE_LEN, WIDTH
 
 U8 = npt.NDArray[np.uint8]
 SUN = np.array([-0.5 * np.cos(np.radians(35)), 0.866 * np.cos(np.radians(35)), np.sin(np.radians(35))])

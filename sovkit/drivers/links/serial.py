@@ -10,7 +10,7 @@ from typing import Any
 
 import serial
 
-from sovkit.drivers.base import LinkHealth
+from sovkit.drivers.links.health import LinkHealth
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
 

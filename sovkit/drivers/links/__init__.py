@@ -1,0 +1,1 @@
+"""Device links shared by the driver families: serial ports and CAN buses, and their health counters."""

@@ -1,0 +1,139 @@
+"""The package layout: every module imports on its own, and no import circle exists anywhere in sovkit/.
+
+The graph counts every ``import`` of a sovkit module: at module level, inside a function (a
+lazy import that closes a circle is still a circle) and under ``if TYPE_CHECKING:`` (a circle
+that only the type checker walks still ties two modules together).
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import sovkit
+
+ROOT = Path(sovkit.__file__).parent
+
+
+def module_names() -> dict[str, Path]:
+    """Dotted name -> file of every module in the package."""
+    names = {}
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT.parent).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        names[".".join(parts)] = path
+    return names
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the sovkit modules it imports."""
+    modules = module_names()
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text(), str(path))
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        edges: set[str] = set()
+        for node in ast.walk(tree):
+            targets: list[str] = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*anchor, base] if base else anchor)
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            edges.update(t for t in targets if t in modules and t != name)
+        graph[name] = edges
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+    sys.setrecursionlimit(10000)
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circle_anywhere() -> None:
+    assert cycles(import_graph()) == []
+
+
+def test_the_graph_check_finds_a_circle() -> None:
+    graph = import_graph()
+    graph["sovkit.drivers.gnss.nmea"] = {*graph["sovkit.drivers.gnss.nmea"], "sovkit.drivers.gnss.serial"}
+    assert ["sovkit.drivers.gnss.nmea", "sovkit.drivers.gnss.serial"] in cycles(graph)
+
+
+def test_every_module_imports_first_in_a_fresh_interpreter() -> None:
+    """Each module imported first in its own interpreter (one interpreter per module would be
+    slow; a forked child per module gives the same fresh ``sys.modules``)."""
+    code = """
+import os, sys, importlib, traceback
+bad = []
+for name in sys.argv[1:]:
+    pid = os.fork()
+    if pid == 0:
+        try:
+            importlib.import_module(name)
+        except BaseException:
+            traceback.print_exc()
+            os._exit(1)
+        os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    if status:
+        bad.append(name)
+print("BAD", " ".join(bad))
+"""
+    names = sorted(module_names())
+    # the forking parent has imported nothing of sovkit
+    out = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "BAD", out.stdout + out.stderr[-3000:]  # depthai prints a line too
+
+
+def test_layout_by_device_family() -> None:
+    drivers = {p.name for p in (ROOT / "drivers").iterdir() if not p.name.startswith("__")}
+    assert drivers == {"base.py", "registry.py", "links", "tire", "gnss", "camera"}
+    sim_top = {p.name for p in (ROOT / "sim").glob("*.py")} - {"__init__.py"}
+    assert sim_top == {"scenario.py", "simulate.py", "devices.py", "truth.py", "rig.py"}
+    for family in ("tire", "gnss"):
+        for path in (ROOT / "drivers" / family).glob("*.py"):
+            assert not path.name.startswith(f"{family}_"), path
+    for path in (ROOT / "tools").glob("*.py"):
+        text = path.read_text()
+        if "def add_parser(" in text:
+            assert path.name.startswith("cmd_"), f"{path.name}: command modules are named cmd_<command>.py"
