@@ -137,3 +137,28 @@ def test_layout_by_device_family() -> None:
         text = path.read_text()
         if "def add_parser(" in text:
             assert path.name.startswith("cmd_"), f"{path.name}: command modules are named cmd_<command>.py"
+
+
+def test_every_command_parses_without_the_optional_extras() -> None:
+    """`sov --help` and every command's --help work on a core install: the optional extras
+    (python-can, pynmeagps, PyAV, Pillow, OpenCV, depthai, pyarrow, matplotlib, torch) are
+    made unimportable in the child, as on a machine that installed only `sovkit`."""
+    code = """
+import sys
+BLOCK = {"can", "cantools", "pynmeagps", "av", "PIL", "cv2", "depthai", "pyarrow", "matplotlib", "torch", "torchvision"}
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in BLOCK:
+            raise ModuleNotFoundError(f"No module named {name!r} (blocked)", name=name)
+        return None
+sys.meta_path.insert(0, Block())
+from sovkit.tools.cli import build_parser
+parser = build_parser()
+sub = next(a for a in parser._actions if a.dest == "command")
+for name, p in sub.choices.items():
+    p.format_help()
+print("OK", len(sub.choices))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split()[0] == "OK"

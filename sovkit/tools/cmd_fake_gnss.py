@@ -8,12 +8,14 @@ from pathlib import Path
 from types import FrameType
 
 from sovkit.errors import ConfigError
-from sovkit.sim.fakes.gnss import FakeGnss, GnssFaults
-from sovkit.sim.world.nmea import SUPPORTED, load_trajectory
 
 
 def run_gnss(args: argparse.Namespace) -> int:
     """Stream until the source ends, --seconds or SIGINT/SIGTERM, then write the report."""
+    # imported here: pynmeagps is the optional 'gnss' extra, and `sov --help` must work without it
+    from sovkit.sim.fakes.gnss import FakeGnss, GnssFaults
+    from sovkit.sim.world.nmea import SUPPORTED, load_trajectory
+
     if not 0.1 <= args.rate <= 50:
         raise ConfigError(f"--rate {args.rate:g}: expected 0.1..50 Hz (RTK receivers output 1..20 Hz)")
     if not args.speed > 0 or not args.max_gap > 0:
