@@ -150,10 +150,14 @@ def _parse(opcode: int, body: bytes) -> Schema | Channel | Metadata | None:
 
 
 class _Reader:
-    def __init__(self, topics: set[str] | None, fields: Mapping[str, Sequence[str]]) -> None:
+    def __init__(
+        self, topics: set[str] | None, fields: Mapping[str, Sequence[str]], payload_topics: set[str] | None = None
+    ) -> None:
         self.wanted = topics
         self.patterns = [t for t in topics or () if "*" in t]
         self.fields = fields
+        self.payload_topics = payload_topics
+        self.headers_only: set[int] = set()  # channels of which only the message headers are kept
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.metadata: dict[str, dict[str, str]] = {}
@@ -168,6 +172,9 @@ class _Reader:
             if self.wanted is None or rec.topic in self.wanted or any(fnmatchcase(rec.topic, w) for w in self.patterns):
                 self.keep[rec.id] = rec.topic
                 self.parts.setdefault(rec.id, _Parts())
+                p = self.payload_topics
+                if p is not None and rec.topic not in p and not any(fnmatchcase(rec.topic, w) for w in p):
+                    self.headers_only.add(rec.id)
         elif isinstance(rec, Metadata):
             self.metadata[rec.name] = dict(rec.metadata)
 
@@ -190,6 +197,12 @@ class _Reader:
 
     def _add(self, ch: int, records: bytes, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
         p = self.parts[ch]
+        if ch in self.headers_only:
+            hdr = _gather(records, off.tolist(), MSG_HEADER_SIZE).view(MSG_HEADER).ravel()
+            p.log.append(hdr["log_time"].astype(np.int64))
+            p.pub.append(hdr["publish_time"].astype(np.int64))
+            p.seq.append(hdr["sequence"].astype(np.uint32))
+            return
         lengths = _lengths(buf, off)
         length = int(lengths[0]) if len(lengths) else 0
         size = length - (MSG_HEADER_SIZE - 9)
@@ -300,7 +313,7 @@ class _Reader:
                     records,
                 )
             else:
-                empty = None if p.blobs else np.zeros((0, 0), dtype=np.uint8)
+                empty = None if p.blobs or ch in self.headers_only else np.zeros((0, 0), dtype=np.uint8)
                 topics[topic] = TopicArrays(
                     topic,
                     name,
@@ -336,15 +349,25 @@ def _record_dtype(size: int) -> np.dtype[np.void]:
 
 
 def read_topics(
-    path: str | Path, topics: Iterable[str] | None = None, *, fields: Mapping[str, Sequence[str]] | None = None
+    path: str | Path,
+    topics: Iterable[str] | None = None,
+    *,
+    fields: Mapping[str, Sequence[str]] | None = None,
+    payload_topics: Iterable[str] | None = None,
 ) -> FastLog:
     """Messages of ``topics`` (default all; ``*`` patterns allowed) as arrays, in file order.
 
     ``fields`` names, per fixed-layout topic, the payload fields to decode (dotted names as
     in :func:`sovkit.schemas.cdr_layout.cdr_dtype`); those topics then carry ``columns``
-    instead of their raw payloads, which is much lighter on memory.
+    instead of their raw payloads, which is much lighter on memory. ``payload_topics`` (default
+    all; patterns allowed) limits the topics whose payloads are kept: the others carry only
+    their times and sequence numbers (``fixed`` and ``blobs`` None), as `sov info` needs.
     """
-    reader = _Reader(None if topics is None else set(topics), dict(fields or {}))
+    reader = _Reader(
+        None if topics is None else set(topics),
+        dict(fields or {}),
+        None if payload_topics is None else set(payload_topics),
+    )
     path = Path(path)
     with path.open("rb") as f:
         try:

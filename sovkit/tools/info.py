@@ -1,30 +1,42 @@
-"""``sov info``: what is in a log, per topic, plus the drivers' error counters."""
+"""``sov info``: a health report of a log (or the parts of one session).
+
+Per topic: counts, rates and gaps from the measured times, sequence jumps, latency. Per
+device (from the log's ``sov_session`` metadata; per topic for foreign logs): the stream's
+verdict (ok / degraded / missing) with its reasons, the driver's problem counters (from the
+session summary, or the last ``/diagnostics`` when the log was cut short), the clock model
+and, for GNSS, the fix-quality share and outages. Plus the labels. See :mod:`.health`.
+"""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from sovkit.acquisition.diagnostics import TOPIC as DIAG_TOPIC
-from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA
+from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
+from sovkit.errors import LogFormatError
 from sovkit.schemas.registry import decoder
+from sovkit.tools.health import (
+    DEGRADED,
+    MISSING,
+    OK,
+    StreamHealth,
+    TopicHealth,
+    clock_health,
+    gnss_health,
+    judge,
+    topic_health,
+)
 
-
-@dataclass
-class TopicInfo:
-    """Statistics of one topic."""
-
-    topic: str
-    schema: str
-    messages: int = 0
-    first_ns: int = 0
-    last_ns: int = 0
-    rate_hz: float = 0.0
-    sequence_gaps: int = 0  # jumps in the MCAP sequence field
-    sequence_missing: int = 0  # messages those jumps skipped
+LABELS_TOPIC = "/sov/labels"
+PAYLOAD_TOPICS = (DIAG_TOPIC, LABELS_TOPIC, "*/quality")  # the only payloads `sov info` decodes
+Paths = str | Path | Sequence[str | Path]
 
 
 @dataclass
@@ -36,72 +48,208 @@ class LogInfo:
     complete: bool
     truncation: str
     duration_s: float
-    topics: list[TopicInfo] = field(default_factory=list)
+    verdict: str = OK
+    reasons: list[str] = field(default_factory=list)
+    topics: list[TopicHealth] = field(default_factory=list)
+    streams: list[StreamHealth] = field(default_factory=list)
+    labels: list[dict[str, Any]] = field(default_factory=list)
     session: dict[str, str] = field(default_factory=dict)
     devices: dict[str, Any] = field(default_factory=dict)
     attachments: list[str] = field(default_factory=list)
 
 
-def log_info(path: str | Path) -> LogInfo:
-    """Read a whole log (truncated ones too) and summarise it."""
-    reader = LogReader(path)
-    topics: dict[int, TopicInfo] = {}
-    last_seq: dict[int, int] = {}
-    last_diag: bytes | None = None
-    for ch, msg in reader.messages():
-        info = topics.get(ch.id)
-        if info is None:
-            info = topics[ch.id] = TopicInfo(ch.topic, reader.contents.schema_name(ch.id), first_ns=msg.log_time)
-        info.messages += 1
-        info.first_ns = min(info.first_ns, msg.log_time)
-        info.last_ns = max(info.last_ns, msg.log_time)
-        prev = last_seq.get(ch.id)
-        if prev is not None and ch.topic != DIAG_TOPIC:
-            skipped = (msg.sequence - prev - 1) & 0xFFFFFFFF
-            if 0 < skipped < 0x80000000:
-                info.sequence_gaps += 1
-                info.sequence_missing += skipped
-        last_seq[ch.id] = msg.sequence
-        if ch.topic == DIAG_TOPIC:
-            last_diag = msg.data
-    c = reader.contents
-    for info in topics.values():
-        span = (info.last_ns - info.first_ns) / 1e9
-        info.rate_hz = round((info.messages - 1) / span, 3) if span > 0 else 0.0
-    devices: dict[str, Any] = {}
-    if SUMMARY_METADATA in c.metadata:
-        devices = json.loads(c.metadata[SUMMARY_METADATA].get("devices", "{}"))
-    elif last_diag is not None:  # cut short: the last diagnostics carry the counters
-        diag = decoder("diagnostic_msgs/msg/DiagnosticArray")(last_diag)
-        devices = {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in diag.status}
-    starts = [t.first_ns for t in topics.values()]
-    ends = [t.last_ns for t in topics.values()]
-    return LogInfo(
-        path=str(path),
-        size_bytes=Path(path).stat().st_size,
-        complete=c.has_footer and not c.truncated,
-        truncation=c.truncation,
-        duration_s=round((max(ends) - min(starts)) / 1e9, 3) if starts else 0.0,
-        topics=sorted(topics.values(), key=lambda t: t.topic),
-        session=c.metadata.get(SESSION_METADATA, {}),
-        devices=devices,
-        attachments=[a.name for a in c.attachments],
+def _parts(paths: Paths) -> list[Path]:
+    return [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
+
+
+def _join(logs: list[FastLog]) -> dict[str, TopicArrays]:
+    """The topics of consecutive parts, concatenated (one part: as read)."""
+    if len(logs) == 1:
+        return logs[0].topics
+    out: dict[str, TopicArrays] = {}
+    for name in dict.fromkeys(t for log in logs for t in log.topics):
+        arrs = [log.topics[name] for log in logs if name in log.topics]
+        blobs = [b for a in arrs for b in (a.payloads() if a.blobs is not None or a.fixed is not None else [])]
+        out[name] = TopicArrays(
+            name,
+            arrs[0].schema_name,
+            np.concatenate([a.log_time for a in arrs]),
+            np.concatenate([a.publish_time for a in arrs]),
+            np.concatenate([a.sequence for a in arrs]),
+            None,
+            blobs or None,
+        )
+    return out
+
+
+def _attachments(path: Path) -> list[str]:
+    from mcap.reader import make_reader
+
+    try:
+        with path.open("rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # a cut-off log has no summary to read them from
+        return []
+    return [] if summary is None else [a.name for a in summary.attachment_indexes]
+
+
+def _counters(logs: list[FastLog], topics: dict[str, TopicArrays]) -> dict[str, Any]:
+    summary = logs[-1].metadata.get(SUMMARY_METADATA)
+    if summary is not None:
+        return dict(json.loads(summary.get("devices", "{}")))
+    diag = topics.get(DIAG_TOPIC)
+    if diag is None or not len(diag):  # cut short before the first diagnostics
+        return {}
+    msg = decoder("diagnostic_msgs/msg/DiagnosticArray")(diag.payloads()[-1])
+    return {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in msg.status}
+
+
+def _stream_specs(session: dict[str, str], topics: dict[str, TopicArrays]) -> list[tuple[str, str, str, Any]]:
+    """(device, kind, main topic, device config) per device of the session; per topic without one."""
+    devices = json.loads(session.get("devices", "{}")) if session else {}
+    specs = []
+    for name, cfg in devices.items():
+        kind = str(cfg.get("kind", ""))
+        if kind.startswith("tire"):
+            specs.append((name, kind, f"/tire/{cfg.get('wheel')}/accel", cfg))
+        elif kind == "nmea-serial":
+            specs.append((name, kind, f"{cfg.get('topic_prefix', '/gnss')}/fix", cfg))
+        elif kind == "camera":
+            specs.append((name, kind, f"/camera/{name}/image/compressed", cfg))
+    if not devices:  # a log from elsewhere: judge every topic on its timing alone
+        specs = [(t, "topic", t, {}) for t in sorted(topics) if t != DIAG_TOPIC]
+    return specs
+
+
+def _labels(arr: TopicArrays | None, start: int) -> list[dict[str, Any]]:
+    if arr is None or not len(arr):
+        return []
+    dec = decoder("sov_msgs/msg/Label")
+    out = []
+    for data in arr.payloads():
+        m = dec(data)
+        t = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        out.append(
+            {
+                "t_s": round((t - start) / 1e9, 3),
+                "distance_m": m.distance_m,
+                "road_type": m.road_type,
+                "lighting": m.lighting,
+                "text": m.text,
+            }
+        )
+    return out
+
+
+def _gnss(s: StreamHealth, topics: dict[str, TopicArrays], prefix: str, start: int) -> None:
+    arr = topics.get(f"{prefix}/quality")
+    if arr is None:
+        return
+    dec = decoder("sov_msgs/msg/GnssQuality")
+    msgs = [dec(d) for d in arr.payloads()]
+    q = np.array([m.quality for m in msgs], dtype=np.int64)
+    s.gnss = gnss_health(arr.publish_time, q, start)
+    utc = np.array([m.utc_ns for m in msgs], dtype=np.int64)
+    if len(utc):
+        off = (arr.publish_time - utc) / 1e6
+        s.clock.offset_ms = round(float(np.median(off)), 3)
+        s.clock.offset_spread_ms = round(float(np.percentile(off, 99) - np.percentile(off, 1)), 3)
+
+
+def _read(path: Path) -> FastLog:
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such log")
+    try:
+        return read_topics(path, payload_topics=PAYLOAD_TOPICS)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{path}: not a readable MCAP log ({str(exc).removeprefix(f'{path}: ')})") from exc
+
+
+def log_info(paths: Paths) -> LogInfo:
+    """Read a log (or the parts of a session, in order; truncated ones too) and judge it."""
+    parts = _parts(paths)
+    logs = [_read(p) for p in parts]
+    topics = _join(logs)
+    session = logs[0].metadata.get(SESSION_METADATA, {})
+    health = {name: topic_health(arr) for name, arr in topics.items()}
+    data = [h for n, h in health.items() if h.messages and n != DIAG_TOPIC]
+    start = min((h.first_ns for h in data), default=0)
+    end = max((h.last_ns for h in data), default=0)
+    counters = _counters(logs, topics)
+    streams = []
+    for name, kind, topic, cfg in _stream_specs(session, topics):
+        c = counters.get(name, {})
+        s = StreamHealth(name, kind, topic, clock=clock_health(topics.get(topic), c))
+        rate = cfg.get("fps") if kind == "camera" else cfg.get("rate")
+        s.expected_hz = float(rate) if rate else None
+        if kind == "nmea-serial":
+            _gnss(s, topics, str(cfg.get("topic_prefix", "/gnss")), start)
+        judge(s, health.get(topic), c, (start, end), rtk=kind == "nmea-serial")
+        streams.append(s)
+    complete = not logs[-1].truncated
+    info = LogInfo(
+        path=", ".join(str(p) for p in parts),
+        size_bytes=sum(p.stat().st_size for p in parts),
+        complete=complete,
+        truncation="" if complete else "cut short: no data end / footer (power loss, crash or full disk)",
+        duration_s=round((end - start) / 1e9, 3),
+        topics=sorted(health.values(), key=lambda t: t.topic),
+        streams=streams,
+        labels=_labels(topics.get(LABELS_TOPIC), start),
+        session=dict(session),
+        devices=counters,
+        attachments=[a for p in parts for a in _attachments(p)] if complete else [],
     )
+    verdicts = {s.verdict for s in streams}
+    if not complete:
+        info.reasons.append("log incomplete: " + info.truncation)
+    info.reasons += [f"{s.device}: {s.verdict}" for s in streams if s.verdict != OK]
+    info.verdict = MISSING if MISSING in verdicts else (DEGRADED if info.reasons else OK)
+    return info
 
 
 def format_info(info: LogInfo) -> str:
-    """Human-readable table."""
-    state = "complete" if info.complete else f"INCOMPLETE ({info.truncation or 'no summary'})"
+    """Human-readable report."""
+    state = "complete" if info.complete else f"INCOMPLETE ({info.truncation})"
     lines = [
         f"{info.path}: {info.size_bytes / 1e6:.2f} MB, {info.duration_s:.2f} s, {state}",
         f"rig: {info.session.get('rig', '?')}  sovkit {info.session.get('sovkit_version', '?')}"
         + (f"  attachments: {', '.join(info.attachments)}" if info.attachments else ""),
+        f"verdict: {info.verdict.upper()}" + (f" ({'; '.join(info.reasons)})" if info.reasons else ""),
         "",
-        f"{'topic':<34} {'schema':<44} {'messages':>9} {'rate Hz':>9} {'seq gaps':>9}",
+        (
+            f"{'topic':<34} {'messages':>9} {'rate Hz':>9} {'recv Hz':>9} {'dt ms':>8} {'gaps':>5} "
+            f"{'seq lost':>9} {'lat ms':>7}"
+        ),
     ]
     for t in info.topics:
-        gaps = f"{t.sequence_gaps}/{t.sequence_missing}" if t.sequence_gaps else "0"
-        lines.append(f"{t.topic:<34} {t.schema:<44} {t.messages:>9} {t.rate_hz:>9.2f} {gaps:>9}")
+        lines.append(
+            f"{t.topic:<34} {t.messages:>9} {t.rate_hz:>9.2f} {t.receive_rate_hz:>9.2f} {t.interval_ms:>8.2f} "
+            f"{t.gaps:>5} {t.sequence_missing:>9} {t.latency_ms:>7.2f}"
+        )
+    lines.append("")
+    for s in info.streams:
+        lines.append(f"{s.device} ({s.kind}, {s.topic}): {s.verdict.upper()}")
+        for r in s.reasons:
+            lines.append(f"    - {r}")
+        c = s.clock
+        clock = f"    clock: latency median {c.latency_ms:.2f} ms, min {c.latency_min_ms:.2f} ms"
+        if c.latency_trend_ppm is not None:
+            clock += f", trend {c.latency_trend_ppm:+.1f} ppm"
+        if c.drift_ppm is not None:
+            clock += f", drift {c.drift_ppm:+.2f} ppm"
+        if c.offset_ms is not None:
+            clock += f", stamp - UTC {c.offset_ms:+.2f} ms (spread {c.offset_spread_ms:.2f} ms)"
+        lines.append(clock)
+        if s.gnss is not None:
+            share = ", ".join(f"{k} {v:.1%}" for k, v in s.gnss.quality_share.items())
+            lines.append(f"    fix quality: {share or 'no epochs'}; outages: {len(s.gnss.outages)}")
+            for o in s.gnss.outages[:10]:
+                lines.append(f"      at {o['start_s']:.1f} s for {o['seconds']:.1f} s ({o['reason']})")
+    if info.labels:
+        lines += ["", "labels:"]
+        for lab in info.labels:
+            lines.append(f"  {lab['t_s']:>9.1f} s  {lab['road_type']:<12} {lab['lighting']:<8} {lab['text']}")
     if info.devices:
         lines += ["", "device counters:"]
         for name, stats in info.devices.items():
