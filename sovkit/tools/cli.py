@@ -20,6 +20,7 @@ COMMANDS = [
     "sovkit.tools.cmd_align",
     "sovkit.tools.cmd_dataset",
     "sovkit.tools.cmd_fake",
+    "sovkit.tools.cmd_replay",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
