@@ -118,3 +118,17 @@ def test_degraded_rig_names_every_fault(tmp_path: Path) -> None:
 def test_missing_file_is_one_line_error(tmp_path: Path) -> None:
     proc = subprocess.run(sov_cmd("info", str(tmp_path / "nope.mcap")), capture_output=True, text=True)
     assert proc.returncode == 1 and proc.stderr.strip().count("\n") == 0 and "no such log" in proc.stderr
+
+
+def test_headers_only_reading_keeps_the_times_of_every_topic(sim_log: Path) -> None:
+    from sovkit.alignment.mcap_fast import read_topics
+
+    full = read_topics(sim_log)
+    light = read_topics(sim_log, payload_topics=["/gnss/quality"])
+    assert light.topics["/gnss/quality"].payloads() == full.topics["/gnss/quality"].payloads()
+    for name, arr in full.topics.items():
+        got = light.topics[name]
+        assert (got.log_time == arr.log_time).all() and (got.publish_time == arr.publish_time).all()
+        assert (got.sequence == arr.sequence).all()
+        if name != "/gnss/quality":
+            assert got.fixed is None and got.blobs is None
