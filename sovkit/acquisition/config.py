@@ -17,9 +17,50 @@ class OutputConfig:
     """How logs are written."""
 
     compression: Literal["zstd", "lz4", "none"] = "zstd"
-    chunk_size: int = 1 << 20  # bytes of messages per MCAP chunk (what a power cut can lose)
-    flush_seconds: float = 1.0  # close the chunk and fsync at least this often
+    chunk_size: int = 1 << 20  # bytes of messages per MCAP chunk (closed on size or on time)
+    flush_seconds: float = 0.5  # raw data is on disk (chunk closed, fsynced) within this long
     directory: str = "."  # where `sov record` puts logs when --out is a bare name
+    queue_bytes: int = 256 << 20  # writer queue bound; past it camera frames, then decoded topics are shed
+    min_free_bytes: int = 2 << 30  # free-space floor of the output file system: finish and stop before it
+    warn_minutes: float = 10.0  # warn when the disk reaches the floor in less than this at the current rate
+    split_bytes: int = 0  # start a new part past this size (0: never)
+    split_seconds: float = 0.0  # start a new part after this long (0: never)
+    write_delay: float = 0.0  # test hook: seconds of artificial delay per written batch (a slow disk)
+
+    def __post_init__(self) -> None:
+        if not 0.05 <= self.flush_seconds <= 60:
+            raise ValueError(f"flush_seconds {self.flush_seconds}: expected 0.05..60")
+        if self.queue_bytes < 1 << 20:
+            raise ValueError(f"queue_bytes {self.queue_bytes}: expected >= 1048576 (1 MiB)")
+        if self.min_free_bytes < 0 or self.split_bytes < 0 or self.split_seconds < 0 or self.write_delay < 0:
+            raise ValueError("min_free_bytes, split_bytes, split_seconds and write_delay must be >= 0")
+        if 0 < self.split_bytes < 1 << 16:
+            raise ValueError(f"split_bytes {self.split_bytes}: expected 0 (never) or >= 65536")
+        if 0 < self.split_seconds < 1:
+            raise ValueError(f"split_seconds {self.split_seconds}: expected 0 (never) or >= 1")
+
+    @property
+    def splits(self) -> bool:
+        """Whether logs are written as a session of parts."""
+        return bool(self.split_bytes or self.split_seconds)
+
+
+ROAD_TYPES = ("asphalt", "cement", "brick", "dirt", "gravel", "muddy")  # the paper's, as in sim.scenario
+
+
+@dataclass(frozen=True)
+class LabelsConfig:
+    """Labels of a drive: the start values and the road types keys 1-6 select."""
+
+    road_types: list[str] = field(default_factory=lambda: list(ROAD_TYPES))
+    road_type: str = ""  # at start ("" = unknown until a key is pressed)
+    lighting: Literal["", "day", "night"] = "day"
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.road_types) <= 9:
+            raise ValueError(f"road_types: expected 1..9 names, got {len(self.road_types)}")
+        if self.road_type and self.road_type not in self.road_types:
+            raise ValueError(f"road_type {self.road_type!r}: not one of {', '.join(self.road_types)}")
 
 
 @dataclass(frozen=True)
@@ -57,6 +98,7 @@ class RigConfig:
     devices: dict[str, Any]
     output: OutputConfig = field(default_factory=OutputConfig)
     geometry: Geometry = field(default_factory=Geometry)
+    labels: LabelsConfig = field(default_factory=LabelsConfig)
     operator: str = ""
     vehicle: str = ""
     notes: str = ""

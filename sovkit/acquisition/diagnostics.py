@@ -11,13 +11,15 @@ TOPIC = "/diagnostics"
 SCHEMA = "diagnostic_msgs/msg/DiagnosticArray"
 SPEC = TopicSpec(TOPIC, SCHEMA)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
-PROBLEM_KEYS = ("crc_errors", "samples_lost", "rejected", "disconnects", "resets", "frames_dropped")
+PROBLEM_KEYS = ("crc_errors", "samples_lost", "rejected", "disconnects", "resets", "frames_dropped", "dropped")
 
 
 def level_of(stats: Mapping[str, object], previous: Mapping[str, object] | None) -> tuple[int, str]:
-    """WARN when a problem counter grew since the last report, ERROR when a driver failed."""
+    """WARN when a problem counter grew since the last report or on a warning (disk), ERROR on a failure."""
     if stats.get("failure"):
         return ERROR, str(stats["failure"])
+    if stats.get("warning"):
+        return WARN, str(stats["warning"])
     grown = [
         k
         for k in PROBLEM_KEYS

@@ -1,16 +1,19 @@
-"""The recorder: open every device of a rig, stream records into one MCAP log, end cleanly.
+"""The recorder: open every device of a rig, stream records into one log (or parts), end cleanly.
 
-Drivers run in their own threads and hand batches of records to a queue; this thread
-is the only one that writes. SIGINT and SIGTERM end the drive the same way the duration
-does: drivers stop and flush, the queue drains, the summary is written.
+Threads: each driver reads its device and puts batches into a :class:`RecordQueue`
+(bounded in bytes; camera frames shed first, then decoded topics, never raw bytes; never
+blocks a reader). One writer thread takes from it (raw first), writes the session's
+parts, flushes raw data to disk within ``output.flush_seconds`` and hands every written
+batch to the *listeners* (a non-blocking fan-out, e.g. a live view). The calling thread
+controls: once a second ``/diagnostics`` (drivers, queue, drops, disk), the disk guard and
+the status callback; labels from the operator; SIGINT/SIGTERM, the duration, the disk
+guard or a write error end the drive the same way: drivers stop and flush, the queue
+drains, the summary is written.
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import platform
-import queue
 import signal
 import threading
 from collections.abc import Callable, Sequence
@@ -19,21 +22,35 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from sovkit import __version__
 from sovkit.acquisition.config import RigConfig
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
+from sovkit.acquisition.guard import DiskGuard, DiskState, FreeSpace, statvfs_free
+from sovkit.acquisition.labels import SPEC as LABEL_SPEC
+from sovkit.acquisition.labels import label_record
+from sovkit.acquisition.metadata import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
+from sovkit.acquisition.queue import KEEP, RecordQueue
+from sovkit.acquisition.session import SessionWriter
+from sovkit.acquisition.summary import DriveSummary
 from sovkit.acquisition.writer import LogWriter, WriteError
-from sovkit.configtools import to_dict
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
 from sovkit.record import Record
-from sovkit.timebase import HOST, now_ns
+from sovkit.timebase import now_ns
 
+__all__ = [
+    "SESSION_METADATA",
+    "SUMMARY_METADATA",
+    "Recorder",
+    "RecordingResult",
+    "Status",
+    "session_metadata",
+    "summary_metadata",
+]
 log = logging.getLogger(__name__)
-SUMMARY_METADATA = "sov_session_summary"
-SESSION_METADATA = "sov_session"
+Listener = Callable[[Sequence[Record]], None]
+TAKE_BYTES = 4 << 20  # the writer takes at most this much per turn, so a slow disk sheds while it writes
 
 
 @dataclass
@@ -46,6 +63,31 @@ class RecordingResult:
     stopped_by: str
     devices: dict[str, dict[str, Any]] = field(default_factory=dict)
     error: str = ""
+    drops: dict[str, int] = field(default_factory=dict)
+    topics: dict[str, int] = field(default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+    summary: DriveSummary | None = None
+
+    @property
+    def exit_code(self) -> int:
+        """0 complete, 3 degraded, 4 lost data (see :mod:`.summary`)."""
+        return self.summary.exit_code if self.summary is not None else 4
+
+
+@dataclass
+class Status:
+    """A snapshot for the live view (once a second)."""
+
+    elapsed_s: float
+    topics: dict[str, int]
+    drops: dict[str, int]
+    devices: dict[str, dict[str, Any]]
+    disk: DiskState
+    bytes_written: int
+    part: int
+    file: str
+    queue_bytes: int
+    label: dict[str, str]
 
 
 def build_drivers(rig: RigConfig) -> list[Driver]:
@@ -64,15 +106,31 @@ class Recorder:
         rig_text: str = "",
         drivers: Sequence[Driver] | None = None,
         diagnostics_period: float = 1.0,
+        free_space: FreeSpace | None = None,
     ) -> None:
         self.rig = rig
         self.out = Path(out)
         self.rig_text = rig_text
         self.drivers = list(drivers) if drivers is not None else build_drivers(rig)
         self.diagnostics_period_ns = int(diagnostics_period * 1e9)
-        self._queue: queue.SimpleQueue[Sequence[Record]] = queue.SimpleQueue()
+        o = rig.output
+        self.queue = RecordQueue(o.queue_bytes)
+        self.guard = DiskGuard(
+            free_space or statvfs_free(self.out.parent),
+            min_free_bytes=o.min_free_bytes,
+            warn_minutes=o.warn_minutes,
+            chunk_size=o.chunk_size,
+        )
+        self.listeners: list[Listener] = []
         self._stop = threading.Event()
         self.stopped_by = ""
+        self.error = ""
+        self.session: SessionWriter | None = None
+        self.start_ns = 0
+        self.label = {"road_type": rig.labels.road_type, "lighting": rig.labels.lighting, "text": ""}
+        self._label_seq = 0
+
+    # control ----------------------------------------------------------------------------
 
     def request_stop(self, reason: str = "request") -> None:
         """Ask the recording to end (thread- and signal-safe)."""
@@ -80,10 +138,27 @@ class Recorder:
             self.stopped_by = reason
         self._stop.set()
 
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(batch)`` with every written batch, from the writer thread; it must not block."""
+        self.listeners.append(listener)
+
+    def set_label(self, *, road_type: str | None = None, lighting: str | None = None, text: str = "") -> Record:
+        """Change the road type / lighting (or mark an event with ``text``) from now on; written to /sov/labels."""
+        t = now_ns()
+        if road_type is not None:
+            self.label["road_type"] = road_type
+        if lighting is not None:
+            self.label["lighting"] = lighting
+        self.label["text"] = text
+        rec = label_record(t, self.label["road_type"], self.label["lighting"], text, self._label_seq)
+        self._label_seq += 1
+        self.queue.put((rec,))
+        return rec
+
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.request_stop(signal.Signals(signum).name)
 
-    def run(self, duration: float | None = None, on_tick: Callable[[int], None] | None = None) -> RecordingResult:
+    def run(self, duration: float | None = None, on_tick: Callable[[Status], None] | None = None) -> RecordingResult:
         """Record; installs SIGINT/SIGTERM handlers when called from the main thread."""
         old: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
@@ -106,114 +181,172 @@ class Recorder:
                 d.stop()
             raise
 
-    def _run(self, duration: float | None, on_tick: Callable[[int], None] | None) -> RecordingResult:
+    def _run(self, duration: float | None, on_tick: Callable[[Status], None] | None) -> RecordingResult:
         self._open_all()
-        out = self.rig.output
+        o = self.rig.output
+        self.start_ns = start = now_ns()
         try:
-            writer = LogWriter(
-                self.out, compression=out.compression, chunk_size=out.chunk_size, flush_seconds=out.flush_seconds
+            self.session = session = SessionWriter(
+                self.out,
+                start,
+                compression=o.compression,
+                chunk_size=o.chunk_size,
+                flush_seconds=o.flush_seconds,
+                split_bytes=o.split_bytes,
+                split_seconds=o.split_seconds,
+                grace_ns=int((self._hold_seconds() + 1.0) * 1e9),
+                write_delay=o.write_delay,
+                durable=lambda topic: self.queue.class_of(topic) == KEEP,
+                on_open=self._write_session,
             )
+            for d in self.drivers:
+                for spec in d.describe():
+                    session.register(spec)
+            session.register(DIAG_SPEC)
+            session.register(LABEL_SPEC)
         except Exception:
             for d in self.drivers:
                 d.stop()
             raise
-        start = now_ns()
-        self._write_session(writer, start)
+        writer = threading.Thread(target=self._write_loop, name="sov-writer", daemon=True)
+        writer.start()
+        if self.label["road_type"] or self.label["lighting"]:
+            self.set_label(text="start")
         for d in self.drivers:
-            for spec in d.describe():
-                writer.register(spec)
-        writer.register(DIAG_SPEC)
-        for d in self.drivers:
-            d.start(self._queue.put)
-        error = ""
+            d.start(self.queue.put)
         end_at = None if duration is None else start + int(duration * 1e9)
         previous: dict[str, dict[str, Any]] = {}
         next_diag = start + self.diagnostics_period_ns
         diag_seq = 0
         try:
-            while not self._stop.is_set():
-                self._drain(writer, timeout=0.05)
+            while not self._stop.wait(0.02):
                 t = now_ns()
                 if t >= next_diag:
-                    stats = self._stats()
-                    writer.write(diagnostics_record(t, stats, previous, diag_seq))
+                    stats = self._stats(t)
+                    self.queue.put((diagnostics_record(t, stats, previous, diag_seq),))
                     previous, diag_seq = stats, diag_seq + 1
                     next_diag += self.diagnostics_period_ns
+                    if self.guard.state.stop:
+                        self.request_stop("disk guard")
                     if on_tick is not None:
-                        on_tick(writer.messages)
-                writer.maybe_flush(t)
+                        on_tick(self.status(t))
                 if end_at is not None and t >= end_at:
                     self.request_stop("duration")
-        except WriteError as exc:
-            error = str(exc)
-            self.request_stop("write error")
         finally:
             for d in self.drivers:
                 d.stop()
-        if not error:
+            t = now_ns()
+            self.queue.put((diagnostics_record(t, self._stats(t), previous, diag_seq),))
+            self.queue.close()
+            writer.join()
+        devices = self._stats(now_ns(), check_disk=False)
+        drops = self.queue.drops()
+        if not self.error:
             try:
-                self._drain(writer, timeout=0.0)
-                stats = self._stats()
-                writer.write(diagnostics_record(now_ns(), stats, previous, diag_seq))
-                self._write_summary(writer, start, stats)
-                writer.finish()
+                session.finish([(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, devices, drops))])
             except WriteError as exc:
-                error = str(exc)
-        if error:
-            writer.finish()  # after a failure: just closes the file
-        stats = self._stats()
-        result = RecordingResult(self.out, writer.messages, (now_ns() - start) / 1e9, self.stopped_by, stats, error)
-        if error:
-            raise WriteError(error)
-        return result
+                self.error = str(exc)
+        if self.error:
+            session.abort()
+        summary = DriveSummary(session.topic_counts(), drops, devices, self.stopped_by, self.error)
+        return RecordingResult(
+            self.out,
+            session.messages,
+            (now_ns() - start) / 1e9,
+            self.stopped_by,
+            devices,
+            self.error,
+            drops,
+            session.topic_counts(),
+            session.paths,
+            summary,
+        )
 
-    def _drain(self, writer: LogWriter, timeout: float) -> None:
-        q = self._queue
-        try:
-            batch = q.get(timeout=timeout) if timeout > 0 else q.get_nowait()
-        except queue.Empty:
-            return
+    def _hold_seconds(self) -> float:
+        return max((float(getattr(c, "hold_seconds", 0.0)) for c in self.rig.devices.values()), default=0.0)
+
+    # writer thread ------------------------------------------------------------------------
+
+    def _write_loop(self) -> None:
+        q, session = self.queue, self.session
+        assert session is not None
         while True:
-            writer.write_many(batch)
-            try:
-                batch = q.get_nowait()
-            except queue.Empty:
+            batch = q.take_some(0.02, TAKE_BYTES)
+            if self.error:  # after a write error nothing more can be written: count it as lost
+                if batch:
+                    q.unaccept(batch)
+            elif batch:
+                try:
+                    session.write_many(batch)
+                    session.tick(now_ns())
+                except WriteError as exc:
+                    self._write_failed(exc, batch)
+                    continue
+                for listener in self.listeners:
+                    try:
+                        listener(batch)
+                    except Exception:  # a listener must never stop the recording
+                        log.exception("recorder listener failed; removed")
+                        self.listeners.remove(listener)
+            else:
+                try:
+                    session.tick(now_ns())
+                except WriteError as exc:
+                    self._write_failed(exc, [])
+            if q.closed and q.empty():
                 return
 
-    def _stats(self) -> dict[str, dict[str, Any]]:
-        return {d.name: dict(d.stats()) for d in self.drivers}
+    def _write_failed(self, exc: WriteError, batch: Sequence[Record]) -> None:
+        self.error = str(exc)
+        self.queue.unaccept(batch)  # some of it may be in the cut-off chunk; counted as lost
+        self.request_stop("write error")
+
+    # state --------------------------------------------------------------------------------
+
+    def _stats(self, t: int, *, check_disk: bool = True) -> dict[str, dict[str, Any]]:
+        out = {d.name: dict(d.stats()) for d in self.drivers}
+        s, q = self.session, self.queue
+        written = s.bytes_written if s is not None else 0
+        disk = self.guard.check(t, written, q.bytes) if check_disk else self.guard.state
+        rec: dict[str, Any] = {
+            "queue_bytes": q.bytes,
+            "queue_peak_bytes": q.peak_bytes,
+            "dropped": sum(q.dropped.values()),
+            **{f"dropped {topic}": n for topic, n in sorted(q.drops().items())},
+            "bytes_written": written,
+            "part": s.current.index if s is not None else 0,
+            "disk_free_bytes": disk.free_bytes,
+            "disk_minutes_left": round(disk.minutes_left, 1) if disk.minutes_left is not None else "",
+        }
+        if disk.warning:
+            rec["warning"] = disk.warning
+        if self.error:
+            rec["failure"] = self.error
+        out["recorder"] = rec
+        return out
+
+    def status(self, t: int | None = None) -> Status:
+        """A snapshot of counts, drops, device counters and the disk."""
+        t = now_ns() if t is None else t
+        s = self.session
+        return Status(
+            elapsed_s=(t - self.start_ns) / 1e9,
+            topics=s.topic_counts() if s is not None else {},
+            drops=self.queue.drops(),
+            devices={d.name: dict(d.stats()) for d in self.drivers},
+            disk=self.guard.state,
+            bytes_written=s.bytes_written if s is not None else 0,
+            part=s.current.index if s is not None else 0,
+            file=str(s.current.writer.path) if s is not None else str(self.out),
+            queue_bytes=self.queue.bytes,
+            label=dict(self.label),
+        )
 
     def _write_session(self, writer: LogWriter, start: int) -> None:
-        writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, start))
+        writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, self.start_ns))
         if self.rig_text:
             writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
         for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
             attachments = getattr(d, "attachments", None)
             for name, media_type, data in attachments() if attachments is not None else ():
                 writer.add_attachment(name, media_type, data, start)
-
-    def _write_summary(self, writer: LogWriter, start: int, stats: dict[str, dict[str, Any]]) -> None:
-        writer.add_metadata(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, stats))
-
-
-def session_metadata(rig: RigConfig, start: int) -> dict[str, str]:
-    """The ``sov_session`` metadata of a log of ``rig`` started at ``start`` (also used by `sov simulate`)."""
-    return {
-        "rig": rig.rig,
-        "vehicle": rig.vehicle,
-        "operator": rig.operator,
-        "notes": rig.notes,
-        "start_ns": str(start),
-        "timebase": "realtime anchored once, advanced by CLOCK_MONOTONIC",
-        "timebase_anchor_realtime_ns": str(HOST.anchor_realtime_ns),
-        "timebase_anchor_monotonic_ns": str(HOST.anchor_monotonic_ns),
-        "host": platform.node(),
-        "sovkit_version": __version__,
-        "devices": json.dumps({n: to_dict(c) for n, c in rig.devices.items()}),
-        "geometry": json.dumps(to_dict(rig.geometry)),
-    }
-
-
-def summary_metadata(start: int, end: int, stopped_by: str, stats: dict[str, dict[str, Any]]) -> dict[str, str]:
-    """The ``sov_session_summary`` metadata: span, why it stopped, final driver counters."""
-    return {"start_ns": str(start), "end_ns": str(end), "stopped_by": stopped_by, "devices": json.dumps(stats)}

@@ -1,15 +1,22 @@
 """One MCAP log per drive: ROS 2 schemas, chunked and compressed, never overwriting.
 
 The writer only writes: records arrive encoded, with their times set by the driver. It
-closes a chunk and fsyncs at least every ``flush_seconds``, so a power cut loses at most
-that much, and everything before it stays readable (``sov info`` reads truncated logs).
+closes a chunk and fsyncs when the oldest unflushed durable record (raw bytes, see
+:mod:`.queue`) is about to be ``flush_seconds`` old, so a power cut loses at most that
+much, and everything before it stays readable (``sov info`` reads truncated logs). After
+a write error (ENOSPC, EFBIG, EIO) the file is cut back to the end of the last chunk that
+was written whole, so it is a clean prefix that every reader and ``sov recover`` accept.
+
+Test hook: ``write_delay`` (seconds per written batch, also ``output.write_delay`` in a
+rig) makes the writer artificially slow, to exercise the recorder's shedding.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -40,7 +47,9 @@ class LogWriter:
         *,
         compression: str = "zstd",
         chunk_size: int = 1 << 20,
-        flush_seconds: float = 1.0,
+        flush_seconds: float = 0.5,
+        write_delay: float = 0.0,
+        durable: Callable[[str], bool] | None = None,
     ) -> None:
         if compression not in COMPRESSION:
             raise SovError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
@@ -56,8 +65,14 @@ class LogWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.flush_ns = int(flush_seconds * 1e9)
+        self.write_delay = write_delay
+        self.durable = durable
         self._last_flush: int | None = None
+        self.unflushed_since: int | None = None  # log time of the oldest durable record not yet fsynced
+        self.flushed_offset = self._file.tell()  # end of the last chunk known to be on disk
+        self.flush_seconds_max = 0.0  # longest flush + fsync seen
         self.messages = 0
+        self.topic_counts: dict[str, int] = {}
         self.finished = False
         self.failed: str = ""
 
@@ -85,34 +100,66 @@ class LogWriter:
 
     def write_many(self, records: Iterable[Record]) -> None:
         """Write records; the topic must be registered. Raises WriteError on I/O failure."""
+        if self.failed:
+            raise WriteError(f"{self.path}: not writable after an earlier failure ({self.failed})")
         channels = self._channels
+        counts = self.topic_counts
+        durable = self.durable
         add = self._mcap.add_message
         n = 0
         try:
             for r in records:
                 add(channels[r.topic], r.log_time, r.data, r.publish_time, r.sequence)
+                counts[r.topic] = counts.get(r.topic, 0) + 1
                 n += 1
+                if durable is not None and self.unflushed_since is None and durable(r.topic):
+                    self.unflushed_since = r.log_time
         except KeyError as exc:
             raise SovError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
         except OSError as exc:
             self._fail(exc)
         self.messages += n
+        if self.write_delay:
+            time.sleep(self.write_delay)
 
-    def maybe_flush(self, now_ns: int) -> None:
-        """Close the open chunk and fsync if ``flush_seconds`` have passed."""
+    def maybe_flush(self, now_ns: int) -> bool:
+        """Close the open chunk and fsync when due; True when it flushed.
+
+        With ``durable`` set: when the oldest unflushed durable record will be
+        ``flush_seconds`` old by the time the fsync is done (margin: the slowest flush seen
+        plus 50 ms). Otherwise every ``flush_seconds`` of ``now_ns``.
+        """
+        if self.durable is not None:
+            since = self.unflushed_since
+            margin = int(self.flush_seconds_max * 1e9) + 50_000_000
+            if since is not None and now_ns - since >= self.flush_ns - margin:
+                self.flush()
+                return True
+            return False
         if self._last_flush is None:
             self._last_flush = now_ns
         elif now_ns - self._last_flush >= self.flush_ns:
             self.flush()
             self._last_flush = now_ns
+            return True
+        return False
 
     def flush(self) -> None:
         """Close the open chunk, write it and fsync the file."""
+        t = time.perf_counter()
         try:
             self._mcap.flush()  # type: ignore[no-untyped-call]
             os.fsync(self._file.fileno())
+            self.flushed_offset = self._file.tell()
         except OSError as exc:
             self._fail(exc)
+        self.unflushed_since = None
+        self.flush_seconds_max = max(self.flush_seconds_max, time.perf_counter() - t)
+
+    @property
+    def size(self) -> int:
+        """Bytes in the file so far (without the open chunk)."""
+        return self.flushed_offset if self.failed else self._file.tell()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (string key/values)."""
@@ -130,9 +177,19 @@ class LogWriter:
 
     def _fail(self, exc: OSError) -> None:
         self.failed = f"{exc.strerror or exc}"
+        self._close_clean()
         raise WriteError(
             f"{self.path}: write failed ({self.failed}); everything up to the last flushed chunk is kept and readable"
         ) from exc
+
+    def _close_clean(self) -> None:
+        """After a failure: close, and cut the file back to the last whole chunk."""
+        self.finished = True
+        with contextlib.suppress(OSError):
+            self._file.close()
+        with contextlib.suppress(OSError):
+            if self.path.stat().st_size > self.flushed_offset:
+                os.truncate(self.path, self.flushed_offset)
 
     # end ------------------------------------------------------------------------------
 
@@ -148,6 +205,7 @@ class LogWriter:
                 os.fsync(self._file.fileno())
         except OSError as exc:
             self.failed = f"{exc.strerror or exc}"
+            self._close_clean()
             raise WriteError(f"{self.path}: could not write the summary ({self.failed})") from exc
         finally:
             with contextlib.suppress(OSError):

@@ -25,11 +25,12 @@ import yaml
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
-from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
+from sovkit.acquisition.metadata import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
+from sovkit.acquisition.session import SessionWriter
 from sovkit.acquisition.writer import LogWriter
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import ConfigError
-from sovkit.record import Record
+from sovkit.record import Record, TopicSpec
 from sovkit.sim.devices import CameraDevice, CanTireDevice, GnssDevice, TireDevice
 from sovkit.sim.rig import link_calibration, sim_rig
 from sovkit.sim.scenario import Scenario
@@ -104,8 +105,11 @@ class Simulation:
         scenario_path: str = "scenario.yaml",
         duration: float | None = None,
         t0_ns: int | None = None,
+        split_bytes: int = 0,
+        split_seconds: float = 0.0,
     ) -> None:
         self.scenario = scenario
+        self.split_bytes, self.split_seconds = split_bytes, split_seconds
         self.out = Path(out)
         self.scenario_text = scenario_text
         self.profile = SpeedProfile(scenario.speed)
@@ -160,13 +164,21 @@ class Simulation:
         """Generate, decode and write the whole drive; returns counts and stage timings."""
         wall0 = time.perf_counter()
         timer = _Timer()
-        with LogWriter(
+        o = self.rig.output
+        writer = SessionWriter(
             self.out,
-            compression=self.rig.output.compression,
-            chunk_size=self.rig.output.chunk_size,
-            flush_seconds=self.rig.output.flush_seconds,
-        ) as writer:
-            self._start(writer)
+            self.t0,
+            compression=o.compression,
+            chunk_size=o.chunk_size,
+            flush_seconds=o.flush_seconds,
+            split_bytes=self.split_bytes,
+            split_seconds=self.split_seconds,
+            grace_ns=int((max(float(getattr(c, "hold_seconds", 0.0)) for c in self.rig.devices.values()) + 1) * 1e9),
+            on_open=lambda w, _t: self._start(w),
+        )
+        for spec in self._specs():
+            writer.register(spec)
+        try:
             streams = [
                 _tagged(timer.timed(f"tire {t.device}", dev.events()), i, t.device)
                 for i, (t, dev, _) in enumerate(self.tires)
@@ -204,15 +216,18 @@ class Simulation:
                     records = proto.feed(payload, t) if proto is not None else self.nmea.feed(payload, t)
                 if records:
                     writer.write_many(records)
-                    writer.maybe_flush(time.monotonic_ns())
+                    writer.tick(t, time.monotonic_ns())
             tail: list[Record] = []
             for _, _, proto in self.tires:
                 tail += proto.flush(self.end)
             tail += self.nmea.flush(self.end)
             writer.write_many(tail)
             stats = self.stats()
-            writer.write(diagnostics_record(self.end, stats, previous, diag_seq))
-            writer.add_metadata(SUMMARY_METADATA, summary_metadata(self.t0, self.end, "end of scenario", stats))
+            writer.write_many([diagnostics_record(self.end, stats, previous, diag_seq)])
+            writer.finish([(SUMMARY_METADATA, summary_metadata(self.t0, self.end, "end of scenario", stats))])
+        except BaseException:
+            writer.abort()
+            raise
         tire_samples = sum(int(p.stats()["samples"]) for _, _, p in self.tires)  # serial and CAN alike
         return SimResult(
             self.out,
@@ -263,8 +278,7 @@ class Simulation:
                 "geometry": json.dumps(self.rig_data["geometry"]),
             },
         )
-        for _, _, proto in self.tires:
-            for spec in proto.describe():
-                writer.register(spec)
-        for spec in [*self.nmea.describe(), *self.images.describe(), DIAG_SPEC, TRUTH_SPEC]:
-            writer.register(spec)
+
+    def _specs(self) -> list[TopicSpec]:
+        specs = [spec for _, _, proto in self.tires for spec in proto.describe()]
+        return [*specs, *self.nmea.describe(), *self.images.describe(), DIAG_SPEC, TRUTH_SPEC]

@@ -9,7 +9,25 @@ from pathlib import Path
 
 from sovkit.acquisition.config import load_rig
 from sovkit.acquisition.recorder import Recorder
+from sovkit.acquisition.recover import unfinished_logs
+from sovkit.acquisition.session import manifest_path
+from sovkit.acquisition.summary import topic_problems
 from sovkit.tools.info import format_info, log_info
+from sovkit.tools.keys import KeyLabels
+from sovkit.tools.status import StatusView
+
+EPILOG = """\
+exit codes:
+  0  complete: every record received is in the log and no device reported a problem
+  1  error before or instead of recording (bad rig, device missing, log exists)
+  3  degraded: nothing was lost by the recorder, but a device had gaps, CRC/checksum errors
+     or reconnects, or the disk guard ended the drive early
+  4  lost data: records were shed from the full writer queue, or a write error (disk full,
+     file size limit, I/O error) cut the log; the file is still readable (sov info, sov recover)
+
+keys while recording (on a terminal): 1-9 road type (the rig's labels.road_types), d day,
+n night, space event marker, ? help.
+"""
 
 
 def default_name(rig: str) -> str:
@@ -17,40 +35,71 @@ def default_name(rig: str) -> str:
     return f"{rig}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}.mcap"
 
 
+def offer_recovery(directory: Path) -> None:
+    """Print the command that repairs each unfinished log in ``directory`` (never touches them)."""
+    for path in unfinished_logs(directory):
+        fixed = path.with_name(path.stem + ".recovered.mcap")
+        print(
+            f"sov record: {path} is unfinished (crash or power loss); repair a copy with: "
+            f"sov recover {path} --out {fixed}",
+            file=sys.stderr,
+        )
+
+
 def run(args: argparse.Namespace) -> int:
-    """Record until the duration passes or Ctrl-C / SIGTERM."""
+    """Record until the duration passes, Ctrl-C / SIGTERM, the disk guard or a write error."""
     rig, text = load_rig(args.rig)
     out = Path(args.out) if args.out else Path(rig.output.directory) / default_name(rig.rig)
+    offer_recovery(out.parent if str(out.parent) else Path("."))
     recorder = Recorder(rig, out, rig_text=text)
-    interactive = sys.stderr.isatty() and not args.quiet
-
-    def tick(messages: int) -> None:
-        if interactive:
-            print(f"\rrecording {out}: {messages} messages", end="", file=sys.stderr, flush=True)
-
-    result = recorder.run(args.duration, on_tick=tick)
-    if interactive:
-        print(file=sys.stderr)
-    if not args.quiet:
+    view = StatusView(rig, live=False if args.quiet else None) if not args.quiet else None
+    keys = None
+    if view is not None:
+        recorder.add_listener(view.gnss)
+        keys = KeyLabels(recorder, rig.labels.road_types, view.note)
+        if keys.start(sys.stdin):
+            view.note(keys.help())
+    try:
+        result = recorder.run(args.duration, on_tick=view.update if view is not None else None)
+    finally:
+        if keys is not None:
+            keys.stop()
+        if view is not None:
+            view.close()
+    summary = result.summary
+    assert summary is not None
+    if result.error:
+        print(f"sov record: {result.error}", file=sys.stderr)
+    if not args.quiet or summary.exit_code:
+        tops = {f"/tire/{c.wheel}/accel" if c.kind.startswith("tire") else "": n for n, c in rig.devices.items()}
+        topics_of = {n: t for t, n in tops.items() if t}
+        print(summary.format(topic_problems(result.devices, topics_of)))
+        files = ", ".join(str(p) for p in result.files)
         print(
-            f"recorded {result.messages} messages in {result.seconds:.1f} s to {out} (stopped by {result.stopped_by})"
+            f"recorded {result.messages} messages in {result.seconds:.1f} s to {files} (stopped by {result.stopped_by})"
         )
         if args.summary:
-            print(format_info(log_info(out)))
-    return 0
+            split = rig.output.splits
+            print(format_info(log_info([p for p in result.files if p != manifest_path(out)] if split else out)))
+    return summary.exit_code
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command."""
     p = sub.add_parser(
         "record",
-        help="record a rig into one MCAP log",
-        description="Open every device of RIG.yaml and record until --duration or Ctrl-C/SIGTERM; "
-        "the log is finished cleanly either way and never overwrites an existing file.",
+        help="record a rig into one MCAP log (or a session of parts)",
+        description="Open every device of RIG.yaml and record until --duration, Ctrl-C/SIGTERM or the disk guard; "
+        "the log is finished cleanly either way and never overwrites an existing file. Raw device bytes are on disk "
+        "within output.flush_seconds; a full writer queue sheds camera frames first, then decoded topics, never raw "
+        "bytes, and counts every drop. With output.split_bytes/split_seconds the drive is written as "
+        "<name>_0000.mcap, ... and <name>.session.json.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("rig", help="rig file (YAML)")
     p.add_argument("--out", "-o", help="output log (default: <rig>-<UTC time>.mcap in output.directory)")
     p.add_argument("--duration", "-d", type=float, help="seconds to record (default: until interrupted)")
     p.add_argument("--summary", action="store_true", help="print `sov info` of the log at the end")
-    p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
+    p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success (problems still)")
     p.set_defaults(func=run)

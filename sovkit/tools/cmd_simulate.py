@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sovkit.acquisition.session import manifest_path, resolve_parts
 from sovkit.errors import ConfigError, LogExistsError
 from sovkit.sim.scenario import load_scenario, packaged_scenario
 from sovkit.tools.info import format_info, log_info
@@ -46,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         scenario_path=str(path or packaged_scenario()),
         duration=args.duration,
         t0_ns=args.t0_ns,
+        split_bytes=args.split_bytes,
+        split_seconds=args.split_seconds,
     )
     interactive = sys.stderr.isatty() and not args.quiet
 
@@ -64,8 +67,15 @@ def run(args: argparse.Namespace) -> int:
             f"{result.epochs} GNSS epochs -> {out}"
         )
         if args.summary:
-            print(format_info(log_info(out)))
+            print(format_info(log_info(sim_files(result.path, args))))
     return 0
+
+
+def sim_files(out: Path, args: argparse.Namespace) -> list[Path]:
+    """The log, or the parts of the session when split."""
+    if not (args.split_bytes or args.split_seconds):
+        return [out]
+    return resolve_parts(manifest_path(out))
 
 
 def _positive(text: str) -> float:
@@ -91,6 +101,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--width", type=int, help="camera width in pixels (overrides the scenario)")
     p.add_argument("--height", type=int, help="camera height in pixels (overrides the scenario)")
     p.add_argument("--t0-ns", type=int, help="host time of scenario t = 0 (default: the scenario's, else now)")
+    p.add_argument("--split-bytes", type=int, default=0, help="split into parts past this size (as output.split_bytes)")
+    p.add_argument("--split-seconds", type=float, default=0.0, help="parts this long (as output.split_seconds)")
     p.add_argument("--single-thread", action="store_true", help="keep OpenCV on one thread (benchmarks)")
     p.add_argument("--summary", action="store_true", help="print `sov info` of the log at the end")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")

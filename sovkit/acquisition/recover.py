@@ -1,0 +1,302 @@
+"""``sov recover``: a valid, indexed, summary-bearing log from a truncated one (or a session).
+
+A crash or power cut leaves a log that ends inside a chunk or after the last flushed one,
+without the summary section. :func:`recover` reads every whole record in file order (the
+``mcap`` library's :class:`StreamReader`, which is what the library offers for files
+without a summary; the cut tail is where it stops), copies schemas, channels, messages,
+metadata and attachments into a new file with ``mcap``'s :class:`Writer` (which writes the
+indexes and the summary), and re-derives the decoded tire and GNSS messages that the
+drivers still held (their stamping hold) from the raw topics with the drivers' own
+protocol code, built from the log's ``sov_session`` device configs. Every re-derived
+message that the broken log did contain is compared byte for byte with it, so the report
+says whether the re-derivation reproduces the recorder exactly. The broken file is only read.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer as McapWriter
+
+from sovkit import __version__
+from sovkit.acquisition.metadata import SESSION_METADATA
+from sovkit.acquisition.writer import COMPRESSION, PROFILE
+from sovkit.configtools import build
+from sovkit.drivers.registry import config_class
+from sovkit.errors import LogExistsError, LogFormatError, SovError
+from sovkit.record import Record
+
+RECOVERY_METADATA = "sov_recovery"
+MAGIC = b"\x89MCAP0\r\n"
+Feed = Callable[[bytes, int], list[Record]]
+
+
+def unfinished_logs(directory: Path, limit: int = 2000) -> list[Path]:
+    """``*.mcap`` files in ``directory`` that do not end with the MCAP magic (cut short)."""
+    out = []
+    try:
+        candidates = sorted(directory.glob("*.mcap"))[:limit]
+    except OSError:
+        return []
+    for p in candidates:
+        try:
+            with p.open("rb") as f:
+                head = f.read(8)
+                size = p.stat().st_size
+                f.seek(max(size - 8, 0))
+                tail = f.read(8)
+        except OSError:
+            continue
+        if head == MAGIC and (size < 16 or tail != MAGIC):
+            out.append(p)
+    return out
+
+
+@dataclass
+class _Derive:
+    """A device's protocol fed from its raw topic, with the pairing against the log's decoded messages."""
+
+    feed: Feed
+    flush: Callable[[int], list[Record]]
+    raw_topic: str
+    last_host: int = 0
+    derived: dict[str, deque[Record]] = field(default_factory=dict)
+    logged: dict[str, deque[bytes]] = field(default_factory=dict)
+
+    def add_derived(self, records: list[Record], report: RecoveryReport) -> None:
+        for r in records:
+            if r.topic == self.raw_topic:
+                continue
+            self.derived.setdefault(r.topic, deque()).append(r)
+            self._pair(r.topic, report)
+
+    def add_logged(self, topic: str, data: bytes, report: RecoveryReport) -> None:
+        self.logged.setdefault(topic, deque()).append(data)
+        self._pair(topic, report)
+
+    def _pair(self, topic: str, report: RecoveryReport) -> None:
+        d, g = self.derived.get(topic), self.logged.get(topic)
+        while d and g:
+            report.compared[topic] += 1
+            if d.popleft().data != g.popleft():
+                report.mismatched[topic] += 1
+
+
+def _protocols(session: dict[str, str]) -> list[tuple[str, _Derive]]:
+    """(device name, derivation) for every tire/GNSS device whose raw topic the log holds."""
+    out = []
+    for name, cfg in json.loads(session.get("devices", "{}") or "{}").items():
+        kind = cfg.get("kind")
+        try:
+            config = build(config_class(kind), cfg, f"devices.{name}")
+        except (SovError, ValueError, KeyError):
+            continue
+        if kind == "tire-serial":
+            from sovkit.drivers.tire.serial import TireSerialProtocol
+            from sovkit.schemas.raw import RawChunkCodec
+
+            ps = TireSerialProtocol(config)
+            codec = RawChunkCodec("")
+            out.append((name, _Derive(_chunks(ps.feed, codec.decode), ps.flush, ps.raw_topic)))
+        elif kind == "nmea-serial" and config.log_raw:
+            from sovkit.drivers.gnss.nmea import NmeaProtocol
+            from sovkit.schemas.raw import RawChunkCodec
+
+            pn = NmeaProtocol(config)
+            out.append((name, _Derive(_chunks(pn.feed, RawChunkCodec("").decode), pn.flush, pn.raw_topic)))
+        elif kind == "tire-can":
+            out.append((name, _can(config)))
+    return out
+
+
+def _chunks(feed: Feed, decode: Callable[[bytes], tuple[int, bytes]]) -> Feed:
+    def f(message: bytes, _log_time: int) -> list[Record]:
+        host, data = decode(message)
+        return feed(data, host)
+
+    return f
+
+
+def _can(config: Any) -> _Derive:
+    import can
+
+    from sovkit.drivers.tire.can_protocol import TireCanProtocol
+
+    p = TireCanProtocol(
+        config.layout(),
+        wheel=config.wheel,
+        calibration=config.calibration,
+        rate=config.rate,
+        hold_ns=int(config.hold_seconds * 1e9),
+        fd=config.fd,
+        link_latency_ns=round(config.link_latency_us * 1000),
+    )
+
+    def feed(message: bytes, _log_time: int) -> list[Record]:
+        fr = p.raw_codec.decode(message)
+        msg = can.Message(
+            arbitration_id=fr.arbitration_id,
+            data=fr.data,
+            dlc=fr.dlc,
+            is_remote_frame=fr.is_rtr,
+            is_extended_id=fr.is_extended,
+            is_error_frame=fr.is_error,
+            is_fd=fr.is_fd,
+            bitrate_switch=fr.brs,
+            error_state_indicator=fr.esi,
+        )
+        return p.feed_many([(msg, fr.stamp_ns)])
+
+    return _Derive(feed, p.flush, p.raw_topic)
+
+
+@dataclass
+class RecoveryReport:
+    """What came back and what did not."""
+
+    sources: list[str]
+    out: str
+    messages: Counter[str] = field(default_factory=Counter)  # copied from the broken log, per topic
+    rederived: Counter[str] = field(default_factory=Counter)  # re-derived from raw and added, per topic
+    compared: Counter[str] = field(default_factory=Counter)
+    mismatched: Counter[str] = field(default_factory=Counter)
+    truncated: list[str] = field(default_factory=list)  # per source: where it was cut ('' when complete)
+    bytes_lost: int = 0  # bytes after the last whole record
+    last_raw_ns: dict[str, int] = field(default_factory=dict)
+
+    def format(self) -> str:
+        """Human-readable report."""
+        lines = [f"recovered {sum(self.messages.values())} messages into {self.out}"]
+        for src, cut in zip(self.sources, self.truncated, strict=True):
+            lines.append(f"  {src}: " + (f"cut short ({cut})" if cut else "complete"))
+        lines.append(f"{'topic':<36} {'kept':>9} {'re-derived':>11} {'checked':>8} {'differ':>7}")
+        for t in sorted(set(self.messages) | set(self.rederived)):
+            lines.append(
+                f"{t:<36} {self.messages[t]:>9} {self.rederived[t]:>11} {self.compared[t]:>8} {self.mismatched[t]:>7}"
+            )
+        lost = ", ".join(f"{t} after {ns} ns" for t, ns in sorted(self.last_raw_ns.items()))
+        lines.append(
+            f"lost: {self.bytes_lost} bytes of the cut tail (the chunk that was open at the crash); "
+            f"raw data ends: {lost or 'no raw topics'}"
+        )
+        return "\n".join(lines)
+
+
+def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
+    with path.open("rb") as f:
+        it = iter(StreamReader(f, validate_crcs=False).records)
+        good = 0
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                report.truncated.append("")
+                return
+            except Exception as exc:  # a cut inside a record: mcap, zstd or struct errors
+                if not good:
+                    raise LogFormatError(f"{path}: not a readable MCAP log ({exc})") from exc
+                report.truncated.append(f"{type(exc).__name__}: {exc}")
+                report.bytes_lost += path.stat().st_size - good
+                return
+            good = f.tell()
+            if isinstance(rec, Footer):
+                report.truncated.append("")
+                return
+            yield rec
+
+
+def recover(sources: list[Path], out: Path, *, compression: str = "zstd") -> RecoveryReport:
+    """Copy every readable record of ``sources`` (one log or a session's parts) into ``out``; re-derive held data."""
+    if out.exists():
+        raise LogExistsError(f"{out} exists already, not overwriting.")
+    if any(out.resolve() == s.resolve() for s in sources):
+        raise SovError(f"{out}: the output must not be the broken log")
+    report = RecoveryReport([str(s) for s in sources], str(out))
+    with out.open("xb") as f:
+        w = McapWriter(f, compression=COMPRESSION[compression])
+        w.start(profile=PROFILE, library=f"sovkit {__version__} (sov recover)")
+        schema_ids: dict[tuple[str, bytes], int] = {}
+        channel_ids: dict[str, int] = {}
+        derives: dict[str, _Derive] = {}
+        by_raw: dict[str, _Derive] = {}
+        decoded_of: dict[str, _Derive] = {}
+        seen_metadata: set[tuple[str, str]] = set()
+        seen_attachments: set[str] = set()
+        for src in sources:
+            schemas: dict[int, Schema] = {}
+            topics: dict[int, str] = {}
+            for rec in _records(src, report):
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    topics[rec.id] = rec.topic
+                    if rec.topic not in channel_ids:
+                        s = schemas.get(rec.schema_id)
+                        key = (s.name, s.data) if s else ("", b"")
+                        if s is not None and key not in schema_ids:
+                            schema_ids[key] = w.register_schema(s.name, s.encoding, s.data)
+                        channel_ids[rec.topic] = w.register_channel(
+                            rec.topic, rec.message_encoding, schema_ids.get(key, 0), dict(rec.metadata)
+                        )
+                elif isinstance(rec, Message):
+                    topic = topics[rec.channel_id]
+                    w.add_message(channel_ids[topic], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                    report.messages[topic] += 1
+                    d = by_raw.get(topic)
+                    if d is not None:
+                        d.add_derived(d.feed(rec.data, rec.log_time), report)
+                        d.last_host = rec.log_time
+                        report.last_raw_ns[topic] = rec.log_time
+                    elif topic in decoded_of:
+                        decoded_of[topic].add_logged(topic, rec.data, report)
+                elif isinstance(rec, Metadata):
+                    mkey = (rec.name, json.dumps(dict(rec.metadata), sort_keys=True))
+                    if mkey not in seen_metadata:
+                        seen_metadata.add(mkey)
+                        w.add_metadata(rec.name, dict(rec.metadata))
+                    if rec.name == SESSION_METADATA and not derives:
+                        for name, d in _protocols(dict(rec.metadata)):
+                            derives[name] = by_raw[d.raw_topic] = d
+                elif isinstance(rec, Attachment) and rec.name not in seen_attachments:
+                    seen_attachments.add(rec.name)
+                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                if derives and not decoded_of:
+                    decoded_of = _decoded_topics(derives)
+        for d in derives.values():
+            d.add_derived(d.flush(d.last_host), report)
+            for topic, left in d.derived.items():
+                for r in left:  # what the hold had not released when the log was cut
+                    if topic not in channel_ids:
+                        continue
+                    w.add_message(channel_ids[topic], r.log_time, r.data, r.publish_time, r.sequence)
+                    report.rederived[topic] += 1
+        w.add_metadata(
+            RECOVERY_METADATA,
+            {
+                "sources": json.dumps(report.sources),
+                "truncated": json.dumps(report.truncated),
+                "bytes_lost": str(report.bytes_lost),
+                "rederived": json.dumps(dict(report.rederived)),
+                "mismatched": json.dumps(dict(report.mismatched)),
+            },
+        )
+        w.finish()  # type: ignore[no-untyped-call]
+    return report
+
+
+def _decoded_topics(derives: dict[str, _Derive]) -> dict[str, _Derive]:
+    """Decoded topic -> its derivation (tire accel; GNSS fix, velocity, quality, nmea)."""
+    out: dict[str, _Derive] = {}
+    for d in derives.values():
+        prefix = d.raw_topic.rsplit("/", 1)[0]
+        names = ("accel",) if prefix.startswith("/tire/") else ("fix", "velocity", "quality", "nmea")
+        for n in names:
+            out[f"{prefix}/{n}"] = d
+    return out
