@@ -25,7 +25,7 @@ class OutputConfig:
     warn_minutes: float = 10.0  # warn when the disk reaches the floor in less than this at the current rate
     split_bytes: int = 0  # start a new part past this size (0: never)
     split_seconds: float = 0.0  # start a new part after this long (0: never)
-    write_delay: float = 0.0  # test hook: seconds of artificial delay per written batch (a slow disk)
+    write_delay: float = 0.0  # test hook: seconds of artificial delay per written message (a slow disk)
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.flush_seconds <= 60:

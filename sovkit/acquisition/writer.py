@@ -7,7 +7,7 @@ much, and everything before it stays readable (``sov info`` reads truncated logs
 a write error (ENOSPC, EFBIG, EIO) the file is cut back to the end of the last chunk that
 was written whole, so it is a clean prefix that every reader and ``sov recover`` accept.
 
-Test hook: ``write_delay`` (seconds per written batch, also ``output.write_delay`` in a
+Test hook: ``write_delay`` (seconds per written message, also ``output.write_delay`` in a
 rig) makes the writer artificially slow, to exercise the recorder's shedding.
 """
 
@@ -71,6 +71,7 @@ class LogWriter:
         self.unflushed_since: int | None = None  # log time of the oldest durable record not yet fsynced
         self.flushed_offset = self._file.tell()  # end of the last chunk known to be on disk
         self.flush_seconds_max = 0.0  # longest flush + fsync seen
+        self.final_size = 0
         self.messages = 0
         self.topic_counts: dict[str, int] = {}
         self.finished = False
@@ -120,7 +121,7 @@ class LogWriter:
             self._fail(exc)
         self.messages += n
         if self.write_delay:
-            time.sleep(self.write_delay)
+            time.sleep(self.write_delay * n)
 
     def maybe_flush(self, now_ns: int) -> bool:
         """Close the open chunk and fsync when due; True when it flushed.
@@ -159,7 +160,11 @@ class LogWriter:
     @property
     def size(self) -> int:
         """Bytes in the file so far (without the open chunk)."""
-        return self.flushed_offset if self.failed else self._file.tell()
+        if self.failed:
+            return self.flushed_offset
+        if self._file.closed:
+            return self.final_size
+        return self._file.tell()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A metadata record (string key/values)."""
@@ -203,6 +208,7 @@ class LogWriter:
                 self._mcap.finish()  # type: ignore[no-untyped-call]
                 self._file.flush()
                 os.fsync(self._file.fileno())
+                self.final_size = self.flushed_offset = self._file.tell()
         except OSError as exc:
             self.failed = f"{exc.strerror or exc}"
             self._close_clean()

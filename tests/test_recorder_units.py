@@ -1,0 +1,154 @@
+"""The recorder's parts without devices: queue shedding, disk guard, split sessions, recovery, EFBIG."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sovkit.acquisition.guard import DiskGuard
+from sovkit.acquisition.queue import RECORD_OVERHEAD, RecordQueue
+from sovkit.acquisition.reader import LogReader
+from sovkit.acquisition.recover import recover, unfinished_logs
+from sovkit.acquisition.session import SessionWriter, manifest_path, resolve_parts
+from sovkit.record import Record, TopicSpec
+from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
+from sovkit.schemas.raw import RawChunkCodec
+
+CAM, IMU, RAW = "/camera/front/image/compressed", "/tire/fr/accel", "/tire/fr/raw"
+
+
+def rec(topic: str, t: int, size: int) -> Record:
+    return Record(topic, t, t, b"x" * size, t)
+
+
+def test_queue_sheds_camera_first_then_decoded_never_raw() -> None:
+    cost = 1000 + RECORD_OVERHEAD
+    q = RecordQueue(max_bytes=10 * cost)
+    for i in range(6):  # one frame per batch, as the camera driver emits them (shedding is per batch)
+        q.put([rec(CAM, i, 1000)])
+    for i in range(4):
+        q.put([rec(IMU, 100 + i, 1000)])
+    assert q.drops() == {} and q.bytes == 10 * cost
+    q.put([rec(IMU, 200, 1000)])  # evicts the oldest camera frame
+    q.put([rec(CAM, 300, 1000)])  # does not fit: dropped
+    assert q.drops() == {CAM: 2}
+    q.put([rec(RAW, 400 + i, 1000) for i in range(12)])  # evicts every camera frame, then decoded ones
+    assert q.drops() == {CAM: 7, IMU: 5}
+    taken = q.take_some(0.0, 1 << 30)
+    assert [r.topic for r in taken] == [RAW] * 12  # raw kept, past the bound
+    assert sum(q.drops().values()) + len(taken) == 6 + 4 + 1 + 1 + 12
+
+
+def test_disk_guard_warns_then_stops_before_the_floor() -> None:
+    free = [10_000_000_000]
+    guard = DiskGuard(lambda: free[0], min_free_bytes=2_000_000_000, warn_minutes=10, chunk_size=1 << 20)
+    rate = 10_000_000  # 10 MB/s
+    states = []
+    for s in range(900):
+        written = s * rate
+        free[0] = 10_000_000_000 - written
+        st = guard.check(s * 1_000_000_000, written, 0)
+        states.append(st)
+        if st.stop:
+            break
+    first_warn = next(i for i, st in enumerate(states) if st.warning)
+    assert states[first_warn].minutes_left is not None and states[first_warn].minutes_left < 10
+    # stopped at the first check with less than 3 s of writing (+ chunk, summary) left above the floor
+    assert states[-1].stop and free[0] - 2_000_000_000 > 2 * rate
+    assert not any(st.stop for st in states[:-1])
+
+
+def test_session_parts_are_cut_by_log_time_and_self_contained(tmp_path: Path) -> None:
+    out = tmp_path / "drive.mcap"
+    codec = RawChunkCodec("tire_fr")
+
+    def on_open(w: object, t: int) -> None:
+        w.add_metadata("sov_session", {"rig": "t"})  # type: ignore[attr-defined]
+        w.add_attachment("rig.yaml", "application/yaml", b"rig: t\n", t)  # type: ignore[attr-defined]
+
+    s = SessionWriter(out, 0, split_seconds=1.0, grace_ns=300_000_000, on_open=on_open)
+    s.register(TopicSpec(RAW, RAW_SCHEMA))
+    for i in range(300):  # 3 s at 100 Hz; every record written 200 ms late, as held samples are
+        t = i * 10_000_000
+        s.write_many([Record(RAW, t - 200_000_000, t - 200_000_000, codec.encode(t, b"ab"), i)] if i >= 20 else [])
+        s.tick(t)
+    s.finish()
+    parts = resolve_parts(manifest_path(out))
+    assert [p.name for p in parts] == ["drive_0000.mcap", "drive_0001.mcap", "drive_0002.mcap"]
+    manifest = json.loads(manifest_path(out).read_text())
+    assert manifest["finished"] and manifest["late_records"] == 0
+    total = 0
+    for part, entry in zip(parts, manifest["parts"], strict=True):
+        r = LogReader(part)
+        times = [m.log_time for _, m in r.messages()]
+        assert r.contents.has_footer and "sov_session" in r.contents.metadata
+        assert [a.name for a in r.contents.attachments] == ["rig.yaml"]
+        assert all(entry["cut_start_ns"] <= t for t in times)
+        assert entry["cut_end_ns"] is None or all(t < entry["cut_end_ns"] for t in times)
+        total += len(times)
+    assert total == 280
+
+
+def _truncated_log(tmp_path: Path) -> tuple[Path, int]:
+    path = tmp_path / "broken.mcap"
+    codec = RawChunkCodec("tire_fr")
+    s = SessionWriter(path, 0, flush_seconds=0.1)
+    s.register(TopicSpec(RAW, RAW_SCHEMA))
+    for i in range(100):
+        s.write_many([Record(RAW, i * 10_000_000, i * 10_000_000, codec.encode(i, b"abc"), i)])
+        s.tick(i * 10_000_000)
+    s.finish()
+    size = path.stat().st_size
+    path.write_bytes(path.read_bytes()[: size * 2 // 3])
+    return path, 100
+
+
+def test_recover_rebuilds_an_indexed_file_and_never_touches_the_broken_one(tmp_path: Path) -> None:
+    broken, _ = _truncated_log(tmp_path)
+    before = broken.read_bytes()
+    assert unfinished_logs(tmp_path) == [broken]
+    kept = [m.sequence for _, m in LogReader(broken).messages()]
+    report = recover([broken], tmp_path / "fixed.mcap")
+    assert broken.read_bytes() == before
+    fixed = LogReader(tmp_path / "fixed.mcap")
+    assert [m.sequence for _, m in fixed.messages()] == kept and len(kept) > 30
+    assert fixed.contents.has_footer and report.truncated[0] and report.messages[RAW] == len(kept)
+    assert unfinished_logs(tmp_path) == [broken]
+    with pytest.raises(Exception, match="exists already"):
+        recover([broken], tmp_path / "fixed.mcap")
+
+
+EFBIG_CHILD = """
+import resource, sys
+from sovkit.acquisition.session import SessionWriter
+from sovkit.acquisition.writer import WriteError
+from sovkit.record import Record, TopicSpec
+resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+s = SessionWriter(sys.argv[1], 0, flush_seconds=0.1)
+s.register(TopicSpec("/tire/fr/raw", "sov_msgs/msg/RawChunk"))
+try:
+    for i in range(100_000):
+        s.write_many([Record("/tire/fr/raw", i * 1_000_000, i * 1_000_000, bytes(range(256)) * 4, i)])
+        s.tick(i * 1_000_000)
+except WriteError as exc:
+    print(exc)
+    s.abort()
+    sys.exit(4)
+"""
+
+
+def test_file_size_limit_leaves_a_readable_prefix_and_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "big.mcap"
+    p = subprocess.run([sys.executable, "-c", EFBIG_CHILD, str(out)], capture_output=True, text=True, check=False)
+    assert p.returncode == 4, p.stderr
+    assert len(p.stdout.strip().splitlines()) == 1 and "File too large" in p.stdout and not p.stderr
+    reader = LogReader(out)
+    n = sum(1 for _ in reader.messages())
+    assert n > 50 and not reader.contents.has_footer
+    assert out.stat().st_size <= 200_000
+    report = recover([out], tmp_path / "fixed.mcap")
+    assert report.bytes_lost == 0 and report.messages["/tire/fr/raw"] == n  # cut back to the last whole chunk
