@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sovkit.acquisition.session import resolve_parts
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.errors import LogFormatError
 from sovkit.schemas.cdr_layout import cdr_dtype, stamp_ns
@@ -130,10 +131,43 @@ def stream_fields(wheel: str = "") -> dict[str, list[str]]:
     }
 
 
+def _concat(arrs: list[TopicArrays]) -> TopicArrays:
+    """One topic over consecutive parts of a session (each part's arrays in part order)."""
+    if len(arrs) == 1:
+        return arrs[0]
+    a0 = arrs[0]
+    sizes = {a.fixed.shape[1] for a in arrs if a.fixed is not None}
+    fixed_ok = all(a.fixed is not None for a in arrs) and len(sizes) == 1
+    has_payloads = all(a.fixed is not None or a.blobs is not None for a in arrs)
+    records_ok = fixed_ok and all(a.records is not None for a in arrs)
+    return TopicArrays(
+        a0.topic,
+        a0.schema_name,
+        np.concatenate([a.log_time for a in arrs]),
+        np.concatenate([a.publish_time for a in arrs]),
+        np.concatenate([a.sequence for a in arrs]),
+        np.concatenate([a.fixed for a in arrs if a.fixed is not None]) if fixed_ok else None,
+        None if fixed_ok or not has_payloads else [b for a in arrs for b in a.payloads()],
+        np.concatenate([a.records for a in arrs if a.records is not None]) if records_ok else None,
+        {k: np.concatenate([a.columns[k] for a in arrs]) for k in a0.columns if all(k in a.columns for a in arrs)},
+    )
+
+
+def _read_session(parts: list[Path], wheel: str) -> FastLog:
+    """Every part of a session read and joined, topic by topic (a drive cut into files is one drive)."""
+    logs = [read_topics(p, STREAM_TOPICS, fields=stream_fields(wheel)) for p in parts]
+    if len(logs) == 1:
+        return logs[0]
+    names = dict.fromkeys(t for log in logs for t in log.topics)
+    topics = {t: _concat([log.topics[t] for log in logs if t in log.topics]) for t in names}
+    first = logs[0]
+    return FastLog(topics, first.schemas, first.channels, first.metadata, logs[-1].truncated)
+
+
 def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
-    """Read what alignment needs from one log (truncated logs: up to the cut)."""
+    """Read what alignment needs from one log or one session (truncated logs: up to the cut)."""
     path = Path(path)
-    log = read_topics(path, STREAM_TOPICS, fields=stream_fields(wheel))  # one pass; fixed topics decoded per chunk
+    log = _read_session(resolve_parts(path), wheel)  # one pass per part; fixed topics decoded per chunk
     tires = sorted(t.split("/")[2] for t in log.topics if t.startswith("/tire/") and t.endswith("/accel"))
     cams = sorted(t.split("/")[2] for t in log.topics if t.startswith("/camera/") and t.endswith("/image/compressed"))
     if not tires:

@@ -19,6 +19,7 @@ import numpy as np
 
 from sovkit.acquisition.diagnostics import TOPIC as DIAG_TOPIC
 from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA
+from sovkit.acquisition.session import resolve_parts
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.errors import LogFormatError
 from sovkit.schemas.registry import decoder
@@ -56,10 +57,13 @@ class LogInfo:
     session: dict[str, str] = field(default_factory=dict)
     devices: dict[str, Any] = field(default_factory=dict)
     attachments: list[str] = field(default_factory=list)
+    drops: dict[str, int] = field(default_factory=dict)  # records the recorder's queue shed, per topic
 
 
 def _parts(paths: Paths) -> list[Path]:
-    return [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
+    """The files of ``paths``; a session manifest (``<name>.session.json``) stands for its parts."""
+    items = [paths] if isinstance(paths, str | Path) else list(paths)
+    return [part for p in items for part in resolve_parts(p)]
 
 
 def _join(logs: list[FastLog]) -> dict[str, TopicArrays]:
@@ -102,6 +106,15 @@ def _counters(logs: list[FastLog], topics: dict[str, TopicArrays]) -> dict[str, 
         return {}
     msg = decoder("diagnostic_msgs/msg/DiagnosticArray")(diag.payloads()[-1])
     return {s.hardware_id: {kv.key: kv.value for kv in s.values} for s in msg.status}
+
+
+def _drops(logs: list[FastLog], counters: dict[str, Any]) -> dict[str, int]:
+    """Drops per topic: the session summary's, else the recorder's last ``/diagnostics`` values."""
+    summary = logs[-1].metadata.get(SUMMARY_METADATA)
+    if summary is not None and "drops" in summary:
+        return {str(k): int(v) for k, v in json.loads(summary["drops"]).items()}
+    rec = counters.get("recorder", {})
+    return {k.removeprefix("dropped "): int(v) for k, v in rec.items() if k.startswith("dropped ")}
 
 
 def _stream_specs(session: dict[str, str], topics: dict[str, TopicArrays]) -> list[tuple[str, str, str, Any]]:
@@ -199,11 +212,14 @@ def log_info(paths: Paths) -> LogInfo:
         session=dict(session),
         devices=counters,
         attachments=[a for p in parts for a in _attachments(p)] if complete else [],
+        drops=_drops(logs, counters),
     )
     verdicts = {s.verdict for s in streams}
     if not complete:
         info.reasons.append("log incomplete: " + info.truncation)
     info.reasons += [f"{s.device}: {s.verdict}" for s in streams if s.verdict != OK]
+    if sum(info.drops.values()):
+        info.reasons.append(f"{sum(info.drops.values())} records shed by the recorder's queue")
     info.verdict = MISSING if MISSING in verdicts else (DEGRADED if info.reasons else OK)
     return info
 
@@ -219,13 +235,13 @@ def format_info(info: LogInfo) -> str:
         "",
         (
             f"{'topic':<34} {'messages':>9} {'rate Hz':>9} {'recv Hz':>9} {'dt ms':>8} {'gaps':>5} "
-            f"{'seq lost':>9} {'lat ms':>7}"
+            f"{'seq lost':>9} {'lat ms':>7} {'dropped':>8}"
         ),
     ]
     for t in info.topics:
         lines.append(
             f"{t.topic:<34} {t.messages:>9} {t.rate_hz:>9.2f} {t.receive_rate_hz:>9.2f} {t.interval_ms:>8.2f} "
-            f"{t.gaps:>5} {t.sequence_missing:>9} {t.latency_ms:>7.2f}"
+            f"{t.gaps:>5} {t.sequence_missing:>9} {t.latency_ms:>7.2f} {info.drops.get(t.topic, 0):>8}"
         )
     lines.append("")
     for s in info.streams:
