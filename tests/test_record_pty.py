@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.reader import LogReader
@@ -24,24 +25,27 @@ def record_until_fake_ends(fake: Any, rig: dict[str, Any], out: Path, tail: floa
     thread = threading.Thread(target=lambda: result.append(recorder.run()))
     thread.start()
     report = fake.wait()
-    time.sleep(tail)  # let the last frames out of the 1 s stamping hold
+    time.sleep(tail)  # the recorder reads on; what is still in the 2 s stamping hold is flushed at stop
     recorder.request_stop("test")
     thread.join(20)
     assert result, "recorder did not finish"
     return report, recorder
 
 
-def read_accel(path: Path) -> tuple[np.ndarray, np.ndarray, list[int], dict[str, str]]:
+def read_accel(path: Path) -> tuple[np.ndarray, np.ndarray, list[int], dict[str, str], np.ndarray]:
+    """Stamps, values, sequence numbers, session metadata and host receive times (log_time)."""
     reader = LogReader(path)
     msgs = [m for _, m in reader.messages(["/tire/fr/accel"])]
     stamps, values = ImuCodec("tire_fr").decode([m.data for m in msgs])
-    return stamps, values, [m.sequence for m in msgs], reader.contents.metadata["sov_session"]
+    received = np.array([m.log_time for m in msgs], dtype=np.int64)
+    return stamps, values, [m.sequence for m in msgs], reader.contents.metadata["sov_session"], received
 
 
 def to_monotonic(ns: np.ndarray, anchor_real: int, anchor_mono: int) -> np.ndarray:
     return ns - anchor_real + anchor_mono
 
 
+@pytest.mark.realtime
 def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_tire: Any, tmp_path: Path) -> None:
     fake = fake_tire(
         "--rate",
@@ -62,22 +66,36 @@ def test_3200hz_every_sample_in_order_and_stamps_within_half_a_millisecond(fake_
     sent_counts = np.array(report["counts"])[delivered]
     true_ns = np.array(report["true_ns"], dtype=np.int64)[delivered]
 
-    stamps, values, seqs, session = read_accel(out)
+    stamps, values, seqs, session, received = read_accel(out)
     assert len(stamps) == len(sent_counts), "every delivered sample recorded exactly once"
     np.testing.assert_allclose(values, sent_counts * LSB_G * G0, rtol=1e-12)
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
-    rec = to_monotonic(
-        stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"])
-    )
-    truth = to_monotonic(true_ns, report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"])
-    err = rec - truth
-    # the receive times themselves are off by up to the injected 4 ms jitter + frame span
-    assert np.abs(err).max() < 500_000, f"max stamp error {np.abs(err).max() / 1e3:.0f} µs"
+    ours = int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"])
+    theirs = report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"]
+    err = to_monotonic(stamps, *ours) - to_monotonic(true_ns, *theirs)
+    # causality: no frame is received before the fake called write() for it
+    n = report["frame_samples"]
+    frame_delivered = delivered[::n]
+    sent = to_monotonic(np.array(report["send_ns"], dtype=np.int64)[frame_delivered], *theirs)
+    assert np.all(to_monotonic(received[n - 1 :: n], *ours) >= sent)
+    # The receive times are off by up to the injected 4 ms jitter plus the fake's and the
+    # reader's scheduling; the stamps by the pty's least latency (no rig states it here) plus
+    # the envelope's error. Measured over 60 runs (30 beside a CPU-bound process, on this
+    # shared 2-core machine): max 0.41 ms, median 0.10-0.36 ms (see benchmarks/stress_realtime.sh).
+    worst, typical = int(np.abs(err).max()), int(np.median(np.abs(err)))
     stats = recorder.drivers[0].stats()
+    drift_err = abs(float(stats["clock_drift_ppm"]) + 100)
+    print(
+        f"MARGIN pty_3200hz max_stamp_error_us={worst / 1e3:.0f}/500 median_us={typical / 1e3:.0f}/350 "
+        f"drift_error_ppm={drift_err:.1f}/40 worst_at_s={np.argmax(np.abs(err)) / 3200:.2f}/-"
+    )
+    assert worst < 500_000, f"max stamp error {worst / 1e3:.0f} µs"
+    assert typical < 350_000, f"median stamp error {typical / 1e3:.0f} µs"
     assert stats["samples_lost"] == 0 and stats["resets"] == 0 and stats["crc_errors"] == 0
-    assert abs(float(stats["clock_drift_ppm"]) + 100) < 40
+    assert drift_err < 40
 
 
+@pytest.mark.realtime
 def test_faults_are_counted_exactly_and_nothing_else_is_lost(fake_tire: Any, tmp_path: Path) -> None:
     fake = fake_tire(
         "--rate",
@@ -102,7 +120,7 @@ def test_faults_are_counted_exactly_and_nothing_else_is_lost(fake_tire: Any, tmp
     out = tmp_path / "faults.mcap"
     report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 500), out)
     delivered = np.array(report["delivered"])
-    stamps, values, _, _ = read_accel(out)
+    stamps, values, _, _, _ = read_accel(out)
     np.testing.assert_allclose(values, np.array(report["counts"])[delivered] * LSB_G * G0, rtol=1e-12)
 
     stats = recorder.drivers[0].stats()

@@ -52,7 +52,7 @@ class TireCanConfig:
     timestamps: Literal["auto", "host"] = "auto"  # auto: use python-can's stamp when earlier
     link_latency_us: float = 0.0  # known fixed delay from sample to host receive, subtracted
     calibration: TireCalibration = field(default_factory=TireCalibration)
-    hold_seconds: float = 1.0  # delay before stamping, so the clock model has settled
+    hold_seconds: float = 2.0  # delay before stamping: at 1 s the clock model has not settled (issue 18)
 
     def __post_init__(self) -> None:
         if not self.wheel.isidentifier():

@@ -275,7 +275,7 @@ class TireCanProtocol:
         wheel: str,
         calibration: TireCalibration | None = None,
         rate: float = 500.0,
-        hold_ns: int = 1_000_000_000,
+        hold_ns: int = 2_000_000_000,
         fd: bool = False,
         link_latency_ns: int = 0,
     ) -> None:

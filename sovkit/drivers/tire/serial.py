@@ -29,7 +29,7 @@ class TireSerialConfig:
     format: Literal["frame-v1", "ascii"] = "frame-v1"
     rate: float = 500.0  # nominal sample rate; used when the format carries no period
     calibration: TireCalibration = field(default_factory=TireCalibration)
-    hold_seconds: float = 1.0  # delay before stamping, so the clock model has settled
+    hold_seconds: float = 2.0  # delay before stamping: at 1 s the clock model has not settled (issue 18)
     link_latency_us: float = 0.0  # known fixed delay from measurement to host read, subtracted
 
     def __post_init__(self) -> None:

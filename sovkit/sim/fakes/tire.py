@@ -87,7 +87,8 @@ class FakeTireReport:
     true_ns: list[int] = field(default_factory=list)  # per sample
     counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
     delivered: list[bool] = field(default_factory=list)  # per sample
-    written_ns: list[int] = field(default_factory=list)  # per frame: when write() returned
+    send_ns: list[int] = field(default_factory=list)  # per frame: when write() was called (bytes left after it)
+    written_ns: list[int] = field(default_factory=list)  # per frame: when write() returned (bytes left before it)
 
     def save(self, path: str | Path) -> None:
         """Write JSON."""
@@ -171,6 +172,7 @@ class FakeTire:
                 settled = present and send_at - (connected_since or send_at) >= self.settle_ns
                 self._sleep_until(send_at)  # everything is prepared: write on time
                 last_send = send_at
+                rep.send_ns.append(now_ns())  # later than send_at when the fake itself was not scheduled
                 ok = settled and not dropped and self.pty.write(data)
                 rep.written_ns.append(now_ns())
                 rep.frames += 1
