@@ -141,7 +141,7 @@ def bench_record(seconds: float) -> None:
         fake = FakeCanTire(BusSink("virtual", channel, fd=True), layout, rate=3200.0)
         fake_thread = threading.Thread(target=fake.run, args=(seconds + 2.5,), name="bench-fake")
         fake_thread.start()
-        time.sleep(1.5)  # past the 1 s stamping hold: steady state
+        time.sleep(2.5)  # past the 2 s stamping hold: steady state
         reader = next(t for t in threading.enumerate() if t.name == "sov-tire_fr")
         c0 = (thread_cpu(reader), thread_cpu(writer), thread_cpu(fake_thread), time.process_time())
         w0 = time.perf_counter()

@@ -66,6 +66,7 @@ def check_log(
     assert stats["long_intervals"] == 0 and stats["rejected"] == 0
 
 
+@pytest.mark.realtime
 def test_image_folder_at_30fps_every_frame_once_bytes_identical_stamps_exact_drops_exact(tmp_path: Path) -> None:
     frames = camera_frames(150)
     folder = write_folder(tmp_path / "frames", frames)
@@ -78,6 +79,7 @@ def test_image_folder_at_30fps_every_frame_once_bytes_identical_stamps_exact_dro
     assert topics[IMAGE].sequence_missing == stats["frames_dropped"]  # gaps visible to any MCAP tool
 
 
+@pytest.mark.realtime
 def test_mjpeg_video_packets_are_passed_through_and_loop(tmp_path: Path) -> None:
     frames = camera_frames(40, 640, 360)
     video = write_mjpeg(tmp_path / "road.mkv", frames, 640, 360)
@@ -89,6 +91,7 @@ def test_mjpeg_video_packets_are_passed_through_and_loop(tmp_path: Path) -> None
     assert stats["loops"] >= 2 and stats["format"] == "fake video"
 
 
+@pytest.mark.realtime
 def test_a_corrupt_file_in_the_folder_is_rejected_and_counted_and_the_rest_recorded(tmp_path: Path) -> None:
     frames = camera_frames(30, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)
@@ -100,6 +103,7 @@ def test_a_corrupt_file_in_the_folder_is_rejected_and_counted_and_the_rest_recor
     assert len(seqs) == len(report["frames"]) - 1
 
 
+@pytest.mark.realtime
 def test_stamp_jitter_moves_stamps_within_bounds_and_long_intervals_count(tmp_path: Path) -> None:
     frames = camera_frames(60, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)
@@ -132,6 +136,7 @@ def test_calibration_goes_into_camera_info_and_the_file_into_the_log(tmp_path: P
     assert attached["camera_front_front.yaml"] == cal.read_bytes()
 
 
+@pytest.mark.realtime
 def test_an_unplugged_camera_is_reopened_and_the_outage_counted(tmp_path: Path) -> None:
     frames = camera_frames(15, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)
@@ -220,6 +225,7 @@ def test_bad_camera_config_names_the_field(device: dict[str, Any], message: str)
         parse_rig(camera_rig(device="x", **device))
 
 
+@pytest.mark.realtime
 def test_sov_fake_camera_writes_what_it_delivered(tmp_path: Path) -> None:
     frames = camera_frames(20, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)
@@ -251,6 +257,7 @@ def test_sov_fake_camera_writes_what_it_delivered(tmp_path: Path) -> None:
     assert again.returncode == 1 and "not overwriting" in again.stderr and again.stderr.count("\n") == 1
 
 
+@pytest.mark.realtime
 def test_sov_fake_camera_writes_an_mjpeg_video_the_fake_backend_replays(tmp_path: Path) -> None:
     frames = camera_frames(12, 640, 360)
     folder = write_folder(tmp_path / "frames", frames)

@@ -60,8 +60,9 @@ def test_unplugged_device_at_start_is_a_clear_error(tmp_path: Path) -> None:
     assert not (tmp_path / "a.mcap").exists()
 
 
+@pytest.mark.realtime
 def test_existing_log_is_not_overwritten(tmp_path: Path, fake_tire: Any) -> None:
-    fake = fake_tire("--seconds", "3")
+    fake = fake_tire()  # until teardown: `sov record` can take over 3 s to start on a busy machine
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump(tire_rig(fake.link, 500)))
     out = tmp_path / "drive.mcap"
@@ -71,16 +72,21 @@ def test_existing_log_is_not_overwritten(tmp_path: Path, fake_tire: Any) -> None
     assert out.read_bytes() == b"yesterday's drive"
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_finishes_the_log_cleanly(tmp_path: Path, fake_tire: Any, sig: signal.Signals) -> None:
-    fake = fake_tire("--seconds", "20")
+    fake = fake_tire("--seconds", "30")
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump(tire_rig(fake.link, 500)))
     out = tmp_path / "drive.mcap"
     proc = subprocess.Popen(
         sov_cmd("record", str(rig), "--out", str(out)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
-    time.sleep(3.0)
+    # signal a running recorder, not one still importing (that took over 3 s on a busy machine)
+    deadline = time.monotonic() + 20
+    while not (out.exists() and out.stat().st_size > 0) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(2.0)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=20)
     assert proc.returncode == 0, stderr
@@ -92,6 +98,7 @@ def test_signal_finishes_the_log_cleanly(tmp_path: Path, fake_tire: Any, sig: si
     assert info.devices["tire_fr"]["samples"] == accel.messages
 
 
+@pytest.mark.realtime
 def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_tire: Any) -> None:
     fake = fake_tire("--seconds", "30")
     rig = tmp_path / "rig.yaml"
@@ -105,7 +112,7 @@ def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_t
     deadline = time.monotonic() + 20
     while not (out.exists() and out.stat().st_size > 20_000) and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(2.0)
+    time.sleep(3.0)
     killed_at = now_ns()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
@@ -114,10 +121,10 @@ def test_power_loss_keeps_everything_up_to_the_last_flush(tmp_path: Path, fake_t
     reader = LogReader(out)
     msgs = [m for _, m in reader.messages(["/tire/fr/accel"])]
     assert not reader.contents.has_footer
-    # everything measured before the kill minus the 1 s stamping hold and the 0.5 s flush period
+    # everything measured before the kill minus the 2 s stamping hold and the 0.5 s flush period
     # (plus 0.3 s of scheduling margin) must be in the file
     true_ns = np.array(report["true_ns"])[np.array(report["delivered"])]
-    must_have = int((true_ns < killed_at - 1_800_000_000).sum())
+    must_have = int((true_ns < killed_at - 2_800_000_000).sum())
     assert must_have > 300
     assert len(msgs) >= must_have
     assert [m.sequence for m in msgs] == list(range(msgs[0].sequence, msgs[0].sequence + len(msgs)))

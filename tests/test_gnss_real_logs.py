@@ -270,6 +270,7 @@ def record_log(name: str, tmp_path: Path) -> tuple[Any, Recorder, Path]:
     return reports[0], recorder, out
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("name", LOGS)
 def test_real_log_through_fake_receiver_and_pty_matches_independent_parses(name: str, tmp_path: Path) -> None:
     report, recorder, out = record_log(name, tmp_path)

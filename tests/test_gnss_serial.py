@@ -61,6 +61,7 @@ def read(out: Path, topic: str, schema: str) -> list[tuple[Any, Any]]:
     return [(m, dec(m.data)) for _, m in LogReader(out).messages([topic])]
 
 
+@pytest.mark.realtime
 def test_transitions_and_faults_through_a_pty_every_epoch_exact_and_stamped(tmp_path: Path) -> None:
     csv = tmp_path / "drive.csv"
     csv.write_text(TRANSITIONS)
@@ -118,6 +119,7 @@ def test_transitions_and_faults_through_a_pty_every_epoch_exact_and_stamped(tmp_
     assert all(abs(math.hypot(v.twist.twist.linear.x, v.twist.twist.linear.y) - 11) < 1.5 for _, v in vel)
 
 
+@pytest.mark.realtime
 def test_unplug_and_replug_resends_init_commands_and_loses_only_the_gap(tmp_path: Path) -> None:
     fake = FakeGnss(tmp_path / "gnss", rate=10.0, faults=GnssFaults(unplug_at=1.2, unplug_for=0.8))
     out = tmp_path / "unplug.mcap"
@@ -173,6 +175,7 @@ def test_sov_fake_gnss_cli_help_and_errors(tmp_path: Path, capsys: pytest.Captur
     assert not Path(link).exists()
 
 
+@pytest.mark.realtime
 def test_sov_fake_gnss_subprocess_feeds_a_recording(tmp_path: Path) -> None:
     link, report_path = tmp_path / "gnss", tmp_path / "gnss.json"
     fake = FakeProcess(

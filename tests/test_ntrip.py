@@ -203,6 +203,7 @@ def run_client(config: NtripConfig, seconds: float, gga: bytes | None = GGA) -> 
     return client, bytes(received)
 
 
+@pytest.mark.realtime
 def test_v2_through_the_driver_corrections_reach_the_receiver_and_gga_goes_back(
     caster_factory: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -259,6 +260,7 @@ def test_v2_through_the_driver_corrections_reach_the_receiver_and_gga_goes_back(
     assert max(rates) > 0 and "streaming" in states
 
 
+@pytest.mark.realtime
 def test_v1_icy_stream_reconnects_with_backoff(caster_factory: Any, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SOV_TEST_NTRIP_PASSWORD", "secret")
     caster = caster_factory(frames=12, drop_after=4)
@@ -269,6 +271,7 @@ def test_v1_icy_stream_reconnects_with_backoff(caster_factory: Any, monkeypatch:
     assert caster.ggas[0] == GGA.strip()  # v1: the GGA follows the request
 
 
+@pytest.mark.realtime
 def test_a_silent_caster_is_left_and_reconnected(caster_factory: Any, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("SOV_TEST_NTRIP_PASSWORD", "secret")
     caster = caster_factory(frames=3)
@@ -296,6 +299,7 @@ def test_wrong_password_unknown_mountpoint_and_no_gga_wanted(
     assert "SOV_TEST_NTRIP_PASSWORD" in client.last_error
 
 
+@pytest.mark.realtime
 def test_unreachable_caster_is_retried_with_growing_delays() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

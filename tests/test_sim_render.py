@@ -120,6 +120,7 @@ def test_nearest_fallback_matches_bilinear() -> None:
         assert np.corrcoef(fa[a.first_row :].ravel(), fb[a.first_row :].ravel())[0, 1] > 0.8
 
 
+@pytest.mark.realtime
 def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
     t0 = now_ns() - 2_000_000_000  # the drive started 2 s ago
     data = {

@@ -110,6 +110,7 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"rec": rec_log, "sim": read(simulated), "t0": pinned.t0_ns, "rec_path": recorded}
 
 
+@pytest.mark.realtime
 def test_same_topics_and_schemas(both: dict[str, Any]) -> None:
     rec, sim = both["rec"]["schemas"], both["sim"]["schemas"]
     assert set(sim) - set(rec) == {"/sim/truth"}
@@ -122,6 +123,7 @@ def test_same_topics_and_schemas(both: dict[str, Any]) -> None:
     assert stats["front"]["frames"] > 30  # the camera renders in the recorder: it starts after its first tiles
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("wheel", ["fr", "fl"])
 def test_same_tire_signal(both: dict[str, Any], wheel: str) -> None:
     (rs, ra), (ss, sa) = tire(both["rec"], wheel), tire(both["sim"], wheel)
@@ -141,6 +143,7 @@ def test_same_tire_signal(both: dict[str, Any], wheel: str) -> None:
     assert np.sqrt(np.mean((rt - st) ** 2)) < 0.2 * 9.81
 
 
+@pytest.mark.realtime
 def test_same_gnss_speed_and_position(both: dict[str, Any]) -> None:
     vel = decoder("geometry_msgs/msg/TwistWithCovarianceStamped")
     fix = decoder("sensor_msgs/msg/NavSatFix")
@@ -164,6 +167,7 @@ def test_same_gnss_speed_and_position(both: dict[str, Any]) -> None:
     assert np.median(np.hypot(d_lat, d_lon)[fixed]) < 0.3  # RTK noise of both plus 7 m/s x stamp offsets
 
 
+@pytest.mark.realtime
 def test_same_camera_images_at_the_same_exposures(both: dict[str, Any]) -> None:
     sim = {m.publish_time: m for m in both["sim"]["msgs"]["/camera/front/image/compressed"]}
     rec = both["rec"]["msgs"]["/camera/front/image/compressed"]

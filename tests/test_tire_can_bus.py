@@ -118,6 +118,7 @@ class RecorderThread:
         return dict(self.recorder.drivers[0].stats())
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(
     ("fd", "rate", "counter_start"),
     [(False, 500.0, 65536 - 30_000), (True, 3200.0, (1 << 32) - 1_200_000)],
@@ -162,6 +163,7 @@ def test_virtual_bus_every_sample_once_stamps_and_faults(
     assert b"BO_ 885 TireAccel: 8" in dbc and b"BO_ 886 TireAccelFd: 64" in dbc
 
 
+@pytest.mark.realtime
 def test_bus_off_reopens_the_bus_and_counts_the_frames_missed(tmp_path: Path) -> None:
     channel = f"sov-{uuid.uuid4().hex[:8]}"
     out = tmp_path / "busoff.mcap"

@@ -67,6 +67,7 @@ def fake_can(tmp_path: Path) -> Iterator[Any]:
         p.kill()
 
 
+@pytest.mark.realtime
 def test_udp_multicast_fd_3200hz_across_processes(fake_can: Any, tmp_path: Path) -> None:
     group, port = udp_endpoint()
     out = tmp_path / "udp.mcap"
@@ -103,6 +104,7 @@ def test_udp_multicast_fd_3200hz_across_processes(fake_can: Any, tmp_path: Path)
     assert stats["bad_dlc"] == len(report["frames_bad_dlc"]) > 0
 
 
+@pytest.mark.realtime
 def test_sov_record_and_sov_fake_end_to_end(fake_can: Any, tmp_path: Path) -> None:
     """Both commands as a user runs them; the log says what happened."""
     group, port = udp_endpoint()
@@ -152,6 +154,7 @@ def vcan() -> Iterator[str]:
         subprocess.run(["ip", "link", "del", name], check=False)
 
 
+@pytest.mark.realtime
 def test_socketcan_vcan_fd_3200hz(vcan: str, fake_can: Any, tmp_path: Path) -> None:
     out = tmp_path / "vcan.mcap"
     rec = RecorderThread(can_rig(interface="socketcan", channel=vcan, fd=True, rate=3200.0), out)

@@ -95,6 +95,7 @@ def test_bad_configs_name_the_field_and_what_is_allowed(device: dict[str, Any], 
         parse_rig(can_rig(**device))
 
 
+@pytest.mark.realtime
 def test_user_dbc_from_the_rig_file_end_to_end(tmp_path: Path) -> None:
     """The rig maps the user's names (and big-endian mg, 0.1 ms ticks); the log decodes to the truth."""
     channel = f"sov-{uuid.uuid4().hex[:8]}"

@@ -36,6 +36,7 @@ def fake_adapter(tmp_path: Path) -> Iterator[Any]:
         p.kill()
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize(("fd", "rate"), [(False, 500.0), (True, 3200.0)], ids=["classic-500Hz", "fd-3200Hz"])
 def test_slcan_pty_every_sample_once_stamps_and_faults(
     fake_adapter: Any, tmp_path: Path, fd: bool, rate: float
@@ -78,6 +79,7 @@ def test_slcan_pty_every_sample_once_stamps_and_faults(
         assert sum(f.dlc == 48 for f in tire) == len(report["frames_bad_dlc"])  # the short ones, kept raw
 
 
+@pytest.mark.realtime
 def test_adapter_unplugged_and_replugged_reconnects_and_counts_the_gap(fake_adapter: Any, tmp_path: Path) -> None:
     fake = fake_adapter(
         "--rate",
