@@ -22,6 +22,7 @@ COMMANDS = [
     "sovkit.tools.cmd_fake",
     "sovkit.tools.cmd_replay",
     "sovkit.tools.cmd_export",
+    "sovkit.tools.cmd_plot",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
