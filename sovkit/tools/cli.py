@@ -23,6 +23,8 @@ COMMANDS = [
     "sovkit.tools.cmd_replay",
     "sovkit.tools.cmd_export",
     "sovkit.tools.cmd_plot",
+    "sovkit.tools.cmd_devices",
+    "sovkit.tools.cmd_rig",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
