@@ -36,6 +36,79 @@ Batch = list[tuple[can.Message, int]]
 BUS_TIME_WINDOW_NS = 1_000_000_000  # a Message.timestamp this far behind "now" is not realtime
 
 
+GS_USB_HINT = (
+    " (is the candleLight/CANable plugged in, with gs_usb firmware and a udev rule for 1d50:606f? "
+    "see docs/protocols/tire-can.md)"
+)
+
+
+def bus_kwargs(
+    interface: str,
+    channel: str,
+    bitrate: int | None,
+    *,
+    fd: bool = False,
+    filters: Sequence[Mapping[str, Any]] = (),
+    options: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The ``can.Bus`` arguments of a rig's CAN device.
+
+    ``gs_usb`` (candleLight, CANable with gs_usb firmware) selects its adapter by number, not
+    by name: ``channel: "0"`` is the first adapter found (``index``), ``channel: "BUS:ADDRESS"``
+    the one at that USB bus and address; it has no CAN FD, so ``fd`` is not passed.
+    """
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel, "fd": fd, **dict(options or {})}
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    if filters:
+        kwargs["can_filters"] = [dict(f) for f in filters]
+    if interface == "gs_usb":
+        del kwargs["fd"]
+        where = gs_usb_channel(channel)
+        if isinstance(where, int):
+            kwargs.setdefault("index", where)
+        else:
+            kwargs.setdefault("bus", where[0])
+            kwargs.setdefault("address", where[1])
+    return kwargs
+
+
+def gs_usb_channel(channel: str) -> int | tuple[int, int]:
+    """A gs_usb channel: the adapter's index (``"0"``) or its USB ``"BUS:ADDRESS"``."""
+    bus, sep, address = channel.partition(":")
+    if channel.isdigit():
+        return int(channel)
+    if sep and bus.isdigit() and address.isdigit():
+        return int(bus), int(address)
+    raise ValueError(f"gs_usb channel {channel!r}: expected the adapter's index (0) or its USB BUS:ADDRESS (1:7)")
+
+
+def gs_usb_probe(name: str, kwargs: Mapping[str, Any]) -> None:
+    """Raise a one-line DeviceError when no gs_usb adapter answers to ``kwargs``.
+
+    Looked up before ``can.Bus``: python-can's GsUsbBus failing inside its constructor also
+    logs a "not properly shut down" warning, and its messages do not say what to check.
+    """
+    where = f"{name}: gs_usb adapter {kwargs.get('channel')!r}"
+    try:
+        import usb.core
+        from gs_usb.gs_usb import GsUsb
+    except ImportError as exc:
+        raise DeviceError(f"{where}: needs the gs_usb package ({exc.name}): pip install 'sovkit[can]'") from exc
+    try:
+        found = GsUsb.scan()
+    except usb.core.NoBackendError as exc:
+        raise DeviceError(f"{where}: pyusb finds no libusb (install libusb-1.0-0)") from exc
+    except usb.core.USBError as exc:
+        raise DeviceError(f"{where}: USB error while scanning ({exc}){GS_USB_HINT}") from exc
+    if "index" in kwargs and int(kwargs["index"]) >= len(found):
+        raise DeviceError(f"{where}: {len(found)} gs_usb adapters found, no adapter {kwargs['index']}{GS_USB_HINT}")
+    if "bus" in kwargs and not any(
+        (d.gs_usb.bus, d.gs_usb.address) == (kwargs["bus"], kwargs["address"]) for d in found
+    ):
+        raise DeviceError(f"{where}: no gs_usb adapter at USB {kwargs['bus']}:{kwargs['address']}{GS_USB_HINT}")
+
+
 class CanLink(LinkHealth):
     """Transport for CAN devices: open, read batches of (message, host ns), reconnect."""
 
@@ -77,15 +150,16 @@ class CanLink(LinkHealth):
 
     def open(self) -> None:
         """Open the bus or raise DeviceError naming it."""
-        kwargs: dict[str, Any] = {"fd": self.fd, **self.options}
-        if self.bitrate is not None:
-            kwargs["bitrate"] = self.bitrate
-        if self.filters:
-            kwargs["can_filters"] = self.filters
+        kwargs = bus_kwargs(
+            self.interface, self.channel, self.bitrate, fd=self.fd, filters=self.filters, options=self.options
+        )
+        if self.interface == "gs_usb":
+            gs_usb_probe(self.name, kwargs)
         try:
-            bus = can.Bus(channel=self.channel, interface=self.interface, ignore_config=True, **kwargs)
+            bus = can.Bus(ignore_config=True, **kwargs)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
-            raise DeviceError(f"{self.name}: cannot open CAN bus {self.where}: {exc}") from exc
+            hint = GS_USB_HINT if self.interface == "gs_usb" else ""
+            raise DeviceError(f"{self.name}: cannot open CAN bus {self.where}: {exc}{hint}") from exc
         self.bus = bus
         try:  # virtual and some vendor buses have no file descriptor: then recv(timeout) waits
             fd = bus.fileno()

@@ -15,7 +15,7 @@ from typing import Literal
 import can
 
 from sovkit.drivers.base import ThreadedDriver
-from sovkit.drivers.links.can import CanLink
+from sovkit.drivers.links.can import CanLink, gs_usb_channel
 from sovkit.drivers.tire.adxl375 import TireCalibration
 from sovkit.drivers.tire.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol
 from sovkit.record import TopicSpec
@@ -62,6 +62,10 @@ class TireCanConfig:
                 f"interface {self.interface!r}: not a python-can interface; allowed: "
                 + ", ".join(sorted(can.VALID_INTERFACES))
             )
+        if self.interface == "gs_usb":
+            if self.fd:
+                raise ValueError("fd: true: python-can's gs_usb interface has no CAN FD; use fd: false")
+            gs_usb_channel(self.channel)  # raises ValueError naming the accepted forms
         if not 1 <= self.rate <= 10000:
             raise ValueError(f"rate {self.rate}: expected 1..10000 Hz")
         if self.bitrate <= 0:
