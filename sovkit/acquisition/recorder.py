@@ -23,12 +23,13 @@ from sovkit import __version__
 from sovkit.acquisition.config import RigConfig
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
+from sovkit.acquisition.live import RecordListener
 from sovkit.acquisition.writer import LogWriter, WriteError
 from sovkit.configtools import to_dict
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
-from sovkit.record import Record
+from sovkit.record import Record, TopicSpec
 from sovkit.timebase import HOST, now_ns
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,7 @@ class Recorder:
         rig_text: str = "",
         drivers: Sequence[Driver] | None = None,
         diagnostics_period: float = 1.0,
+        listener: RecordListener | None = None,
     ) -> None:
         self.rig = rig
         self.out = Path(out)
@@ -73,6 +75,7 @@ class Recorder:
         self._queue: queue.SimpleQueue[Sequence[Record]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self.stopped_by = ""
+        self.listener = listener  # live view: gets each written batch, must not block
 
     def request_stop(self, reason: str = "request") -> None:
         """Ask the recording to end (thread- and signal-safe)."""
@@ -123,6 +126,7 @@ class Recorder:
             for spec in d.describe():
                 writer.register(spec)
         writer.register(DIAG_SPEC)
+        self._notify([*(s for d in self.drivers for s in d.describe()), DIAG_SPEC])
         for d in self.drivers:
             d.start(self._queue.put)
         error = ""
@@ -136,7 +140,9 @@ class Recorder:
                 t = now_ns()
                 if t >= next_diag:
                     stats = self._stats()
-                    writer.write(diagnostics_record(t, stats, previous, diag_seq))
+                    diag = diagnostics_record(t, stats, previous, diag_seq)
+                    writer.write(diag)
+                    self._notify([diag])
                     previous, diag_seq = stats, diag_seq + 1
                     next_diag += self.diagnostics_period_ns
                     if on_tick is not None:
@@ -175,10 +181,24 @@ class Recorder:
             return
         while True:
             writer.write_many(batch)
+            self._notify(batch)
             try:
                 batch = q.get_nowait()
             except queue.Empty:
                 return
+
+    def _notify(self, items: Sequence[Record] | Sequence[TopicSpec]) -> None:
+        """Hand topics or a written batch to the listener; one that fails is dropped, the log goes on."""
+        if self.listener is None or not items:
+            return
+        try:
+            if isinstance(items[0], TopicSpec):
+                self.listener.on_specs(items)  # type: ignore[arg-type]
+            else:
+                self.listener.on_records(items)  # type: ignore[arg-type]
+        except Exception:
+            log.exception("live listener failed; recording continues without it")
+            self.listener = None
 
     def _stats(self) -> dict[str, dict[str, Any]]:
         return {d.name: dict(d.stats()) for d in self.drivers}

@@ -1,0 +1,86 @@
+"""`sov record --live`: a Foxglove WebSocket client gets the tire and camera messages the log holds."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from websockets.sync.client import connect
+
+from sovkit.alignment.mcap_fast import read_topics
+from sovkit.schemas.registry import decoder
+from tests.camera_frames import camera_frames, write_folder
+from tests.conftest import sov_cmd, tire_rig
+
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # foxglove-sdk >= 0.30 speaks the former
+TOPICS = {"/tire/fr/accel": 1, "/camera/front/image/compressed": 2}
+
+
+def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[str, list[bytes]]]:
+    """Subscribe to TOPICS, collect payloads for ``seconds``; returns the advertised channels and the payloads."""
+    channels: dict[str, dict[str, Any]] = {}
+    got: dict[str, list[bytes]] = {t: [] for t in TOPICS}
+    by_sub = {sub: topic for topic, sub in TOPICS.items()}
+    with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, max_size=None) as ws:  # type: ignore[arg-type]
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                msg = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                op = json.loads(msg)
+                if op["op"] == "advertise":
+                    new = [c for c in op["channels"] if c["topic"] in TOPICS and c["topic"] not in channels]
+                    channels.update({c["topic"]: c for c in op["channels"]})
+                    subs = [{"id": TOPICS[c["topic"]], "channelId": c["id"]} for c in new]
+                    if subs:
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif msg[0] == 1:  # MessageData: opcode, u32 subscription id, u64 time, payload
+                (sub,) = struct.unpack_from("<I", msg, 1)
+                got[by_sub[sub]].append(bytes(msg[13:]))
+    return channels, got
+
+
+@pytest.mark.slow
+def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> None:
+    fake = fake_tire("--seconds", "30")
+    rig = tire_rig(fake.link, 500.0)
+    folder = write_folder(tmp_path / "frames", camera_frames(20, 320, 240))
+    rig["devices"]["front"] = {"kind": "camera", "backend": "fake", "device": str(folder), "fps": 10, "width": 320,
+                               "height": 240}  # fmt: skip
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(rig))
+    log = tmp_path / "live.mcap"
+    args = ["record", str(tmp_path / "rig.yaml"), "-o", str(log), "-d", "6", "--live", "--live-port", "0"]
+    proc = subprocess.Popen(sov_cmd(*args), stderr=subprocess.PIPE, text=True, env={**os.environ})
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()
+        assert line.startswith("live view: ws://"), line
+        channels, got = _client(line.split()[2], 4.0)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "dropped 0 " in err  # the test's client keeps up: nothing dropped on the live side
+    imu = channels["/tire/fr/accel"]
+    assert (imu["schemaName"], imu["encoding"], imu["schemaEncoding"]) == ("sensor_msgs/msg/Imu", "cdr", "ros2msg")
+    assert "geometry_msgs/Vector3 linear_acceleration" in imu["schema"]
+    assert "/diagnostics" in channels and "/tire/fr/raw" in channels
+    held = read_topics(log, list(TOPICS))
+    for topic in TOPICS:
+        payloads = set(held.topics[topic].payloads())
+        assert len(got[topic]) > (200 if "tire" in topic else 5), (topic, len(got[topic]))
+        assert all(p in payloads for p in got[topic]), topic  # byte for byte what the log holds
+    first = decoder("sensor_msgs/msg/Imu")(got["/tire/fr/accel"][0])
+    assert first.header.frame_id and abs(first.linear_acceleration.x) < 200 * 9.81
+    jpeg = decoder("sensor_msgs/msg/CompressedImage")(got["/camera/front/image/compressed"][0])
+    assert jpeg.format.startswith("jpeg") and bytes(jpeg.data[:2]) == b"\xff\xd8"
