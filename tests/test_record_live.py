@@ -84,3 +84,22 @@ def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> 
     assert first.header.frame_id and abs(first.linear_acceleration.x) < 200 * 9.81
     jpeg = decoder("sensor_msgs/msg/CompressedImage")(got["/camera/front/image/compressed"][0])
     assert jpeg.format.startswith("jpeg") and bytes(jpeg.data[:2]) == b"\xff\xd8"
+
+
+def test_layout_command_writes_the_packaged_layout_for_the_devices(tmp_path: Path) -> None:
+    out = tmp_path / "sov.json"
+    proc = subprocess.run(sov_cmd("layout", "--out", str(out), "--wheel", "fl"), capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    layout = json.loads(out.read_text())
+    panels = layout["configById"]
+    assert panels["Image!sovcam"]["imageMode"]["imageTopic"] == "/camera/front/image/compressed"
+    assert panels["Plot!sovtire"]["paths"][0]["value"] == "/tire/fl/accel.linear_acceleration.x"
+    assert panels["map!sovmap"]["followTopic"] == "/gnss/fix"
+    assert panels["DiagnosticSummary!sovdiag"]["topicToRender"] == "/diagnostics"
+
+    def leaves(node: Any) -> set[str]:
+        return {node} if isinstance(node, str) else leaves(node["first"]) | leaves(node["second"])
+
+    assert leaves(layout["layout"]) == set(panels)  # every panel is placed
+    again = subprocess.run(sov_cmd("layout", "--out", str(out)), capture_output=True, text=True)
+    assert again.returncode == 1 and again.stderr.count("\n") == 1 and "exists already" in again.stderr

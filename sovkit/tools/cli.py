@@ -25,6 +25,7 @@ COMMANDS = [
     "sovkit.tools.cmd_plot",
     "sovkit.tools.cmd_devices",
     "sovkit.tools.cmd_rig",
+    "sovkit.tools.cmd_layout",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
