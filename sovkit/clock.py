@@ -9,6 +9,14 @@ pull it); the slope is shrunk towards zero while the fit is short and noisy (100
 prior), and the offset puts the line through the lowest point. Old buckets leave a sliding window,
 so a slowly changing drift is followed. Counters are unwrapped with the host's elapsed
 time as a hint, and a counter that jumps (device reset) starts a new segment.
+
+Corners the model survives by construction: a short counter (16 bits at 10 µs wraps every
+655 ms) whose host hint is inflated by a host stall is unwrapped as the next contiguous
+step when its step matches the recent ones (a stall is latency, not a reset); an
+observation behind the newest device time (late, or a corrupted counter) is reported as
+``late`` and never enters the fit, and two in a row are a reset; the fits of ended
+segments stay for ``retain_ns`` of host time, and the current fit is always stored
+before the segment number moves, so a reader in another thread never misses it.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import numpy.typing as npt
 MAX_DRIFT = 2e-3  # |drift| above 2000 ppm is not a crystal, it is a bad fit
 DRIFT_PRIOR = 100e-6  # typical crystal tolerance; short fits are shrunk towards zero drift
 NOISE_FLOOR_NS = 20_000.0
+MAX_RETAINED = 4096  # ended segments kept at most (a burst of resets inside the hold)
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,6 +41,7 @@ class Observation:
     device_ns: int  # unwrapped device time, ns since the segment's first counter value
     segment: int  # increments on every reset
     reset: bool  # this observation started a new segment
+    late: bool = False  # behind the newest device time of its segment: not used in the fit
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,64 +77,95 @@ class ClockModel:
         window_ns: int = 30_000_000_000,
         max_latency_ns: int = 2_000_000_000,
         max_lead_ns: int = 20_000_000,
+        retain_ns: int = 10_000_000_000,
     ) -> None:
         self.tick_ns = tick_ns
         self.wrap_ticks = wrap_ticks
         self.bucket_ns = bucket_ns
         self.window_ns = window_ns
-        if wrap_ticks is not None:
-            # a reset must not look like a plausible latency after unwrapping
-            max_latency_ns = min(max_latency_ns, wrap_ticks * tick_ns // 4)
+        # a stall (latency) up to this long is accepted for a contiguous counter step
+        self.max_stall_ns = max_latency_ns
+        self.wrap_ns = None if wrap_ticks is None else wrap_ticks * tick_ns
+        if self.wrap_ns is not None:
+            # after a jump, a reset must not look like a plausible latency after unwrapping
+            max_latency_ns = min(max_latency_ns, self.wrap_ns // 4)
         self.max_latency_ns = max_latency_ns
         self.max_lead_ns = max_lead_ns
+        self.retain_ns = retain_ns
         self.segment = -1
         self.resets = 0
+        self.late = 0  # observations behind the newest device time (not used in the fit)
+        self.stalls = 0  # contiguous steps accepted with a latency above max_latency_ns
         self._fits: dict[int, ClockFit] = {}
+        self._ended: dict[int, int] = {}  # ended segment -> host ns of its end
         self._last_raw = 0
         self._last_ticks = 0
         self._last_host = 0
         self._base_ticks = 0
+        self._step = 0  # ticks between the last two in-order observations
+        self._late_run = 0
+        self._elevated_since: int | None = None
         self._buckets: deque[tuple[int, int, int]] = deque()  # (index, dev_rel, offset)
         self._fit_floor = 0.0  # the fit's offset at the newest point
 
     @property
     def fit(self) -> ClockFit:
-        """The current segment's fit (raises if nothing was observed)."""
+        """The current segment's fit (raises KeyError if nothing was observed)."""
         return self._fits[self.segment]
 
     def fit_for(self, segment: int) -> ClockFit:
-        """The latest fit of ``segment`` (kept for the last few segments)."""
+        """The latest fit of ``segment`` (KeyError once it left the retention)."""
         return self._fits[segment]
+
+    def fit_or(self, segment: int, default: ClockFit) -> ClockFit:
+        """The latest fit of ``segment``, or ``default`` if it is no longer kept."""
+        return self._fits.get(segment, default)
 
     def unwrap(self, raw_ticks: int, host_ns: int) -> int:
         """Unwrapped ticks for ``raw_ticks`` given the host time it arrived at."""
+        return self._unwrap(raw_ticks, host_ns)[0]
+
+    def _unwrap(self, raw_ticks: int, host_ns: int) -> tuple[int, bool]:
+        """(ticks, contiguous): contiguous when the step matches the recent steps."""
         delta = raw_ticks - self._last_raw
-        if self.wrap_ticks is not None:
-            wrap = self.wrap_ticks
-            delta %= wrap
-            expected = (host_ns - self._last_host) / self.tick_ns
-            delta += round((expected - delta) / wrap) * wrap
-        return self._last_ticks + delta
+        if self.wrap_ticks is None:
+            return self._last_ticks + delta, False
+        wrap = self.wrap_ticks
+        delta %= wrap
+        if 0 < delta <= self._step + self._step // 2 and self._step < wrap // 4:
+            # the next frame after a pause: take the step, not the host's elapsed time, which
+            # a host stall inflates (a gap of whole wraps plus one step is not resolvable)
+            return self._last_ticks + delta, True
+        expected = (host_ns - self._last_host) / self.tick_ns
+        delta += round((expected - delta) / wrap) * wrap
+        return self._last_ticks + delta, False
 
     def observe(self, raw_ticks: int, host_ns: int) -> Observation:
         """Add one (device counter, host receive time) pair; return the unwrapped time."""
-        reset = False
         if self.segment < 0:
-            self._start_segment(raw_ticks, host_ns)
-            ticks = raw_ticks
-        else:
-            ticks = self.unwrap(raw_ticks, host_ns)
-            dev = (ticks - self._base_ticks) * self.tick_ns
-            residual = host_ns - int(self.fit.to_host(dev))
-            if residual > self.max_latency_ns or residual < -self.max_lead_ns:
-                self.resets += 1
-                reset = True
-                self._start_segment(raw_ticks, host_ns)
-                ticks = raw_ticks
+            return self._reset(raw_ticks, host_ns, count=False)
+        ticks, contiguous = self._unwrap(raw_ticks, host_ns)
+        dev = (ticks - self._base_ticks) * self.tick_ns
+        residual = host_ns - int(self.fit.to_host(dev))
+        limit = self.max_stall_ns if contiguous else self.max_latency_ns
+        if residual > limit or residual < -self.max_lead_ns:
+            return self._reset(raw_ticks, host_ns)
+        if ticks < self._last_ticks:  # behind the newest: a late frame or a corrupted counter
+            self._late_run += 1
+            if self._late_run >= 2:  # the counter really went back: the device restarted
+                return self._reset(raw_ticks, host_ns)
+            self.late += 1
+            return Observation(dev, self.segment, False, late=True)
+        self._late_run = 0
+        if self._stuck_a_wrap_late(residual, host_ns):
+            return self._reset(raw_ticks, host_ns)
+        if residual > self.max_latency_ns:
+            self.stalls += 1
+        if ticks > self._last_ticks:
+            self._step = ticks - self._last_ticks
         self._last_raw, self._last_ticks, self._last_host = raw_ticks, ticks, host_ns
-        dev_ns = (ticks - self._base_ticks) * self.tick_ns
-        self._add_point(dev_ns, host_ns)
-        return Observation(dev_ns, self.segment, reset)
+        self._add_point(dev, host_ns)
+        return Observation(dev, self.segment, False)
 
     def to_host(self, device_ns: npt.ArrayLike, segment: int | None = None) -> npt.NDArray[np.int64]:
         """Map unwrapped device ns of ``segment`` (default: current) to host ns."""
@@ -132,13 +173,37 @@ class ClockModel:
 
     # internals -----------------------------------------------------------------------
 
+    def _stuck_a_wrap_late(self, residual: int, host_ns: int) -> bool:
+        """A latency above half a wrap that never comes down was a gap of whole wraps read as one step."""
+        if self.wrap_ns is None or self.wrap_ns >= self.max_stall_ns or residual <= self.wrap_ns // 2:
+            self._elevated_since = None
+            return False
+        if self._elevated_since is None:
+            self._elevated_since = host_ns
+        return host_ns - self._elevated_since > self.max_stall_ns  # a backlog drains sooner
+
+    def _reset(self, raw_ticks: int, host_ns: int, *, count: bool = True) -> Observation:
+        if count:
+            self.resets += 1
+        self._start_segment(raw_ticks, host_ns)
+        self._last_raw, self._last_ticks, self._last_host = raw_ticks, raw_ticks, host_ns
+        self._step, self._late_run, self._elevated_since = 0, 0, None
+        self._add_point(0, host_ns)
+        return Observation(0, self.segment, count)
+
     def _start_segment(self, raw_ticks: int, host_ns: int) -> None:
-        self.segment += 1
+        new = self.segment + 1
+        self._fits[new] = ClockFit(0, host_ns, 0.0, 0.0)  # stored before the segment moves
+        if self.segment >= 0:
+            self._ended[self.segment] = host_ns
         self._base_ticks = raw_ticks
         self._buckets.clear()
-        self._fits[self.segment] = ClockFit(0, host_ns, 0.0, 0.0)
-        for old in [s for s in self._fits if s < self.segment - 4]:
-            del self._fits[old]
+        self.segment = new
+        # ended segments stay while frames held from them may still need their fit
+        for old, ended in list(self._ended.items()):
+            if host_ns - ended > self.retain_ns or len(self._ended) > MAX_RETAINED:
+                del self._ended[old]
+                self._fits.pop(old, None)
 
     def _add_point(self, dev_ns: int, host_ns: int) -> None:
         fit = self.fit

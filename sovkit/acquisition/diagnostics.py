@@ -11,13 +11,14 @@ TOPIC = "/diagnostics"
 SCHEMA = "diagnostic_msgs/msg/DiagnosticArray"
 SPEC = TopicSpec(TOPIC, SCHEMA)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
-PROBLEM_KEYS = ("crc_errors", "samples_lost", "rejected", "disconnects", "resets", "frames_dropped")
+PROBLEM_KEYS = ("crc_errors", "samples_lost", "rejected", "disconnects", "resets", "frames_dropped", "crashes")
 
 
 def level_of(stats: Mapping[str, object], previous: Mapping[str, object] | None) -> tuple[int, str]:
-    """WARN when a problem counter grew since the last report, ERROR when a driver failed."""
-    if stats.get("failure"):
-        return ERROR, str(stats["failure"])
+    """WARN when a problem counter grew since the last report, ERROR while a driver is down."""
+    for key in ("failure", "stats_error"):
+        if stats.get(key):
+            return ERROR, str(stats[key])
     grown = [
         k
         for k in PROBLEM_KEYS

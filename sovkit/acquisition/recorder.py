@@ -2,7 +2,10 @@
 
 Drivers run in their own threads and hand batches of records to a queue; this thread
 is the only one that writes. SIGINT and SIGTERM end the drive the same way the duration
-does: drivers stop and flush, the queue drains, the summary is written.
+does: drivers stop and flush, the queue drains, the summary is written. Records a driver
+hands over after the final drain (a thread that did not stop in time) are counted per
+device as ``records_lost_at_stop``; a driver whose ``stats()`` raises is reported with
+``stats_error`` instead of ending the recording.
 """
 
 from __future__ import annotations
@@ -48,6 +51,33 @@ class RecordingResult:
     error: str = ""
 
 
+class _Sink:
+    """The drivers' way into the queue; once closed, what arrives is counted as lost, per device."""
+
+    def __init__(self, q: queue.SimpleQueue[Sequence[Record]]) -> None:
+        self._queue = q
+        self._lock = threading.Lock()
+        self._open = True
+        self.lost: dict[str, int] = {}
+
+    def emitter(self, name: str) -> Callable[[Sequence[Record]], None]:
+        """The ``emit`` of driver ``name``."""
+
+        def emit(records: Sequence[Record]) -> None:
+            with self._lock:
+                if self._open:
+                    self._queue.put(records)
+                else:
+                    self.lost[name] = self.lost.get(name, 0) + len(records)
+
+        return emit
+
+    def close(self) -> None:
+        """From now on records are counted, not queued (called before the final drain)."""
+        with self._lock:
+            self._open = False
+
+
 def build_drivers(rig: RigConfig) -> list[Driver]:
     """One driver per device in the rig."""
     return [driver_class(cfg.kind)(name, cfg) for name, cfg in rig.devices.items()]
@@ -71,6 +101,7 @@ class Recorder:
         self.drivers = list(drivers) if drivers is not None else build_drivers(rig)
         self.diagnostics_period_ns = int(diagnostics_period * 1e9)
         self._queue: queue.SimpleQueue[Sequence[Record]] = queue.SimpleQueue()
+        self._sink = _Sink(self._queue)
         self._stop = threading.Event()
         self.stopped_by = ""
 
@@ -124,7 +155,7 @@ class Recorder:
                 writer.register(spec)
         writer.register(DIAG_SPEC)
         for d in self.drivers:
-            d.start(self._queue.put)
+            d.start(self._sink.emitter(d.name))
         error = ""
         end_at = None if duration is None else start + int(duration * 1e9)
         previous: dict[str, dict[str, Any]] = {}
@@ -150,6 +181,7 @@ class Recorder:
         finally:
             for d in self.drivers:
                 d.stop()
+            self._sink.close()  # a driver still running after stop: its later records are counted
         if not error:
             try:
                 self._drain(writer, timeout=0.0)
@@ -181,7 +213,18 @@ class Recorder:
                 return
 
     def _stats(self) -> dict[str, dict[str, Any]]:
-        return {d.name: dict(d.stats()) for d in self.drivers}
+        out: dict[str, dict[str, Any]] = {}
+        for d in self.drivers:
+            try:
+                stats = dict(d.stats())
+            except Exception as exc:  # a driver's counters must not end the recording
+                log.exception("%s: stats() failed", d.name)
+                stats = {"stats_error": f"{type(exc).__name__}: {exc}"}
+            lost = self._sink.lost.get(d.name)
+            if lost:
+                stats["records_lost_at_stop"] = lost
+            out[d.name] = stats
+        return out
 
     def _write_session(self, writer: LogWriter, start: int) -> None:
         writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, start))

@@ -117,6 +117,5 @@ class CameraDriver(ThreadedDriver):
         out.update(disconnects=self.disconnects, reconnects=self.reconnects)
         if self.ended:
             out["ended"] = "source ended"
-        if self.failure:
-            out["failure"] = self.failure
+        out.update(self.supervision_stats())
         return out

@@ -90,8 +90,7 @@ class NmeaSerialDriver(ThreadedDriver):
         )
         if self.ntrip is not None:
             out.update(self.ntrip.stats())
-        if self.failure:
-            out["failure"] = self.failure
+        out.update(self.supervision_stats())
         return out
 
     # internals -----------------------------------------------------------------------

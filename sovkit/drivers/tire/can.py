@@ -149,6 +149,5 @@ class TireCanDriver(ThreadedDriver):
             recv_errors=link.recv_errors,
             offline_s=round(link.offline_ns / 1e9, 3),
         )
-        if self.failure:
-            out["failure"] = self.failure
+        out.update(self.supervision_stats())
         return out

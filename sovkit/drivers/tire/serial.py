@@ -93,7 +93,8 @@ class TireSerialProtocol:
             "frames_lost": self.frames_lost,
             "gaps": s.gaps,
             "crc_errors": p.crc_errors,
-            "rejected": getattr(p, "bad_headers", 0) + getattr(p, "bad_lines", 0),
+            "rejected": getattr(p, "bad_headers", 0) + getattr(p, "bad_lines", 0) + s.late_frames,
+            "late_frames": s.late_frames,
             "garbage_bytes": p.garbage_bytes,
             "resets": s.resets,
             "clock_drift_ppm": round(s.clock.fit.drift * 1e6, 3) if s.clock.segment >= 0 else 0.0,
@@ -108,6 +109,7 @@ class TireSerialDriver(ThreadedDriver):
         self.config = config
         self.protocol = TireSerialProtocol(config)
         self.link = SerialLink(config.port, config.baud, name=name)
+        self._lock = threading.Lock()  # protocol state: the reader thread and stats() share it
 
     def describe(self) -> list[TopicSpec]:
         """See :meth:`TireSerialProtocol.describe`."""
@@ -119,19 +121,26 @@ class TireSerialDriver(ThreadedDriver):
 
     def run(self, stop: threading.Event) -> None:
         """Read, decode, emit; reconnect on unplug; flush at the end."""
-        self.link.run(lambda data, host: self.emit(self.protocol.feed(data, host)), stop)
-        self.emit(self.protocol.flush(now_ns()))
+        self.link.run(self._on_data, stop)
+        with self._lock:
+            records = self.protocol.flush(now_ns())
+        self.emit(records)
         self.link.close()
+
+    def _on_data(self, data: bytes, host_ns: int) -> None:
+        with self._lock:
+            records = self.protocol.feed(data, host_ns)
+        self.emit(records)
 
     def stats(self) -> dict[str, float | int | str]:
         """Protocol counters plus link counters."""
-        out = self.protocol.stats()
+        with self._lock:
+            out = self.protocol.stats()
         out.update(
             disconnects=self.link.disconnects,
             reconnects=self.link.reconnects,
             bytes=self.link.bytes_read,
             offline_s=round(self.link.offline_ns / 1e9, 3),
         )
-        if self.failure:
-            out["failure"] = self.failure
+        out.update(self.supervision_stats())
         return out

@@ -2,7 +2,11 @@
 
 Shared by the serial and CAN tire drivers, so both give the same guarantees. Frames are
 held for ``hold_ns`` before they are stamped, so even the first samples of a drive are
-mapped with a clock model that has seen a second of data.
+mapped with a clock model that has seen a second of data. A held frame keeps the fit its
+segment had when it arrived, so a segment whose fit left the clock model (a burst of
+device resets inside the hold) still gets a stamp: no clock-model corner ends the stream.
+Frames the clock model reports as late (behind the newest device time) are counted and
+left out of the accel topic (their bytes stay on the raw topic).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.clock import ClockModel
+from sovkit.clock import ClockFit, ClockModel
 from sovkit.drivers.tire.adxl375 import CountScaler, TireCalibration
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
@@ -24,6 +28,7 @@ from sovkit.schemas.imu import ImuCodec
 class _Pending:
     host_ns: int
     segment: int
+    fit: ClockFit  # the segment's fit when the frame arrived: used if the segment is gone
     dev_first_ns: float
     period_ns: float
     first_index: int
@@ -58,6 +63,7 @@ class TireSampleStream:
         self.samples_lost = 0
         self.gaps = 0
         self.resets = 0
+        self.late_frames = 0  # behind the newest device time: not stamped, not published
         self.gap_log: list[tuple[int, int]] = []  # (host ns, samples lost)
 
     def describe(self) -> TopicSpec:
@@ -85,6 +91,9 @@ class TireSampleStream:
         span_ticks = int((n - 1) * period_ns) // tick
         obs = self.clock.observe(t_us_first * 1000 // tick + span_ticks, host_ns)
         dev_first = obs.device_ns - (n - 1) * period_ns
+        if obs.late:
+            self.late_frames += 1
+            return self.release(host_ns)
         if obs.reset:
             self.resets += 1
         elif self._last_dev_ns is not None and self._last_period_ns:
@@ -97,7 +106,8 @@ class TireSampleStream:
                 self.gap_log.append((host_ns, lost))
         self._last_dev_ns = obs.device_ns
         self._last_period_ns = period_ns
-        self._pending.append(_Pending(host_ns, obs.segment, dev_first, period_ns, self._index, self.scale(counts)))
+        fit = self.clock.fit_for(obs.segment)  # the segment of an observation is always kept
+        self._pending.append(_Pending(host_ns, obs.segment, fit, dev_first, period_ns, self._index, self.scale(counts)))
         self._index += n
         self.samples += n
         return self.release(host_ns)
@@ -110,7 +120,7 @@ class TireSampleStream:
             p = pending.popleft()
             n = len(p.accel)
             dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
-            stamps = self.clock.to_host(dev, p.segment) - self.link_latency_ns
+            stamps = self.clock.fit_or(p.segment, p.fit).to_host(dev) - self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
             topic, host = self.topic, p.host_ns
             seq0 = p.first_index
