@@ -3,6 +3,10 @@
 ``build(RigConfig, data)`` checks every key against the dataclass: an unknown key, a wrong
 type, a value outside a ``Literal`` or a missing required field raises ConfigError with
 the dotted path (``devices.tire_fr.baud``) and what is allowed there.
+
+Fields declared with :func:`secret` (passwords) never leave the config object as text:
+:func:`to_dict` writes them as ``REDACTED`` and :func:`redact_yaml` blanks them in the
+rig file's own text, so neither the session metadata nor the rig attachment carries them.
 """
 
 from __future__ import annotations
@@ -18,6 +22,18 @@ import yaml
 from sovkit.errors import ConfigError
 
 T = TypeVar("T")
+REDACTED = "<redacted>"
+_SECRET = "sovkit_secret"
+
+
+def secret(default: str = "") -> Any:
+    """A dataclass field that holds a secret: kept in memory, redacted in every dump."""
+    return dataclasses.field(default=default, repr=False, metadata={_SECRET: True})
+
+
+def is_secret(f: dataclasses.Field[Any]) -> bool:
+    """True for fields declared with :func:`secret`."""
+    return bool(f.metadata.get(_SECRET))
 
 
 def _describe(tp: Any) -> str:
@@ -128,6 +144,8 @@ def build_dataclass(cls: Any, data: Any, path: str) -> Any:
             if field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
                 raise ConfigError(f"{sub}: missing; required ({_describe(hints[name])})")
             continue
+        if is_secret(field) and not isinstance(data[name], str):
+            raise ConfigError(f"{sub}: expected a string (value not shown: it is a secret)")
         kwargs[name] = _build(hints[name], data[name], sub)
     try:
         return cls(**kwargs)
@@ -149,11 +167,79 @@ def read_yaml(path: str | Path, what: str) -> tuple[Any, str]:
 
 
 def to_dict(obj: Any) -> Any:
-    """Plain data (for YAML/JSON) from a config dataclass tree."""
+    """Plain data (for YAML/JSON) from a config dataclass tree; secrets set are ``REDACTED``."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {
+            f.name: REDACTED if is_secret(f) and getattr(obj, f.name) else to_dict(getattr(obj, f.name))
+            for f in dataclasses.fields(obj)
+        }
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
         return [to_dict(v) for v in obj]
     return obj
+
+
+def secret_values(obj: Any) -> list[str]:
+    """Every non-empty secret in a config dataclass tree."""
+    out: list[str] = []
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if is_secret(f):
+                if value:
+                    out.append(str(value))
+            else:
+                out.extend(secret_values(value))
+    elif isinstance(obj, dict):
+        for v in obj.values():
+            out.extend(secret_values(v))
+    elif isinstance(obj, list | tuple):
+        for v in obj:
+            out.extend(secret_values(v))
+    return out
+
+
+def redact_yaml(text: str, config: Any) -> str:
+    """``text`` (the YAML ``config`` was built from) with every secret value replaced.
+
+    The secret scalars are found by walking the YAML nodes along the config tree and
+    replaced in place, so comments and layout stay. If a secret still appears anywhere
+    (a comment, an alias), the file is re-serialised from the redacted config instead.
+    """
+    secrets = secret_values(config)
+    if not secrets:
+        return text
+    spans: list[tuple[int, int]] = []
+    try:
+        _secret_spans(yaml.compose(text), config, spans)
+    except yaml.YAMLError:
+        spans = []
+    out = text
+    for start, end in sorted(set(spans), reverse=True):
+        out = out[:start] + f'"{REDACTED}"' + out[end:]
+    if any(v in out for v in secrets):
+        out = "# re-serialised by sovkit: secrets redacted\n" + yaml.safe_dump(to_dict(config), sort_keys=False)
+    return out
+
+
+def _secret_spans(node: Any, obj: Any, spans: list[tuple[int, int]]) -> None:
+    if isinstance(node, yaml.MappingNode):
+        items = {k.value: v for k, v in node.value if isinstance(k, yaml.ScalarNode)}
+        if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+            for f in dataclasses.fields(obj):
+                sub = items.get(f.name)
+                if sub is None:
+                    continue
+                if is_secret(f):
+                    if isinstance(sub, yaml.ScalarNode) and getattr(obj, f.name):
+                        spans.append((sub.start_mark.index, sub.end_mark.index))
+                else:
+                    _secret_spans(sub, getattr(obj, f.name), spans)
+        elif isinstance(obj, dict):
+            for key, value in obj.items():
+                if str(key) in items:
+                    _secret_spans(items[str(key)], value, spans)
+    elif isinstance(node, yaml.SequenceNode) and isinstance(obj, list | tuple):
+        for sub, value in zip(node.value, obj, strict=False):
+            _secret_spans(sub, value, spans)

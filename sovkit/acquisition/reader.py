@@ -2,15 +2,21 @@
 
 A summary section is not needed: schemas, channels, messages, metadata and attachments
 are taken as they appear, and a truncated tail ends the iteration with ``truncated`` set
-instead of an exception, so everything written before the cut is still usable.
+instead of an exception, so everything written before the cut is still usable. Only what a
+cut produces counts as truncation: the reader ran out of bytes (mcap's ``EndOfFile`` or a
+short ``struct`` read) at the end of the file. Anything else (a damaged chunk, an I/O
+error) is a :class:`LogFormatError` that names the offset and the cause.
 """
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
+from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -62,11 +68,13 @@ class LogReader:
                     rec = next(it)
                 except StopIteration:
                     return
-                except Exception as exc:  # a cut inside a record raises mcap, zstd or struct errors
-                    if not started:
-                        raise LogFormatError(f"{self.path}: not a readable MCAP log ({exc})") from exc
-                    c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
-                    return
+                except (EndOfFile, struct.error) as exc:
+                    if started and _at_end(f):  # the file ends inside a record: a cut
+                        c.truncated, c.truncation = True, f"{type(exc).__name__}: {exc}"
+                        return
+                    raise _damaged(self.path, f, exc, started) from exc
+                except Exception as exc:  # mcap, zstd, lz4 or OS errors on bytes that are there
+                    raise _damaged(self.path, f, exc, started) from exc
                 started = True
                 if isinstance(rec, Message):
                     ch = keep.get(rec.channel_id)
@@ -84,3 +92,20 @@ class LogReader:
                     c.attachments.append(rec)
                 elif isinstance(rec, Footer):
                     c.has_footer = True
+
+
+def _at_end(f: BinaryIO) -> bool:
+    """True if nothing is left to read after the failed record."""
+    try:
+        return f.read(1) == b""
+    except OSError:
+        return False
+
+
+def _damaged(path: Path, f: BinaryIO, exc: Exception, started: bool) -> LogFormatError:
+    try:
+        where = f" near byte {f.tell()}"
+    except (OSError, ValueError):
+        where = ""
+    what = "damaged" if started else "not a readable MCAP log"
+    return LogFormatError(f"{path}: {what}{where} ({type(exc).__name__}: {exc})")

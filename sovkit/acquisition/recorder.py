@@ -27,7 +27,7 @@ from sovkit.acquisition.config import RigConfig
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.writer import LogWriter, WriteError
-from sovkit.configtools import to_dict
+from sovkit.configtools import redact_yaml, to_dict
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
@@ -229,7 +229,8 @@ class Recorder:
     def _write_session(self, writer: LogWriter, start: int) -> None:
         writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, start))
         if self.rig_text:
-            writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
+            rig_text = redact_yaml(self.rig_text, self.rig)  # no secret enters the log
+            writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), start)
         for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
             attachments = getattr(d, "attachments", None)
             for name, media_type, data in attachments() if attachments is not None else ():

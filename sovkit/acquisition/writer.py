@@ -19,7 +19,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from sovkit import __version__
-from sovkit.errors import LogExistsError, SovError
+from sovkit.errors import ConfigError, LogExistsError, SchemaError, SovError
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import msgdef
 
@@ -43,7 +43,7 @@ class LogWriter:
         flush_seconds: float = 1.0,
     ) -> None:
         if compression not in COMPRESSION:
-            raise SovError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
+            raise ConfigError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
         self.path = Path(path)
         try:
             self._file: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
@@ -93,7 +93,7 @@ class LogWriter:
                 add(channels[r.topic], r.log_time, r.data, r.publish_time, r.sequence)
                 n += 1
         except KeyError as exc:
-            raise SovError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
+            raise SchemaError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
         except OSError as exc:
             self._fail(exc)
         self.messages += n

@@ -16,7 +16,7 @@ from sovkit.alignment.labels import LabelRow, labels_for
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
 from sovkit.alignment.streams import Streams, load_streams
 from sovkit.alignment.windows import WindowParams, cut_windows
-from sovkit.errors import SovError
+from sovkit.errors import LogFormatError, SovError
 
 
 def lever_arm(streams: Streams, params: WindowParams) -> float:
@@ -117,7 +117,7 @@ def align_logs(
     for log in logs:
         p = Path(log)
         if not p.is_file():
-            raise SovError(f"{p}: no such log")
+            raise LogFormatError(f"{p}: no such log")
         if writer.up_to_date(p.name, sha256_file(p)):
             skipped.append(p.name)
         else:

@@ -74,7 +74,9 @@ class ThreadedDriver:
             except Exception as exc:  # a driver bug must not end the device's stream silently
                 self.crashes += 1
                 self.failure = self.last_failure = f"{type(exc).__name__}: {exc}"
-                log.exception("%s: driver thread failed (crash %d); restarting in %.1f s", self.name, self.crashes, delay)
+                log.exception(
+                    "%s: driver thread failed (crash %d); restarting in %.1f s", self.name, self.crashes, delay
+                )
             else:
                 return
             if self._stop.wait(delay):

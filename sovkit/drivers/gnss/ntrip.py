@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from sovkit import __version__
+from sovkit.configtools import secret
 from sovkit.errors import SovError
 from sovkit.timebase import now_ns
 
@@ -47,7 +48,7 @@ class NtripConfig:
     port: int = 2101
     version: Literal[1, 2] = 2
     user: str = ""
-    password: str = ""  # stored in the log's metadata: prefer password_env
+    password: str = secret()  # never written to a log (redacted); password_env keeps it out of the rig file
     password_env: str = ""  # name of an environment variable holding the password
     send_gga: Literal["auto", "always", "never"] = "auto"  # auto: as the sourcetable says
     gga_interval_s: float = 10.0

@@ -25,6 +25,7 @@ import numpy.typing as npt
 from sovkit.clock import ClockModel
 from sovkit.drivers.tire.adxl375 import G0, LSB_G, TireCalibration
 from sovkit.drivers.tire.stream import TireSampleStream
+from sovkit.errors import ConfigError
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.can_frame import frame_codec
 
@@ -88,8 +89,8 @@ def packaged_dbc() -> Path:
     return Path(str(resources.files("sovkit.schemas") / "tire.dbc"))
 
 
-class LayoutError(ValueError):
-    """A DBC or signal map that cannot describe tire samples (config validation wraps it)."""
+class LayoutError(ConfigError):
+    """A DBC or signal map that cannot describe tire samples (a one-line ConfigError in the CLI)."""
 
 
 @dataclass(frozen=True, slots=True)

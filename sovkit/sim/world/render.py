@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image
 
-from sovkit.errors import SovError
+from sovkit.errors import ConfigError
 from sovkit.sim.scenario import Scenario
 from sovkit.sim.world.features import HALF_WIDTH
 from sovkit.sim.world.road import RoadSurface
@@ -101,7 +101,7 @@ class FrameRenderer:
         cam = scenario.camera
         self.bilinear = cv2 is not None if bilinear is None else bilinear
         if self.bilinear and cv2 is None:
-            raise SovError("bilinear rendering needs OpenCV: pip install 'sovkit[sim]'")
+            raise ConfigError("bilinear rendering needs OpenCV: pip install 'sovkit[sim]'")
         mount = scenario.geometry.cameras[cam.name]
         self.surface = surface
         self.width, self.height = width, height
