@@ -23,17 +23,17 @@ from sovkit.errors import ConfigError
 
 T = TypeVar("T")
 REDACTED = "<redacted>"
-_SECRET = "sovkit_secret"
+_MARK = "sovkit_hidden"  # dataclass field metadata key of secret fields
 
 
 def secret(default: str = "") -> Any:
     """A dataclass field that holds a secret: kept in memory, redacted in every dump."""
-    return dataclasses.field(default=default, repr=False, metadata={_SECRET: True})
+    return dataclasses.field(default=default, repr=False, metadata={_MARK: True})
 
 
 def is_secret(f: dataclasses.Field[Any]) -> bool:
     """True for fields declared with :func:`secret`."""
-    return bool(f.metadata.get(_SECRET))
+    return bool(f.metadata.get(_MARK))
 
 
 def _describe(tp: Any) -> str:
