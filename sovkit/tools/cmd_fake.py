@@ -40,6 +40,9 @@ def run_tire(args: argparse.Namespace) -> int:
         drift_ppm=args.drift_ppm,
         counter_start_us=args.counter_start_us,
         reset_at=args.reset_at,
+        reset_count=args.reset_count,
+        reset_every=args.reset_every,
+        corrupt_time_every=args.corrupt_time_every,
         unplug_at=args.unplug_at,
         unplug_for=args.unplug_for,
     )
@@ -111,6 +114,8 @@ def run_can_tire(args: argparse.Namespace) -> int:
         reset_at=args.reset_at,
         unplug_at=args.unplug_at,
         unplug_for=args.unplug_for,
+        stall_at=args.stall_at,
+        stall_for=args.stall_for,
     )
     try:
         fake = FakeCanTire(
@@ -185,6 +190,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     t.add_argument("--drift-ppm", type=float, default=0.0, help="device clock error in ppm")
     t.add_argument("--counter-start-us", type=int, default=0, help="initial device counter (test the u32 wrap)")
     t.add_argument("--reset-at", type=float, help="seconds after start: device resets")
+    t.add_argument("--reset-count", type=int, default=1, metavar="N", help="reboots from --reset-at on (default 1)")
+    t.add_argument("--reset-every", type=float, default=0.2, help="seconds between those reboots (default 0.2)")
+    t.add_argument(
+        "--corrupt-time-every", type=int, default=0, metavar="N", help="ascii: counter of every Nth frame far ahead"
+    )
+    t.add_argument("--stall-at", type=float, help="CAN: seconds after start: frames held back, then a burst")
+    t.add_argument("--stall-for", type=float, default=1.0, help="CAN: seconds held back (default 1)")
     t.add_argument("--unplug-at", type=float, help="seconds after start: pull the cable")
     t.add_argument("--unplug-for", type=float, default=1.0, help="seconds unplugged (default 1)")
     t.add_argument("--seed", type=int, default=0)

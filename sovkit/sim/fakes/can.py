@@ -49,6 +49,8 @@ class CanFaults:
     counter_start: int = 0  # device counter (raw ticks) at start, to test the wrap
     reset_at: float | None = None  # seconds after start: device reboots (counter restarts)
     unplug_at: float | None = None  # seconds after start: adapter pulled (slcan only)
+    stall_at: float | None = None  # seconds after start: frames due in the next stall_for s reach
+    stall_for: float = 1.0  # the bus in one burst at its end (a host stall, a busy USB hub)
     unplug_for: float = 1.0
 
 
@@ -146,6 +148,11 @@ class FakeCanTire:
             k: None if v is None else start + int(v * 1e9)
             for k, v in (("reset", f.reset_at), ("unplug", f.unplug_at), ("bus_off", f.bus_off_at))
         }
+        stall = (
+            None
+            if f.stall_at is None
+            else (start + int(f.stall_at * 1e9), start + int((f.stall_at + f.stall_for) * 1e9))
+        )
         replug_ns: int | None = None
         end_ns = None if seconds is None else start + int(seconds * 1e9)
         last_send, k = start, 0
@@ -160,6 +167,8 @@ class FakeCanTire:
                     epoch, counter0, at["reset"] = int(at["reset"]), 0, None
                 latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
                 send_at = max(last_send, t_last + int(latency))
+                if stall is not None and stall[0] <= send_at < stall[1]:
+                    send_at = stall[1]  # held back: everything goes out at the end of the stall
                 ticks = counter0 + math.floor((t[0] - epoch) * (1 + f.drift_ppm * 1e-6) / lay.time_tick_ns)
                 counts = to_counts(self.signal(np.asarray((t - start) / 1e9, dtype=np.float64)))
                 data = lay.encode(ticks, period_raw, counts)

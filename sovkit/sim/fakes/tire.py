@@ -41,6 +41,9 @@ class TireFaults:
     drift_ppm: float = 0.0  # device clock runs fast by this much
     counter_start_us: int = 0  # device counter at start (near 2**32 to test the wrap)
     reset_at: float | None = None  # seconds after start: device reboots (seq, counter restart)
+    reset_count: int = 1  # reboots from reset_at on (a brown-out loop), reset_every apart
+    reset_every: float = 0.2
+    corrupt_time_every: int = 0  # ascii: a '9' before the counter of every Nth frame's first line
     unplug_at: float | None = None  # seconds after start: cable pulled
     unplug_for: float = 1.0
 
@@ -82,6 +85,7 @@ class FakeTireReport:
     frames_corrupted: list[int] = field(default_factory=list)
     frames_undelivered: list[int] = field(default_factory=list)  # no reader / unplugged
     garbage_bytes: int = 0
+    frames_time_corrupted: list[int] = field(default_factory=list)  # ascii counter corrupted, delivered
     resets: list[int] = field(default_factory=list)  # true ns of each reset
     unplugs: list[list[int]] = field(default_factory=list)  # [unplug ns, replug ns]
     true_ns: list[int] = field(default_factory=list)  # per sample
@@ -131,7 +135,11 @@ class FakeTire:
         period_ns = 1e9 / self.rate
         period_us = round(1e6 / self.rate)
         epoch, counter0, seq = start, f.counter_start_us, 0
-        reset_ns = None if f.reset_at is None else start + int(f.reset_at * 1e9)
+        resets_ns = (
+            []
+            if f.reset_at is None
+            else [start + int((f.reset_at + i * f.reset_every) * 1e9) for i in range(f.reset_count)]
+        )
         unplug_ns = None if f.unplug_at is None else start + int(f.unplug_at * 1e9)
         replug_ns: int | None = None
         connected_since: int | None = None
@@ -146,9 +154,9 @@ class FakeTire:
                 t_last = int(t[-1])
                 if end_ns is not None and t_last > end_ns:
                     break
-                if reset_ns is not None and t_first >= reset_ns:
-                    rep.resets.append(reset_ns)
-                    epoch, counter0, seq, reset_ns = reset_ns, 0, 0, None
+                if resets_ns and t_first >= resets_ns[0]:
+                    rep.resets.append(resets_ns[0])
+                    epoch, counter0, seq = resets_ns.pop(0), 0, 0
                 latency = self.rng.uniform(0, f.jitter_ms * 1e6) if f.jitter_ms else 0.0
                 send_at = max(last_send, t_last + int(latency))
                 dev_us = [counter0 + math.floor((ti - epoch) * (1 + f.drift_ppm * 1e-6) / 1000) for ti in t]
@@ -208,6 +216,9 @@ class FakeTire:
             lines = [
                 f"{(t_us + i * period_us) & 0xFFFFFFFF},{x},{y},{z}\n" for i, (x, y, z) in enumerate(counts.tolist())
             ]
+            if f.corrupt_time_every and k % f.corrupt_time_every == f.corrupt_time_every - 1:
+                lines[0] = "9" + lines[0]  # still a well-formed line: the counter is far ahead
+                self.report.frames_time_corrupted.append(k)
             data = "".join(lines).encode()
             if corrupted:
                 data = data.replace(b",", b";")

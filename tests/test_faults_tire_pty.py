@@ -1,0 +1,77 @@
+"""Issue 11, faults 1 and 4 through a real pty: bursts of resets never end a tire stream."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tests.conftest import tire_rig
+from tests.test_record_pty import read_accel, record_until_fake_ends, to_monotonic
+
+
+def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tire: Any, tmp_path: Path) -> None:
+    # a counter far ahead every 20th frame (5 a second at 500 Hz / 5 lines a frame): each one
+    # is a reset and the next good line another, so ~10 segments start inside every 1 s hold
+    fake = fake_tire("--rate", "500", "--format", "ascii", "--seconds", "4", "--corrupt-time-every", "20")
+    out = tmp_path / "ascii.mcap"
+    report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 500, format="ascii"), out)
+    stats = recorder.drivers[0].stats()
+    assert stats.get("crashes", 0) == 0 and "failure" not in stats
+    delivered = np.array(report["delivered"])
+    n = report["frame_samples"]
+    corrupted = sum(bool(delivered[k * n]) for k in report["frames_time_corrupted"])
+    assert corrupted >= 15
+    assert stats["resets"] == 2 * corrupted  # into the bogus time and back out of it
+    stamps, _, seqs, session = read_accel(out)
+    # every line reached the log (the corrupted ones too: only their counter was wrong)
+    assert len(stamps) == int(delivered.sum())
+    assert len(set(seqs)) == len(seqs)
+    # and the stream went on to the end of the drive, stamped on the host timeline
+    true_ns = np.array(report["true_ns"])
+    mono = to_monotonic(stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"]))
+    truth = to_monotonic(
+        true_ns[delivered], report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"]
+    )
+    assert abs(int(mono[-1]) - int(truth[-1])) < 20_000_000
+
+
+def test_a_burst_of_frame_v1_reboots_is_followed_segment_by_segment(fake_tire: Any, tmp_path: Path) -> None:
+    # the first reboot jumps back from 50 min of uptime, the next five come 0.15 s apart:
+    # counters that step back less than the 2 s latency limit are resets too, not latency
+    fake = fake_tire(
+        "--rate",
+        "500",
+        "--seconds",
+        "4",
+        "--counter-start-us",
+        "3000000000",
+        "--reset-at",
+        "1.5",
+        "--reset-count",
+        "6",
+        "--reset-every",
+        "0.15",
+    )
+    out = tmp_path / "reboots.mcap"
+    report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 500), out)
+    stats = recorder.drivers[0].stats()
+    assert stats.get("crashes", 0) == 0 and "failure" not in stats
+    assert len(report["resets"]) == 6
+    assert stats["resets"] == 6
+    assert stats["late_frames"] <= 5  # a short step back is confirmed by the next frame
+    stamps, _, _, session = read_accel(out)
+    delivered = np.array(report["delivered"])
+    n = report["frame_samples"]
+    assert len(stamps) == int(delivered.sum()) - stats["late_frames"] * n
+    # the samples after the last reboot are stamped on their truth
+    true_ns = np.array(report["true_ns"])[delivered]
+    last_reset = report["resets"][-1]
+    tail = true_ns >= last_reset + 300_000_000
+    mono = to_monotonic(stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"]))
+    truth = to_monotonic(true_ns, report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"])
+    k = int(tail.sum())
+    assert k > 500
+    err = mono[-k:] - truth[-k:]
+    assert np.abs(err).max() < 3_000_000, f"max stamp error {np.abs(err).max() / 1e6:.2f} ms"
