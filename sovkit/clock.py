@@ -98,6 +98,7 @@ class ClockModel:
         self.stalls = 0  # contiguous steps accepted with a latency above max_latency_ns
         self._fits: dict[int, ClockFit] = {}
         self._ended: dict[int, int] = {}  # ended segment -> host ns of its end
+        self._issued: dict[int, int] = {}  # segment -> last stamp issued by stamp()
         self._last_raw = 0
         self._last_ticks = 0
         self._last_host = 0
@@ -171,6 +172,21 @@ class ClockModel:
         """Map unwrapped device ns of ``segment`` (default: current) to host ns."""
         return self._fits[self.segment if segment is None else segment].to_host(device_ns)
 
+    def stamp(self, device_ns: npt.ArrayLike, segment: int, fallback: ClockFit) -> npt.NDArray[np.int64]:
+        """Stamps for device times of ``segment`` issued in device order, monotone per segment.
+
+        Uses the segment's latest fit (``fallback`` once it left the retention); a refit
+        that lowered the line cannot put a stamp before one already issued.
+        """
+        out = self._fits.get(segment, fallback).to_host(device_ns)
+        if len(out) == 0:
+            return out
+        last = self._issued.get(segment)
+        if last is not None:
+            out = np.maximum(out, last)
+        self._issued[segment] = int(out[-1])
+        return out
+
     # internals -----------------------------------------------------------------------
 
     def _stuck_a_wrap_late(self, residual: int, host_ns: int) -> bool:
@@ -204,6 +220,7 @@ class ClockModel:
             if host_ns - ended > self.retain_ns or len(self._ended) > MAX_RETAINED:
                 del self._ended[old]
                 self._fits.pop(old, None)
+                self._issued.pop(old, None)
 
     def _add_point(self, dev_ns: int, host_ns: int) -> None:
         fit = self.fit

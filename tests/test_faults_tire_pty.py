@@ -30,7 +30,9 @@ def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tir
     assert len(set(seqs)) == len(seqs)
     # and the stream went on to the end of the drive, stamped on the host timeline
     true_ns = np.array(report["true_ns"])
-    mono = to_monotonic(stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"]))
+    mono = to_monotonic(
+        stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"])
+    )
     truth = to_monotonic(
         true_ns[delivered], report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"]
     )
@@ -69,7 +71,9 @@ def test_a_burst_of_frame_v1_reboots_is_followed_segment_by_segment(fake_tire: A
     true_ns = np.array(report["true_ns"])[delivered]
     last_reset = report["resets"][-1]
     tail = true_ns >= last_reset + 300_000_000
-    mono = to_monotonic(stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"]))
+    mono = to_monotonic(
+        stamps, int(session["timebase_anchor_realtime_ns"]), int(session["timebase_anchor_monotonic_ns"])
+    )
     truth = to_monotonic(true_ns, report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"])
     k = int(tail.sum())
     assert k > 500

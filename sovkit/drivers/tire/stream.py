@@ -120,7 +120,7 @@ class TireSampleStream:
             p = pending.popleft()
             n = len(p.accel)
             dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
-            stamps = self.clock.fit_or(p.segment, p.fit).to_host(dev) - self.link_latency_ns
+            stamps = self.clock.stamp(dev, p.segment, p.fit) - self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
             topic, host = self.topic, p.host_ns
             seq0 = p.first_index
