@@ -68,6 +68,8 @@ class _Sink:
                 if self._open:
                     self._queue.put(records)
                 else:
+                    if name not in self.lost:
+                        log.warning("%s: records after the end of the log are counted as lost", name)
                     self.lost[name] = self.lost.get(name, 0) + len(records)
 
         return emit
@@ -104,6 +106,11 @@ class Recorder:
         self._sink = _Sink(self._queue)
         self._stop = threading.Event()
         self.stopped_by = ""
+
+    @property
+    def lost_at_stop(self) -> dict[str, int]:
+        """Records each driver handed over after the final drain (in the summary if before it)."""
+        return dict(self._sink.lost)
 
     def request_stop(self, reason: str = "request") -> None:
         """Ask the recording to end (thread- and signal-safe)."""
