@@ -137,9 +137,14 @@ def test_reader_only_a_cut_is_truncation(tmp_path: Path) -> None:
     cut.write_bytes(bytes(data[: len(data) // 2]))
     r = LogReader(cut)
     assert list(r.messages()) and r.contents.truncated
-    # the same bytes followed by more that are not a cut: damage, with its cause
+    # zero-filled blocks after the cut (power loss): still a cut
+    zeros = tmp_path / "zeros.mcap"
+    zeros.write_bytes(bytes(data[: len(data) // 2]) + b"\0" * 70_000)
+    r = LogReader(zeros)
+    assert list(r.messages()) and r.contents.truncated
+    # bytes after the damage that are not a cut: an error with its cause
     bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(data[: len(data) // 2]) + b"\0" * 70_000)
+    bad.write_bytes(bytes(data[: len(data) // 2]) + b"\0" * 70_000 + bytes(data[len(data) // 2 :]))
     with pytest.raises(LogFormatError, match=r"damaged near byte \d+ \(ZstdError"):
         list(LogReader(bad).messages())
 

@@ -4,7 +4,8 @@ A summary section is not needed: schemas, channels, messages, metadata and attac
 are taken as they appear, and a truncated tail ends the iteration with ``truncated`` set
 instead of an exception, so everything written before the cut is still usable. Only what a
 cut produces counts as truncation: the reader ran out of bytes (mcap's ``EndOfFile`` or a
-short ``struct`` read) at the end of the file. Anything else (a damaged chunk, an I/O
+short ``struct`` read) at the end of the file, or the bytes after the failing record are
+all zero (a power cut can leave allocated blocks unwritten). Anything else (a damaged chunk, an I/O
 error) is a :class:`LogFormatError` that names the offset and the cause.
 """
 
@@ -74,6 +75,9 @@ class LogReader:
                         return
                     raise _damaged(self.path, f, exc, started) from exc
                 except Exception as exc:  # mcap, zstd, lz4 or OS errors on bytes that are there
+                    if started and _zero_tail(f):  # a power cut can leave the last blocks zero-filled
+                        c.truncated, c.truncation = True, f"zero-filled tail: {type(exc).__name__}: {exc}"
+                        return
                     raise _damaged(self.path, f, exc, started) from exc
                 started = True
                 if isinstance(rec, Message):
@@ -98,6 +102,14 @@ def _at_end(f: BinaryIO) -> bool:
     """True if nothing is left to read after the failed record."""
     try:
         return f.read(1) == b""
+    except OSError:
+        return False
+
+
+def _zero_tail(f: BinaryIO) -> bool:
+    """True if everything after the failed record is zero bytes (blocks allocated, never written)."""
+    try:
+        return not f.read().strip(b"\0")
     except OSError:
         return False
 
