@@ -2,7 +2,10 @@
 
 Drivers run in their own threads and hand batches of records to a queue; this thread
 is the only one that writes. SIGINT and SIGTERM end the drive the same way the duration
-does: drivers stop and flush, the queue drains, the summary is written.
+does: drivers stop and flush, the queue drains, the summary is written. Records a driver
+hands over after the final drain (a thread that did not stop in time) are counted per
+device as ``records_lost_at_stop``; a driver whose ``stats()`` raises is reported with
+``stats_error`` instead of ending the recording.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.live import RecordListener
 from sovkit.acquisition.writer import LogWriter, WriteError
-from sovkit.configtools import to_dict
+from sovkit.configtools import redact_yaml, to_dict
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
@@ -47,6 +50,35 @@ class RecordingResult:
     stopped_by: str
     devices: dict[str, dict[str, Any]] = field(default_factory=dict)
     error: str = ""
+
+
+class _Sink:
+    """The drivers' way into the queue; once closed, what arrives is counted as lost, per device."""
+
+    def __init__(self, q: queue.SimpleQueue[Sequence[Record]]) -> None:
+        self._queue = q
+        self._lock = threading.Lock()
+        self._open = True
+        self.lost: dict[str, int] = {}
+
+    def emitter(self, name: str) -> Callable[[Sequence[Record]], None]:
+        """The ``emit`` of driver ``name``."""
+
+        def emit(records: Sequence[Record]) -> None:
+            with self._lock:
+                if self._open:
+                    self._queue.put(records)
+                else:
+                    if name not in self.lost:
+                        log.warning("%s: records after the end of the log are counted as lost", name)
+                    self.lost[name] = self.lost.get(name, 0) + len(records)
+
+        return emit
+
+    def close(self) -> None:
+        """From now on records are counted, not queued (called before the final drain)."""
+        with self._lock:
+            self._open = False
 
 
 def build_drivers(rig: RigConfig) -> list[Driver]:
@@ -73,9 +105,15 @@ class Recorder:
         self.drivers = list(drivers) if drivers is not None else build_drivers(rig)
         self.diagnostics_period_ns = int(diagnostics_period * 1e9)
         self._queue: queue.SimpleQueue[Sequence[Record]] = queue.SimpleQueue()
+        self._sink = _Sink(self._queue)
         self._stop = threading.Event()
         self.stopped_by = ""
         self.listener = listener  # live view: gets each written batch, must not block
+
+    @property
+    def lost_at_stop(self) -> dict[str, int]:
+        """Records each driver handed over after the final drain (in the summary if before it)."""
+        return dict(self._sink.lost)
 
     def request_stop(self, reason: str = "request") -> None:
         """Ask the recording to end (thread- and signal-safe)."""
@@ -128,7 +166,7 @@ class Recorder:
         writer.register(DIAG_SPEC)
         self._notify([*(s for d in self.drivers for s in d.describe()), DIAG_SPEC])
         for d in self.drivers:
-            d.start(self._queue.put)
+            d.start(self._sink.emitter(d.name))
         error = ""
         end_at = None if duration is None else start + int(duration * 1e9)
         previous: dict[str, dict[str, Any]] = {}
@@ -156,6 +194,7 @@ class Recorder:
         finally:
             for d in self.drivers:
                 d.stop()
+            self._sink.close()  # a driver still running after stop: its later records are counted
         if not error:
             try:
                 self._drain(writer, timeout=0.0)
@@ -201,12 +240,24 @@ class Recorder:
             self.listener = None
 
     def _stats(self) -> dict[str, dict[str, Any]]:
-        return {d.name: dict(d.stats()) for d in self.drivers}
+        out: dict[str, dict[str, Any]] = {}
+        for d in self.drivers:
+            try:
+                stats = dict(d.stats())
+            except Exception as exc:  # a driver's counters must not end the recording
+                log.exception("%s: stats() failed", d.name)
+                stats = {"stats_error": f"{type(exc).__name__}: {exc}"}
+            lost = self._sink.lost.get(d.name)
+            if lost:
+                stats["records_lost_at_stop"] = lost
+            out[d.name] = stats
+        return out
 
     def _write_session(self, writer: LogWriter, start: int) -> None:
         writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, start))
         if self.rig_text:
-            writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
+            rig_text = redact_yaml(self.rig_text, self.rig)  # no secret enters the log
+            writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), start)
         for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
             attachments = getattr(d, "attachments", None)
             for name, media_type, data in attachments() if attachments is not None else ():
