@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import sovkit
 
 ROOT = Path(sovkit.__file__).parent
@@ -98,11 +100,20 @@ def test_the_graph_check_finds_a_circle() -> None:
     assert ["sovkit.drivers.gnss.nmea", "sovkit.drivers.gnss.serial"] in cycles(graph)
 
 
+@pytest.mark.timeout(600)  # one fork per module: about 20 s on an idle machine, minutes on a loaded one
 def test_every_module_imports_first_in_a_fresh_interpreter() -> None:
     """Each module imported first in its own interpreter (one interpreter per module would be
     slow; a forked child per module gives the same fresh ``sys.modules``)."""
     code = """
 import os, sys, importlib, traceback
+# third-party libraries are imported once in the parent (the children inherit them); only
+# sovkit's own modules must be absent, and they are: the parent has imported none of them
+for heavy in ("numpy", "scipy.signal", "torch", "torchvision", "matplotlib.pyplot", "pyarrow", "cv2", "av", "can"):
+    try:
+        importlib.import_module(heavy)
+    except ImportError:
+        pass
+assert not any(m == "sovkit" or m.startswith("sovkit.") for m in sys.modules)
 bad = []
 for name in sys.argv[1:]:
     pid = os.fork()
