@@ -42,6 +42,9 @@ class Observation:
     segment: int  # increments on every reset
     reset: bool  # this observation started a new segment
     late: bool = False  # behind the newest device time of its segment: not used in the fit
+    # set when this observation confirmed a restart that the previous (late) observation began:
+    # the previous one is the first of the new segment (device time 0), not a stale frame
+    restarted_at: Observation | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +108,7 @@ class ClockModel:
         self._base_ticks = 0
         self._step = 0  # ticks between the last two in-order observations
         self._late_run = 0
+        self._late_first = (0, 0)  # (raw ticks, host ns) of the first observation of a late run
         self._elevated_since: int | None = None
         self._buckets: deque[tuple[int, int, int]] = deque()  # (index, dev_rel, offset)
         self._fit_floor = 0.0  # the fit's offset at the newest point
@@ -154,8 +158,9 @@ class ClockModel:
         if ticks < self._last_ticks:  # behind the newest: a late frame or a corrupted counter
             self._late_run += 1
             if self._late_run >= 2:  # the counter really went back: the device restarted
-                return self._reset(raw_ticks, host_ns)
+                return self._restart_at_first_late(raw_ticks, host_ns)
             self.late += 1
+            self._late_first = (raw_ticks, host_ns)
             return Observation(dev, self.segment, False, late=True)
         self._late_run = 0
         if self._stuck_a_wrap_late(residual, host_ns):
@@ -197,6 +202,20 @@ class ClockModel:
         if self._elevated_since is None:
             self._elevated_since = host_ns
         return host_ns - self._elevated_since > self.max_stall_ns  # a backlog drains sooner
+
+    def _restart_at_first_late(self, raw_ticks: int, host_ns: int) -> Observation:
+        """Two observations behind the newest in a row: the device restarted at the first.
+
+        The new segment starts at the first of them (it was not stale after all: it is no
+        longer counted as late), and this one is observed inside it.
+        """
+        first_raw, first_host = self._late_first
+        self.late -= 1
+        head = self._reset(first_raw, first_host)
+        obs = self.observe(raw_ticks, host_ns)
+        if obs.reset:  # not consistent with the first either: that one stays a lone frame
+            return obs
+        return Observation(obs.device_ns, obs.segment, obs.reset, obs.late, restarted_at=head)
 
     def _reset(self, raw_ticks: int, host_ns: int, *, count: bool = True) -> Observation:
         if count:

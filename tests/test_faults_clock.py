@@ -40,7 +40,12 @@ def test_late_observation_is_not_in_the_fit_and_two_in_a_row_are_a_reset() -> No
     # a counter 1.5 s back that goes on from there: a device restart, confirmed by the next frame
     assert model.observe(1_500_000, HOST0 + 302 * 10 * MS).late
     again = model.observe(1_510_000, HOST0 + 303 * 10 * MS)
-    assert again.reset and model.resets == 1 and model.late == 2
+    # the restart began at the first of the two: it opens the new segment (not late after
+    # all), and this one follows it inside that segment, 10 ms later
+    head = again.restarted_at
+    assert head is not None and head.reset and head.device_ns == 0
+    assert not again.reset and again.segment == head.segment and again.device_ns == 10_000_000
+    assert model.resets == 1 and model.late == 1
 
 
 def test_u16_counter_through_a_one_second_host_stall() -> None:

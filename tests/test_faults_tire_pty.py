@@ -24,7 +24,7 @@ def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tir
     corrupted = sum(bool(delivered[k * n]) for k in report["frames_time_corrupted"])
     assert corrupted >= 15
     assert stats["resets"] == 2 * corrupted  # into the bogus time and back out of it
-    stamps, _, seqs, session = read_accel(out)
+    stamps, _, seqs, session, _ = read_accel(out)
     # every line reached the log (the corrupted ones too: only their counter was wrong)
     assert len(stamps) == int(delivered.sum())
     assert len(set(seqs)) == len(seqs)
@@ -63,7 +63,7 @@ def test_a_burst_of_frame_v1_reboots_is_followed_segment_by_segment(fake_tire: A
     assert len(report["resets"]) == 6
     assert stats["resets"] == 6
     assert stats["late_frames"] <= 5  # a short step back is confirmed by the next frame
-    stamps, _, _, session = read_accel(out)
+    stamps, _, _, session, _ = read_accel(out)
     delivered = np.array(report["delivered"])
     n = report["frame_samples"]
     assert len(stamps) == int(delivered.sum()) - stats["late_frames"] * n

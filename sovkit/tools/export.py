@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from sovkit.alignment.mcap_fast import TopicArrays, read_topics
-from sovkit.errors import LogFormatError, SovError
+from sovkit.errors import ConfigError, LogFormatError, SovError
 from sovkit.schemas.cdr_layout import cdr_dtype
 from sovkit.schemas.registry import decoder
 
@@ -112,7 +112,7 @@ def write_table(table: dict[str, list[Any]], out: str | Path, fmt: str) -> int:
     import pyarrow as pa
 
     if fmt not in FORMATS:
-        raise SovError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+        raise ConfigError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     t = pa.table(table)
     if fmt == "csv":
         import pyarrow.csv as pcsv

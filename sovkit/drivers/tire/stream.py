@@ -5,8 +5,10 @@ held for ``hold_ns`` before they are stamped, so even the first samples of a dri
 mapped with a clock model that has seen a second of data. A held frame keeps the fit its
 segment had when it arrived, so a segment whose fit left the clock model (a burst of
 device resets inside the hold) still gets a stamp: no clock-model corner ends the stream.
-Frames the clock model reports as late (behind the newest device time) are counted and
-left out of the accel topic (their bytes stay on the raw topic).
+Frames the clock model reports as late (behind the newest device time) are kept aside:
+when the next frame confirms that the device restarted at that frame, it becomes the first
+frame of the new segment; otherwise it was stale and is counted (``late_frames``) and left
+out of the accel topic (its bytes stay on the raw topic).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.clock import ClockFit, ClockModel
+from sovkit.clock import ClockFit, ClockModel, Observation
 from sovkit.drivers.tire.adxl375 import CountScaler, TireCalibration
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
@@ -64,6 +66,9 @@ class TireSampleStream:
         self.gaps = 0
         self.resets = 0
         self.late_frames = 0  # behind the newest device time: not stamped, not published
+        # the last late frame (counts, host ns, period ns), until the next frame tells whether
+        # it was stale or the first frame after a device restart
+        self._late_held: tuple[npt.NDArray[np.int16] | npt.NDArray[np.float64], int, float] | None = None
         self.gap_log: list[tuple[int, int]] = []  # (host ns, samples lost)
 
     def describe(self) -> TopicSpec:
@@ -90,10 +95,28 @@ class TireSampleStream:
         tick = self.clock.tick_ns
         span_ticks = int((n - 1) * period_ns) // tick
         obs = self.clock.observe(t_us_first * 1000 // tick + span_ticks, host_ns)
-        dev_first = obs.device_ns - (n - 1) * period_ns
+        held, self._late_held = self._late_held, None
         if obs.late:
             self.late_frames += 1
+            self._late_held = (counts, host_ns, period_ns)
             return self.release(host_ns)
+        if obs.restarted_at is not None and held is not None:  # the held frame began a restart
+            self.late_frames -= 1
+            self._append(obs.restarted_at, *held)
+            obs = Observation(obs.device_ns, obs.segment, False)
+        self._append(obs, counts, host_ns, period_ns)
+        return self.release(host_ns)
+
+    def _append(
+        self,
+        obs: Observation,
+        counts: npt.NDArray[np.int16] | npt.NDArray[np.float64],
+        host_ns: int,
+        period_ns: float,
+    ) -> None:
+        """Count gaps and resets of one in-order frame and queue it for stamping."""
+        n = len(counts)
+        dev_first = obs.device_ns - (n - 1) * period_ns
         if obs.reset:
             self.resets += 1
         elif self._last_dev_ns is not None and self._last_period_ns:
@@ -110,7 +133,6 @@ class TireSampleStream:
         self._pending.append(_Pending(host_ns, obs.segment, fit, dev_first, period_ns, self._index, self.scale(counts)))
         self._index += n
         self.samples += n
-        return self.release(host_ns)
 
     def release(self, now_ns: int, *, everything: bool = False) -> list[Record]:
         """Stamp and encode the frames held longer than ``hold_ns`` (or all of them)."""
