@@ -11,13 +11,23 @@ TOPIC = "/diagnostics"
 SCHEMA = "diagnostic_msgs/msg/DiagnosticArray"
 SPEC = TopicSpec(TOPIC, SCHEMA)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
-PROBLEM_KEYS = ("crc_errors", "samples_lost", "rejected", "disconnects", "resets", "frames_dropped", "dropped")
+PROBLEM_KEYS = (
+    "crc_errors",
+    "samples_lost",
+    "rejected",
+    "disconnects",
+    "resets",
+    "frames_dropped",
+    "dropped",
+    "crashes",
+)
 
 
 def level_of(stats: Mapping[str, object], previous: Mapping[str, object] | None) -> tuple[int, str]:
-    """WARN when a problem counter grew since the last report or on a warning (disk), ERROR on a failure."""
-    if stats.get("failure"):
-        return ERROR, str(stats["failure"])
+    """WARN when a problem counter grew since the last report or on a warning (disk), ERROR while a driver is down."""
+    for key in ("failure", "stats_error"):
+        if stats.get(key):
+            return ERROR, str(stats[key])
     if stats.get("warning"):
         return WARN, str(stats["warning"])
     grown = [

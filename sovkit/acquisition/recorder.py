@@ -8,7 +8,10 @@ batch to the *listeners* (a non-blocking fan-out, e.g. a live view). The calling
 controls: once a second ``/diagnostics`` (drivers, queue, drops, disk), the disk guard and
 the status callback; labels from the operator; SIGINT/SIGTERM, the duration, the disk
 guard or a write error end the drive the same way: drivers stop and flush, the queue
-drains, the summary is written.
+drains, the summary is written. Records a driver hands over after the final drain (a
+thread that did not stop in time) are counted per device as ``records_lost_at_stop``; a
+driver whose ``stats()`` raises is reported with ``stats_error`` instead of ending the
+recording.
 """
 
 from __future__ import annotations
@@ -28,11 +31,13 @@ from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.guard import DiskGuard, DiskState, FreeSpace, statvfs_free
 from sovkit.acquisition.labels import SPEC as LABEL_SPEC
 from sovkit.acquisition.labels import label_record
+from sovkit.acquisition.live import RecordListener
 from sovkit.acquisition.metadata import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
 from sovkit.acquisition.queue import KEEP, RecordQueue
 from sovkit.acquisition.session import SessionWriter
 from sovkit.acquisition.summary import DriveSummary
 from sovkit.acquisition.writer import LogWriter, WriteError
+from sovkit.configtools import redact_yaml
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
@@ -90,6 +95,35 @@ class Status:
     label: dict[str, str]
 
 
+class _Sink:
+    """The drivers' way into the queue; once closed, what arrives is counted as lost, per device."""
+
+    def __init__(self, q: RecordQueue) -> None:
+        self._queue = q
+        self._lock = threading.Lock()
+        self._open = True
+        self.lost: dict[str, int] = {}
+
+    def emitter(self, name: str) -> Callable[[Sequence[Record]], None]:
+        """The ``emit`` of driver ``name``."""
+
+        def emit(records: Sequence[Record]) -> None:
+            with self._lock:
+                if self._open:
+                    self._queue.put(records)
+                    return
+                if name not in self.lost:
+                    log.warning("%s: records after the end of the log are counted as lost", name)
+                self.lost[name] = self.lost.get(name, 0) + len(records)
+
+        return emit
+
+    def close(self) -> None:
+        """From now on records are counted, not queued (called before the final drain)."""
+        with self._lock:
+            self._open = False
+
+
 def build_drivers(rig: RigConfig) -> list[Driver]:
     """One driver per device in the rig."""
     return [driver_class(cfg.kind)(name, cfg) for name, cfg in rig.devices.items()]
@@ -107,6 +141,7 @@ class Recorder:
         drivers: Sequence[Driver] | None = None,
         diagnostics_period: float = 1.0,
         free_space: FreeSpace | None = None,
+        listener: RecordListener | None = None,
     ) -> None:
         self.rig = rig
         self.out = Path(out)
@@ -122,6 +157,10 @@ class Recorder:
             chunk_size=o.chunk_size,
         )
         self.listeners: list[Listener] = []
+        self.listener = listener  # live view: gets the topics, then each written batch; must not block
+        if listener is not None:
+            self.listeners.append(listener.on_records)
+        self._sink = _Sink(self.queue)
         self._stop = threading.Event()
         self.stopped_by = ""
         self.error = ""
@@ -131,6 +170,11 @@ class Recorder:
         self._label_seq = 0
 
     # control ----------------------------------------------------------------------------
+
+    @property
+    def lost_at_stop(self) -> dict[str, int]:
+        """Records each driver handed over after the final drain (in the summary if before it)."""
+        return dict(self._sink.lost)
 
     def request_stop(self, reason: str = "request") -> None:
         """Ask the recording to end (thread- and signal-safe)."""
@@ -212,8 +256,14 @@ class Recorder:
         writer.start()
         if self.label["road_type"] or self.label["lighting"]:
             self.set_label(text="start")
+        if self.listener is not None:
+            try:
+                self.listener.on_specs([*(sp for d in self.drivers for sp in d.describe()), DIAG_SPEC, LABEL_SPEC])
+            except Exception:  # a listener must never stop the recording
+                log.exception("live listener failed; recording continues without it")
+                self.listeners.remove(self.listener.on_records)
         for d in self.drivers:
-            d.start(self.queue.put)
+            d.start(self._sink.emitter(d.name))
         end_at = None if duration is None else start + int(duration * 1e9)
         previous: dict[str, dict[str, Any]] = {}
         next_diag = start + self.diagnostics_period_ns
@@ -235,6 +285,7 @@ class Recorder:
         finally:
             for d in self.drivers:
                 d.stop()
+            self._sink.close()  # a driver still running after stop: its later records are counted
             t = now_ns()
             self.queue.put((diagnostics_record(t, self._stats(t), previous, diag_seq),))
             self.queue.close()
@@ -303,8 +354,22 @@ class Recorder:
 
     # state --------------------------------------------------------------------------------
 
+    def _device_stats(self) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        for d in self.drivers:
+            try:
+                stats = dict(d.stats())
+            except Exception as exc:  # a driver's counters must not end the recording
+                log.exception("%s: stats() failed", d.name)
+                stats = {"stats_error": f"{type(exc).__name__}: {exc}"}
+            lost = self._sink.lost.get(d.name)
+            if lost:
+                stats["records_lost_at_stop"] = lost
+            out[d.name] = stats
+        return out
+
     def _stats(self, t: int, *, check_disk: bool = True) -> dict[str, dict[str, Any]]:
-        out = {d.name: dict(d.stats()) for d in self.drivers}
+        out = self._device_stats()
         s, q = self.session, self.queue
         written = s.bytes_written if s is not None else 0
         disk = self.guard.check(t, written, q.bytes) if check_disk else self.guard.state
@@ -333,7 +398,7 @@ class Recorder:
             elapsed_s=(t - self.start_ns) / 1e9,
             topics=s.topic_counts() if s is not None else {},
             drops=self.queue.drops(),
-            devices={d.name: dict(d.stats()) for d in self.drivers},
+            devices=self._device_stats(),
             disk=self.guard.state,
             bytes_written=s.bytes_written if s is not None else 0,
             part=s.current.index if s is not None else 0,
@@ -345,7 +410,8 @@ class Recorder:
     def _write_session(self, writer: LogWriter, start: int) -> None:
         writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, self.start_ns))
         if self.rig_text:
-            writer.add_attachment("rig.yaml", "application/yaml", self.rig_text.encode(), start)
+            rig_text = redact_yaml(self.rig_text, self.rig)  # no secret enters the log
+            writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), start)
         for d in self.drivers:  # optional hook: files a driver's data depends on (DBC, calibration)
             attachments = getattr(d, "attachments", None)
             for name, media_type, data in attachments() if attachments is not None else ():

@@ -26,7 +26,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from sovkit import __version__
-from sovkit.errors import LogExistsError, SovError
+from sovkit.errors import ConfigError, LogExistsError, SchemaError, SovError
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import msgdef
 
@@ -52,7 +52,7 @@ class LogWriter:
         durable: Callable[[str], bool] | None = None,
     ) -> None:
         if compression not in COMPRESSION:
-            raise SovError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
+            raise ConfigError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
         self.path = Path(path)
         try:
             self._file: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 - closed in finish()
@@ -116,7 +116,7 @@ class LogWriter:
                 if durable is not None and self.unflushed_since is None and durable(r.topic):
                     self.unflushed_since = r.log_time
         except KeyError as exc:
-            raise SovError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
+            raise SchemaError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
         except OSError as exc:
             self._fail(exc)
         self.messages += n

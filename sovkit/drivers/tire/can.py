@@ -15,7 +15,7 @@ from typing import Literal
 import can
 
 from sovkit.drivers.base import ThreadedDriver
-from sovkit.drivers.links.can import CanLink
+from sovkit.drivers.links.can import CanLink, gs_usb_channel
 from sovkit.drivers.tire.adxl375 import TireCalibration
 from sovkit.drivers.tire.can_protocol import CanSignals, CanTireLayout, LayoutError, TireCanProtocol
 from sovkit.record import TopicSpec
@@ -52,7 +52,7 @@ class TireCanConfig:
     timestamps: Literal["auto", "host"] = "auto"  # auto: use python-can's stamp when earlier
     link_latency_us: float = 0.0  # known fixed delay from sample to host receive, subtracted
     calibration: TireCalibration = field(default_factory=TireCalibration)
-    hold_seconds: float = 1.0  # delay before stamping, so the clock model has settled
+    hold_seconds: float = 2.0  # delay before stamping: at 1 s the clock model has not settled (issue 18)
 
     def __post_init__(self) -> None:
         if not self.wheel.isidentifier():
@@ -62,6 +62,10 @@ class TireCanConfig:
                 f"interface {self.interface!r}: not a python-can interface; allowed: "
                 + ", ".join(sorted(can.VALID_INTERFACES))
             )
+        if self.interface == "gs_usb":
+            if self.fd:
+                raise ValueError("fd: true: python-can's gs_usb interface has no CAN FD; use fd: false")
+            gs_usb_channel(self.channel)  # raises ValueError naming the accepted forms
         if not 1 <= self.rate <= 10000:
             raise ValueError(f"rate {self.rate}: expected 1..10000 Hz")
         if self.bitrate <= 0:
@@ -149,6 +153,5 @@ class TireCanDriver(ThreadedDriver):
             recv_errors=link.recv_errors,
             offline_s=round(link.offline_ns / 1e9, 3),
         )
-        if self.failure:
-            out["failure"] = self.failure
+        out.update(self.supervision_stats())
         return out
