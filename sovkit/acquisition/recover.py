@@ -30,7 +30,7 @@ from sovkit.acquisition.metadata import SESSION_METADATA
 from sovkit.acquisition.writer import COMPRESSION, PROFILE
 from sovkit.configtools import build
 from sovkit.drivers.registry import config_class
-from sovkit.errors import LogExistsError, LogFormatError, SovError
+from sovkit.errors import ConfigError, LogExistsError, LogFormatError, SovError
 from sovkit.record import Record
 
 RECOVERY_METADATA = "sov_recovery"
@@ -217,7 +217,7 @@ def recover(sources: list[Path], out: Path, *, compression: str = "zstd") -> Rec
     if out.exists():
         raise LogExistsError(f"{out} exists already, not overwriting.")
     if any(out.resolve() == s.resolve() for s in sources):
-        raise SovError(f"{out}: the output must not be the broken log")
+        raise ConfigError(f"{out}: the output must not be the broken log")
     report = RecoveryReport([str(s) for s in sources], str(out))
     with out.open("xb") as f:
         w = McapWriter(f, compression=COMPRESSION[compression])

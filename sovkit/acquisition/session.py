@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from sovkit.acquisition.writer import LogWriter, WriteError
-from sovkit.errors import LogFormatError, SovError
+from sovkit.errors import LogExistsError, LogFormatError
 from sovkit.record import Record, TopicSpec
 
 MANIFEST_SUFFIX = ".session.json"
@@ -114,7 +114,7 @@ class SessionWriter:
         if self.split:
             for p in (part_path(self.out, 0), manifest_path(self.out)):
                 if p.exists():
-                    raise SovError(f"{p} exists already, not overwriting.")
+                    raise LogExistsError(f"{p} exists already, not overwriting.")
         self.current = self._open(0, self.start_ns)
 
     # parts ------------------------------------------------------------------------------
