@@ -1,45 +1,141 @@
-"""torch ``Dataset`` over a paired dataset directory (imports torch and torchvision lazily)."""
+"""torch datasets over a paired dataset directory: batches read from the memmap and JPEG files.
+
+Nothing is copied whole into memory: the windows stay in ``tactile.npy`` (memory-mapped,
+shared by the loader's worker processes) and images are decoded per batch, at reduced size
+(PIL ``draft`` lets libjpeg decode at 1/2, 1/4 or 1/8 scale), cropped and resized.
+"""
 
 from __future__ import annotations
 
-import io
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
+import torch
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from sovkit.alignment.dataset import PairedDataset
 
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
 
-class TorchPairedDataset:
-    """``(image [3, H, W] float in [0, 1], tactile [3, L] float32, row)`` for a torch DataLoader.
 
-    ``scale`` divides the tactile windows (the VAE's tanh output wants [-1, 1]); images are
-    decoded with Pillow and resized to ``image_size``.
+def tactile_scale(tactile: npt.NDArray[np.float32], indices: Sequence[int], percentile: float) -> npt.NDArray[np.float32]:
+    """Per-channel scale [3]: the ``percentile`` of |a| over (at most 2,000 evenly spaced) train windows."""
+    idx = np.asarray(indices, dtype=np.int64)
+    if len(idx) > 2000:
+        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(np.int64)]
+    a = np.abs(np.asarray(tactile[np.sort(idx)], dtype=np.float32))  # [n, 3, L]
+    scale = np.percentile(a.transpose(1, 0, 2).reshape(3, -1), percentile, axis=1)
+    return np.maximum(scale, 1e-6).astype(np.float32)
+
+
+def decode_image(path: str | Path, crop_top: float, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
+    """JPEG -> [H, W, 3] uint8: decoded at reduced size (draft), top ``crop_top`` cut, resized to ``size``."""
+    from PIL import Image
+
+    h, w = size
+    with Image.open(path) as img:
+        full_w, full_h = img.size
+        need = (w, max(1, round(h / (1 - crop_top))))  # decoded size must still cover the crop
+        img.draft("RGB", (max(need[0], 1), max(need[1], 1)))
+        img = img.convert("RGB")
+        iw, ih = img.size
+        box = (0, round(ih * crop_top), iw, ih)
+        out = img.resize((w, h), Image.Resampling.BILINEAR, box=box)
+        return np.asarray(out, dtype=np.uint8)
+
+
+def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
+    """[B, H, W, 3] uint8 -> [B, 3, H, W] float, ImageNet-normalised (what torchvision ResNets expect)."""
+    x = torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255.0
+    mean = torch.tensor(IMAGENET_MEAN)[None, :, None, None]
+    std = torch.tensor(IMAGENET_STD)[None, :, None, None]
+    return (x - mean) / std
+
+
+class PairBatches(Dataset[dict[str, torch.Tensor]]):
+    """``ds[[i, j, ...]]`` -> one batch dict; use with :func:`make_loader` (batch_size=None).
+
+    Keys: ``index`` [B] (dataset ids), ``speed`` [B] m/s, and on request ``tactile`` [B, 3, L]
+    divided by ``scale``, ``image`` [B, 3, H, W], ``label`` [B] (road_type x lighting class, -1 if unknown).
     """
 
-    def __init__(
-        self,
-        root: str | Path,
-        split: str | None = "train",
-        image_size: tuple[int, int] = (224, 224),
-        scale: float = 1.0,
-    ) -> None:
-        import torch  # noqa: F401  (fail here, with the import error, if torch is missing)
-
+    def __init__(self, root: str | Path, split: str | None, *, scale: npt.NDArray[np.float32] | None = None,
+                 tactile: bool = True, images: bool = False, crop_top: float = 0.4,
+                 image_size: tuple[int, int] = (64, 64), classes: Sequence[str] = ()) -> None:  # fmt: skip
         self.base = PairedDataset(root, split)
-        self.image_size = image_size
-        self.scale = scale
+        self.root = Path(root)
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)[None, :, None]
+        self.tactile, self.images = tactile, images
+        self.crop_top, self.image_size = crop_top, image_size
+        self.classes = {c: i for i, c in enumerate(classes)}
 
     def __len__(self) -> int:
         return len(self.base)
 
-    def __getitem__(self, i: int) -> tuple[Any, Any, dict[str, Any]]:
-        import torch
-        from PIL import Image
+    def row(self, i: int) -> dict[str, Any]:
+        return self.base.rows[self.base.indices[i]]
 
-        item = self.base[i]
-        img = Image.open(io.BytesIO(item.pop("image"))).convert("RGB").resize(self.image_size[::-1])
-        image = torch.from_numpy(np.asarray(img, dtype=np.float32) / 255.0).permute(2, 0, 1)
-        tactile = torch.from_numpy(np.asarray(item.pop("tactile"), dtype=np.float32) / self.scale)
-        return image, tactile, item
+    def __getitem__(self, items: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        rows = [self.row(i) for i in items]
+        j = np.asarray([self.base.indices[i] for i in items], dtype=np.int64)
+        out = {
+            "index": torch.from_numpy(np.asarray([r["id"] for r in rows], dtype=np.int64)),
+            "position": torch.as_tensor(list(items), dtype=torch.long),
+            "speed": torch.tensor([float(r["speed_mps"]) for r in rows], dtype=torch.float32),
+        }
+        if self.tactile:
+            order = np.argsort(j)  # memmap reads in file order
+            win = np.empty((len(j), *self.base.tactile.shape[1:]), dtype=np.float32)
+            win[order] = self.base.tactile[j[order]]
+            out["tactile"] = torch.from_numpy(win / self.scale if self.scale is not None else win)
+        if self.images:
+            imgs = np.stack([decode_image(self.root / r["image"], self.crop_top, self.image_size) for r in rows])
+            out["image"] = images_to_tensor(imgs)
+            out["label"] = torch.tensor([self.classes.get(label_of(r), -1) for r in rows], dtype=torch.long)
+        return out
+
+
+def label_of(row: dict[str, Any]) -> str:
+    """The pretraining label of a pair: road_type x lighting."""
+    return f"{row.get('road_type') or 'unknown'}/{row.get('lighting') or 'unknown'}"
+
+
+class ResumableBatches(Sampler[list[int]]):
+    """Batches of a (distributed) sampler's indices for one epoch, skipping the first ``skip`` batches."""
+
+    def __init__(self, sampler: Sampler[int], batch_size: int, skip: int = 0, drop_last: bool = True) -> None:
+        self.sampler, self.batch_size, self.skip, self.drop_last = sampler, batch_size, skip, drop_last
+
+    def __iter__(self) -> Iterator[list[int]]:
+        idx = list(self.sampler)
+        n = len(idx) // self.batch_size * self.batch_size if self.drop_last else len(idx)
+        for k, start in enumerate(range(0, n, self.batch_size)):
+            if k >= self.skip:
+                yield idx[start : start + self.batch_size]
+
+    def __len__(self) -> int:
+        n = len(self.sampler)  # type: ignore[arg-type]
+        full = n // self.batch_size if self.drop_last else -(-n // self.batch_size)
+        return max(0, full - self.skip)
+
+
+def make_loader(ds: Dataset[Any], n: int, batch_size: int, *, rank: int = 0, world: int = 1, seed: int = 0,
+                epoch: int = 0, skip: int = 0, shuffle: bool = True, workers: int = 0,
+                drop_last: bool = True) -> DataLoader[Any]:  # fmt: skip
+    """A loader of whole batches: DistributedSampler (also for one process), resumable mid-epoch."""
+    sampler: DistributedSampler[Any] = DistributedSampler(
+        ds, num_replicas=world, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last
+    )
+    sampler.set_epoch(epoch)
+    batches = ResumableBatches(sampler, batch_size, skip, drop_last)
+    return DataLoader(ds, sampler=batches, batch_size=None, num_workers=workers)
+
+
+def steps_per_epoch(n: int, batch_size: int, world: int) -> int:
+    """Optimizer steps in one epoch (DistributedSampler with drop_last, then full batches)."""
+    per_rank = n // world if n % world == 0 else -(-(n - world) // world)
+    return per_rank // batch_size

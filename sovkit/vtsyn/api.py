@@ -1,0 +1,51 @@
+"""Entry points used by ``sov train`` and ``sov sample`` (and by tests, in-process)."""
+
+from __future__ import annotations
+
+import platform
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from sovkit.alignment.dataset import DatasetError
+from sovkit.vtsyn.config import config_yaml, load_config
+from sovkit.vtsyn.distributed import make_context, shutdown
+from sovkit.vtsyn.run import Run
+from sovkit.vtsyn.stages import STAGES, Job
+
+
+def train(stage: str, dataset: str | Path, config: str, out: str | Path, *, resume: bool = False,
+          stop_after: int | None = None, quiet: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Run one stage (vae, condition, diffusion) or ``all``; returns {stage: FitResult as dict}."""
+    cfg, _ = load_config(config)
+    text = config_yaml(cfg)
+    root = Path(dataset)
+    if not (root / "manifest.json").exists():
+        raise DatasetError(f"{root}: no manifest.json, not a dataset")
+    ctx = make_context(cfg, quiet)
+    try:
+        torch.manual_seed(cfg.seed)
+        run = Run(out, writer=ctx.is_main)
+        dev = f"{ctx.device} x{ctx.world}" + (f" autocast {ctx.amp_dtype}" if ctx.amp_dtype else " fp32")
+        run.start(text, root, f"{dev} ({platform.processor() or platform.machine()}, torch {torch.__version__})")
+        ctx.barrier()
+        job = Job(cfg, text, root, run, ctx, resume=resume, stop_after=stop_after, quiet=quiet)
+        results: dict[str, Any] = {}
+        for name in STAGES if stage == "all" else (stage,):
+            torch.manual_seed(cfg.seed)
+            r = getattr(job, name)()
+            results[name] = r.__dict__
+            ctx.say(
+                f"{name}: {r.steps} steps, loss {_fmt(r.first_loss)} -> {_fmt(r.last_loss)}, "
+                f"{r.samples_per_s:.0f} samples/s" + ("" if r.finished else " (stopped; continue with --resume)")
+            )
+            if not r.finished:
+                break
+        return results
+    finally:
+        shutdown()
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.4g}"

@@ -1,0 +1,37 @@
+# The sizes the paper states (ResNet18, 256-d condition, linear beta 1e-4..0.02, T = 1000,
+# four ConvLayers with attention after the second) and our choices for what it leaves
+# unstated (window 1024 points, latent 8 x 64, U-Net 64-128-256, epochs, batch, lr):
+# docs/vtsyn.md explains each.
+name: paper
+seed: 0
+data: {workers: 4, scale_percentile: 99.5, crop_top: 0.4, image_size: [224, 224]}
+vae:
+  channels: [64, 128, 128, 256]
+  strides: [2, 2, 2, 2]
+  latent_channels: 8
+  latent_stride: 1
+  heads: 4
+  kl_weight: 1.0e-5
+  train: {epochs: 100, batch_size: 64, lr: 1.0e-3, weight_decay: 1.0e-4, warmup_steps: 500, checkpoint_every: 2000}
+condition:
+  dim: 256
+  weights: null
+  pretrain: true
+  mode: frozen
+  speed: true
+  train: {epochs: 15, batch_size: 64, lr: 3.0e-4, weight_decay: 1.0e-4, warmup_steps: 200, checkpoint_every: 2000}
+unet:
+  channels: [64, 128, 256]
+  blocks: 2
+  time_dim: 256
+  attention: true
+  dropout: 0.1
+diffusion:
+  steps: 1000
+  beta_start: 1.0e-4
+  beta_end: 0.02
+  sigma: beta
+  cond_dropout: 0.1
+  ema: 0.999
+  train: {epochs: 300, batch_size: 128, lr: 2.0e-4, weight_decay: 0.0, warmup_steps: 1000, checkpoint_every: 5000}
+sample: {sampler: ddim, steps: 50, guidance: 1.5, eta: 0.0}

@@ -1,0 +1,91 @@
+"""What each stage minimises: ``forward(batch, noise) -> loss`` of the local batch (DDP-wrappable)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from sovkit.vtsyn.condition import ConditionEmbedding, ImageEncoder, LabelHead
+from sovkit.vtsyn.config import TrainerConfig
+from sovkit.vtsyn.diffusion import GaussianDiffusion
+from sovkit.vtsyn.distributed import Noise
+from sovkit.vtsyn.unet1d import UNet1D
+from sovkit.vtsyn.vae import TactileVAE
+
+
+class Denoiser(nn.Module):
+    """Condition embedding (image feature + speed, null for guidance) + U-Net: the model EMA tracks."""
+
+    def __init__(self, cfg: TrainerConfig) -> None:
+        super().__init__()
+        dim = cfg.condition.dim
+        self.cond = ConditionEmbedding(dim, cfg.condition.speed)
+        self.unet = UNet1D(cfg.unet, cfg.vae.latent_channels, dim)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor,
+                keep: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+        """x [B, Cz, Lz], t [B], feature [B, dim], speed [B] -> eps [B, Cz, Lz]."""
+        return self.unet(x, t, self.cond(feature, speed, keep))  # type: ignore[no-any-return]
+
+    def guided(self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor,
+               guidance: float) -> torch.Tensor:  # fmt: skip
+        """Classifier-free guidance: eps_u + w (eps_c - eps_u); w = 1 is the plain conditional model."""
+        if guidance == 1.0:
+            return self(x, t, feature, speed)
+        b = x.shape[0]
+        keep = torch.cat([torch.ones(b, dtype=torch.bool), torch.zeros(b, dtype=torch.bool)]).to(x.device)
+        eps = self(torch.cat([x, x]), torch.cat([t, t]), torch.cat([feature, feature]), torch.cat([speed, speed]), keep)
+        eps_c, eps_u = eps.chunk(2)
+        return eps_u + guidance * (eps_c - eps_u)
+
+
+def build_denoiser(cfg: TrainerConfig) -> Denoiser:
+    """The denoiser a config describes."""
+    return Denoiser(cfg)
+
+
+class VaeObjective(nn.Module):
+    """Stage 1: reconstruction MSE + kl_weight * KL of the scaled windows."""
+
+    def __init__(self, vae: TactileVAE) -> None:
+        super().__init__()
+        self.vae = vae
+
+    def forward(self, batch: dict[str, torch.Tensor], noise: Noise) -> torch.Tensor:
+        x = batch["tactile"]  # [B, 3, L] in [-1, 1]
+        eps = noise.randn(x.shape[0], self.vae.cfg.latent_channels, x.shape[2] // self.vae.factor)
+        return self.vae.loss(x, eps)
+
+
+class LabelObjective(nn.Module):
+    """Stage 2 (without ImageNet weights): cross-entropy over road_type x lighting."""
+
+    def __init__(self, head: LabelHead) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, batch: dict[str, torch.Tensor], noise: Noise) -> torch.Tensor:
+        return self.head.loss(batch["image"], batch["label"])
+
+
+class DiffusionObjective(nn.Module):
+    """Stage 3: Eq. 8 on normalised VAE latents; condition dropped for a share of samples (CFG)."""
+
+    def __init__(self, denoiser: Denoiser, diffusion: GaussianDiffusion, cond_dropout: float,
+                 encoder: ImageEncoder | None = None) -> None:  # fmt: skip
+        super().__init__()
+        self.denoiser, self.diffusion, self.encoder = denoiser, diffusion, encoder
+        self.cond_dropout = cond_dropout
+
+    def forward(self, batch: dict[str, torch.Tensor], noise: Noise) -> torch.Tensor:
+        z0 = batch["latent"]  # [B, Cz, Lz]
+        b = z0.shape[0]
+        feature = self.encoder(batch["image"]) if self.encoder is not None else batch["feature"]  # [B, dim]
+        t = noise.randint(self.diffusion.steps, b)
+        eps = noise.randn(*z0.shape)
+        keep = noise.rand(b) >= self.cond_dropout
+
+        def model(x: torch.Tensor, tt: torch.Tensor) -> torch.Tensor:
+            return self.denoiser(x, tt, feature, batch["speed"], keep)  # type: ignore[no-any-return]
+
+        return self.diffusion.loss(model, z0, t, eps)

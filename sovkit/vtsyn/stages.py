@@ -1,0 +1,164 @@
+"""The three stages (VAE, condition encoder, latent diffusion) and the whole chain."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import Dataset
+
+from sovkit.alignment.dataset import CHANNELS, PairedDataset, sha256_file
+from sovkit.errors import ConfigError
+from sovkit.vtsyn import checkpoint as ckpt
+from sovkit.vtsyn.condition import ImageEncoder, LabelHead, load_backbone
+from sovkit.vtsyn.config import OptimConfig, TrainerConfig
+from sovkit.vtsyn.data import PairBatches, label_of, make_loader, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.diffusion import GaussianDiffusion
+from sovkit.vtsyn.distributed import Context
+from sovkit.vtsyn.errors import TrainingError
+from sovkit.vtsyn.objectives import DiffusionObjective, LabelObjective, VaeObjective, build_denoiser
+from sovkit.vtsyn.run import Run
+from sovkit.vtsyn.train import EMA, FitResult, fit
+from sovkit.vtsyn.vae import TactileVAE
+
+STAGES = ("vae", "condition", "diffusion")
+
+
+class Job:
+    """One ``sov train`` invocation: config, dataset, run directory, process context."""
+
+    def __init__(self, cfg: TrainerConfig, text: str, dataset: Path, run: Run, ctx: Context, *,
+                 resume: bool = False, stop_after: int | None = None, quiet: bool = False) -> None:  # fmt: skip
+        self.cfg, self.text, self.dataset, self.run, self.ctx = cfg, text, dataset, run, ctx
+        self.resume, self.stop_after, self.quiet = resume, stop_after, quiet
+        self.manifest_sha = sha256_file(dataset / "manifest.json")
+
+    def local_batch(self, opt: OptimConfig) -> int:
+        if opt.batch_size % self.ctx.world:
+            raise ConfigError(f"batch_size {opt.batch_size} is not divisible by {self.ctx.world} processes")
+        return opt.batch_size // self.ctx.world
+
+    def fit(self, stage: str, objective: nn.Module, ds: Dataset[Any], n: int, opt: OptimConfig, workers: int,
+            save: dict[str, nn.Module], extra: dict[str, Any], **kw: Any) -> FitResult:  # fmt: skip
+        b, c = self.local_batch(opt), self.ctx
+
+        def batches(epoch: int, skip: int) -> Any:
+            return make_loader(ds, n, b, rank=c.rank, world=c.world, seed=self.cfg.seed, epoch=epoch, skip=skip,
+                               workers=workers)  # fmt: skip
+
+        extra = {**extra, "manifest_sha256": self.manifest_sha}
+        return fit(stage, objective.to(c.device), c, opt, batches, steps_per_epoch(n, b, c.world), self.run,
+                   save=save, extra=extra, config_text=self.text, resume=self.resume, stop_after=self.stop_after,
+                   quiet=self.quiet, **kw)  # fmt: skip
+
+    def finished(self, stage: str) -> dict[str, Any]:
+        path = ckpt.checkpoint_path(self.run.root, stage)
+        if not path.exists():
+            raise TrainingError(f"{self.run.root}: no {stage} checkpoint; run `sov train {stage}` first")
+        state = ckpt.load(path)
+        if not state["done"]:
+            raise TrainingError(f"{path}: the {stage} stage is unfinished; continue it with --resume")
+        if state["extra"].get("manifest_sha256") != self.manifest_sha:
+            raise TrainingError(f"{path} was trained on another dataset")
+        return state
+
+    def vae(self) -> FitResult:
+        cfg, split = self.cfg, self.cfg.data.train_split
+        base = PairedDataset(self.dataset, split)
+        if not len(base):
+            raise TrainingError(f"{self.dataset}: no pairs in split {split!r}")
+        scale = tactile_scale(base.tactile, base.indices, cfg.data.scale_percentile)
+        vae = TactileVAE(cfg.vae)
+        length = int(base.tactile.shape[2])
+        if length % vae.factor:
+            raise ConfigError(f"vae: window length {length} is not divisible by the VAE's downsampling {vae.factor}")
+        self.run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
+        ds = PairBatches(self.dataset, split, scale=scale)
+        extra = {"scale": [float(s) for s in scale], "length": length}
+        return self.fit("vae", VaeObjective(vae), ds, len(ds), cfg.vae.train, cfg.data.workers, {"vae": vae}, extra)
+
+    def condition(self) -> FitResult:
+        cfg = self.cfg.condition
+        encoder = ImageEncoder(cfg.dim)
+        source = load_backbone(encoder, cfg.weights) if cfg.weights else "random init"
+        d = self.cfg.data
+        rows = PairedDataset(self.dataset, d.train_split)
+        classes = sorted({label_of(rows.rows[j]) for j in rows.indices})
+        head = LabelHead(encoder, len(classes))
+        opt = cfg.train
+        if cfg.pretrain:
+            source += f" + pretrained on {len(classes)} road_type x lighting labels ({opt.epochs} epochs)"
+        else:
+            opt = OptimConfig(epochs=0, batch_size=opt.batch_size, lr=opt.lr)
+        self.ctx.say(f"condition: {source}")
+        self.run.update(condition_weights=source)
+        ds = PairBatches(self.dataset, d.train_split, tactile=False, images=True, crop_top=d.crop_top,
+                         image_size=d.image_size, classes=classes)  # fmt: skip
+        extra = {"classes": classes, "source": source}
+        save = {"encoder": encoder, "head": head.head}
+        return self.fit("condition", LabelObjective(head), ds, len(ds), opt, d.workers, save, extra)
+
+    def diffusion(self) -> FitResult:
+        cfg, d, dev = self.cfg, self.cfg.data, self.ctx.device
+        vae_state, cond_state = self.finished("vae"), self.finished("condition")
+        vae = TactileVAE(cfg.vae).to(dev)
+        vae.load_state_dict(vae_state["model"]["vae"])
+        vae.eval().requires_grad_(False)
+        encoder = ImageEncoder(cfg.condition.dim).to(dev)
+        encoder.load_state_dict(cond_state["model"]["encoder"])
+        finetune = cfg.condition.mode == "finetune"
+        scale = np.asarray(vae_state["extra"]["scale"], dtype=np.float32)
+        ds = PairBatches(self.dataset, d.train_split, scale=scale, images=True, crop_top=d.crop_top,
+                         image_size=d.image_size)  # fmt: skip
+        latents, features = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev)
+        latent_std = float(latents.std())
+        self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {latent_std:.3g}")
+        cached = CachedPairs(ds, {"latent": latents / latent_std, **({} if finetune else {"feature": features})},
+                             images=finetune)  # fmt: skip
+        denoiser = build_denoiser(cfg)
+        dc = cfg.diffusion
+        diffusion = GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma)
+        trainable = encoder.train() if finetune else None
+        objective = DiffusionObjective(denoiser, diffusion, dc.cond_dropout, trainable)
+        save: dict[str, nn.Module] = {"denoiser": denoiser, **({"encoder": encoder} if finetune else {})}
+        extra = {"latent_std": latent_std, "scale": [float(s) for s in scale], "length": vae_state["extra"]["length"]}
+        ema = EMA(denoiser, dc.ema).to(dev)
+        return self.fit("diffusion", objective, cached, len(ds), dc.train, d.workers if finetune else 0, save, extra,
+                        ema=ema, ema_of=denoiser)  # fmt: skip
+
+
+class CachedPairs(Dataset[dict[str, torch.Tensor]]):
+    """Cached per-pair tensors (latents, frozen features) with, on request, the images from disk."""
+
+    def __init__(self, base: PairBatches, tensors: dict[str, torch.Tensor], images: bool) -> None:
+        self.base, self.tensors, self.images = base, tensors, images
+        self.speed = torch.tensor([float(base.row(i)["speed_mps"]) for i in range(len(base))])
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, items: list[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        out = {k: v[items] for k, v in self.tensors.items()}
+        out["speed"] = self.speed[items]
+        if self.images:
+            self.base.tactile = False
+            out["image"] = self.base[items]["image"]
+        return out
+
+
+@torch.no_grad()
+def encode_all(vae: TactileVAE, encoder: ImageEncoder | None, ds: PairBatches, workers: int,
+               device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    """Latent means [N, Cz, Lz] of every pair (dataset order) and, with an encoder, image features [N, dim]."""
+    ds.images = encoder is not None
+    loader = make_loader(ds, len(ds), 64, shuffle=False, drop_last=False, workers=workers)
+    lat, feat = [], []
+    for batch in loader:
+        lat.append(vae.encoder(batch["tactile"].to(device))[0].float().cpu())
+        if encoder is not None:
+            feat.append(encoder(batch["image"].to(device)).float().cpu())
+    ds.images = True
+    return torch.cat(lat), torch.cat(feat) if feat else torch.zeros(0)
