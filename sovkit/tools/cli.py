@@ -21,6 +21,8 @@ COMMANDS = [
     "sovkit.tools.cmd_dataset",
     "sovkit.tools.cmd_devices",
     "sovkit.tools.cmd_fake",
+    "sovkit.tools.cmd_train",
+    "sovkit.tools.cmd_sample",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130

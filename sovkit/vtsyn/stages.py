@@ -114,9 +114,10 @@ class Job:
         ds = PairBatches(self.dataset, d.train_split, scale=scale, images=True, crop_top=d.crop_top,
                          image_size=d.image_size)  # fmt: skip
         latents, features = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev)
-        latent_std = float(latents.std())
-        self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {latent_std:.3g}")
-        cached = CachedPairs(ds, {"latent": latents / latent_std, **({} if finetune else {"feature": features})},
+        mean, std = latents.mean(dim=(0, 2)), latents.std(dim=(0, 2)).clamp_min(1e-6)  # [Cz] each
+        self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {std.mean():.3g}")
+        normalised = (latents - mean[None, :, None]) / std[None, :, None]
+        cached = CachedPairs(ds, {"latent": normalised, **({} if finetune else {"feature": features})},
                              images=finetune)  # fmt: skip
         denoiser = build_denoiser(cfg)
         dc = cfg.diffusion
@@ -124,7 +125,7 @@ class Job:
         trainable = encoder.train() if finetune else None
         objective = DiffusionObjective(denoiser, diffusion, dc.cond_dropout, trainable)
         save: dict[str, nn.Module] = {"denoiser": denoiser, **({"encoder": encoder} if finetune else {})}
-        extra = {"latent_std": latent_std, "scale": [float(s) for s in scale], "length": vae_state["extra"]["length"]}
+        extra = {"latent_mean": mean.tolist(), "latent_std": std.tolist(), "scale": [float(s) for s in scale], "length": vae_state["extra"]["length"]}
         ema = EMA(denoiser, dc.ema).to(dev)
         return self.fit("diffusion", objective, cached, len(ds), dc.train, d.workers if finetune else 0, save, extra,
                         ema=ema, ema_of=denoiser)  # fmt: skip

@@ -28,17 +28,25 @@ Batches = Callable[[int, int], Iterable[dict[str, torch.Tensor]]]  # (epoch, ski
 
 
 class EMA(nn.Module):
-    """Exponential moving average of a module's parameters (buffers copied)."""
+    """Exponential moving average of a module's parameters (buffers copied).
+
+    The decay warms up as min(decay, (1 + n) / (10 + n)) after n updates, so short runs are
+    not dominated by the initial weights.
+    """
 
     def __init__(self, model: nn.Module, decay: float) -> None:
         super().__init__()
         self.decay = decay
         self.shadow = copy.deepcopy(model).requires_grad_(False).eval()
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
+        n = int(self.updates)
+        decay = min(self.decay, (1 + n) / (10 + n))
+        self.updates += 1
         for e, p in zip(self.shadow.parameters(), model.parameters(), strict=True):
-            e.lerp_(p.detach(), 1.0 - self.decay)
+            e.lerp_(p.detach(), 1.0 - decay)
         for e, b in zip(self.shadow.buffers(), model.buffers(), strict=True):
             e.copy_(b)
 
@@ -78,7 +86,7 @@ def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batche
         optimizer.load_state_dict(state["optimizer"])
         scaler.load_state_dict(state["scaler"])
         if ema is not None and state.get("ema") is not None:
-            ema.shadow.load_state_dict(state["ema"])
+            ema.load_state_dict(state["ema"])
         ckpt.set_rng_state(state["rng"], gen)
         step = int(state["step"])
         run.truncate_log(stage, step)
@@ -90,7 +98,7 @@ def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batche
             ckpt.save(path, {
                 "stage": stage, "step": step, "done": done, "total_steps": total, "config": config_text,
                 "model": {n: m.state_dict() for n, m in save.items()}, "optimizer": optimizer.state_dict(),
-                "scaler": scaler.state_dict(), "ema": None if ema is None else ema.shadow.state_dict(),
+                "scaler": scaler.state_dict(), "ema": None if ema is None else ema.state_dict(),
                 "rng": ckpt.rng_state(gen), "extra": extra,
             })  # fmt: skip
         ctx.barrier()

@@ -1,0 +1,81 @@
+"""``sov sample RUN --images IMG... | --dataset DATASET [--split test] --out DIR``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sovkit.errors import SovError
+from sovkit.tools.cmd_train import require_torch
+
+
+def run(args: argparse.Namespace) -> int:
+    """Synthesise tactile windows for images (with a speed) or a dataset split."""
+    require_torch()
+    import numpy as np
+    import torch
+
+    from sovkit.alignment.dataset import PairedDataset
+    from sovkit.vtsyn.sample import Synthesizer
+    from sovkit.vtsyn.samples import plot_samples, write_samples
+
+    if bool(args.images) == bool(args.dataset):
+        raise SovError("give either --images or --dataset")
+    syn = Synthesizer.from_run(args.run, "cuda" if torch.cuda.is_available() else "cpu")
+    sc = syn.cfg.sample
+    sampler, steps = args.sampler or sc.sampler, args.steps or sc.steps
+    guidance = sc.guidance if args.guidance is None else args.guidance
+    real = None
+    if args.images:
+        if syn.cfg.condition.speed and args.speed is None:
+            raise SovError("this model is conditioned on speed (condition.speed: true): give --speed M/S")
+        paths = [Path(p) for p in args.images]
+        rows = [{"image": str(p), "speed_mps": args.speed or 0.0} for p in paths]
+    else:
+        ds = PairedDataset(args.dataset, args.split)
+        js = ds.indices[: args.limit] if args.limit else ds.indices
+        rows = [ds.rows[j] for j in js]
+        paths = [Path(args.dataset) / r["image"] for r in rows]
+        real = np.asarray(ds.tactile[np.asarray(js, dtype=np.int64)], dtype=np.float32)
+    if not rows:
+        raise SovError("nothing to sample: no images / no pairs in that split")
+    feats = syn.features(paths)
+    speed = torch.tensor([float(r["speed_mps"]) for r in rows])
+    windows = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=guidance, eta=args.eta, seed=args.seed)
+    out = Path(args.out)
+    write_samples(out, windows, rows, model=f"vtsyn:{syn.cfg.name}", sampler=sampler, steps=steps, guidance=guidance)
+    plots = plot_samples(out, windows, rows, real, args.max_plots)
+    print(f"{out}: {len(windows)} windows {windows.shape[1:]} ({sampler}, {steps} steps, guidance {guidance:g}), "
+          f"{len(plots)} plots")  # fmt: skip
+    if real is not None:
+        from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match
+
+        match = per_road_spectral_match(real, windows, [str(r["road_type"]) for r in rows])
+        print(f"freq similarity {freq_similarity(real, windows):.3f}; per-road spectral match "
+              + ", ".join(f"{k} {v:.3f}" for k, v in match.items()))  # fmt: skip
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "sample",
+        help="synthesise tactile windows from camera images with a trained run",
+        description="Write samples.npy (float32 [N, 3, L], m/s², on the dataset's distance grid), "
+        "samples.parquet (id, road_type, lighting, split, model, sampler, steps) and one PNG per "
+        "window (real beside synthetic when --dataset is given) into --out.",
+    )
+    p.add_argument("run", help="run directory (sov train)")
+    p.add_argument("--images", nargs="+", metavar="IMG", help="camera JPEG files")
+    p.add_argument("--speed", type=float, help="vehicle speed, m/s, for --images (needed when the model uses speed)")
+    p.add_argument("--dataset", help="paired dataset: synthesise for its pairs")
+    p.add_argument("--split", default="test", help="dataset split (default test)")
+    p.add_argument("--limit", type=int, help="at most this many pairs")
+    p.add_argument("--out", "-o", required=True, help="output directory")
+    p.add_argument("--sampler", choices=["ddpm", "ddim"], help="default: the run's config (ddim)")
+    p.add_argument("--steps", type=int, help="DDIM steps (DDPM always takes all T); default: the config's")
+    p.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = conditional model)")
+    p.add_argument("--eta", type=float, default=0.0, help="DDIM eta (0 = deterministic)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-plots", type=int, default=16, help="PNG files to draw at most (default 16)")
+    p.set_defaults(func=run)

@@ -1,0 +1,65 @@
+"""``sov train vae|condition|diffusion|all DATASET --config tiny|paper|FILE --out RUN [--nproc N]``."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+
+from sovkit.errors import SovError
+
+STAGES = ("vae", "condition", "diffusion", "all")
+
+
+def require_torch() -> None:
+    """One clear line when the train extra is missing."""
+    try:
+        import torch  # noqa: F401
+        import torchvision  # noqa: F401
+    except ImportError as exc:
+        raise SovError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train one stage or the whole chain (re-launched through torchrun for --nproc > 1)."""
+    require_torch()
+    if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
+        argv = [a for a in sys.argv[1:]]
+        i = argv.index("--nproc") if "--nproc" in argv else -1
+        if i >= 0:
+            del argv[i : i + 2]
+        argv = [a for a in argv if not a.startswith("--nproc=")]
+        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={args.nproc}",
+               "-m", "sovkit.tools.cli", *argv]  # fmt: skip
+        return subprocess.run(cmd, check=False).returncode
+    from sovkit.vtsyn.api import train
+
+    train(args.stage, args.dataset, args.config, args.out, resume=args.resume, stop_after=args.stop_after,
+          quiet=args.quiet)  # fmt: skip
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "train",
+        help="train the vtSyn model (VAE, condition encoder, latent diffusion) on a paired dataset",
+        description="Train vtSyn on DATASET into the run directory RUN: 'vae' (tactile VAE), "
+        "'condition' (ResNet18 image encoder: a local weights file and/or pretraining on the "
+        "dataset's road_type x lighting labels), 'diffusion' (conditional 1D U-Net DDPM in the "
+        "frozen VAE's latent), or 'all' in that order. RUN gets config.yaml, run.json, "
+        "losses.jsonl, loss_<stage>.png and checkpoints/.",
+    )
+    p.add_argument("stage", choices=STAGES)
+    p.add_argument("dataset", help="paired dataset directory (sov align)")
+    p.add_argument("--config", "-c", default="tiny", help="tiny | paper | a YAML file (default tiny)")
+    p.add_argument("--out", "-o", required=True, help="run directory (created; one dataset and config per run)")
+    p.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint, exactly")
+    p.add_argument("--stop-after", type=int, metavar="STEPS", help="stop (with a checkpoint) after this step")
+    p.add_argument(
+        "--nproc", type=int, default=1, help="processes on this node: DistributedDataParallel via torchrun "
+        "(gloo on CPU, NCCL on GPUs); for several nodes run torchrun yourself (docs/vtsyn.md)",
+    )  # fmt: skip
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)

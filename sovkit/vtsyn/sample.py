@@ -1,0 +1,88 @@
+"""Synthesis from a trained run: images (+ speed) -> tactile windows [N, 3, L] in m/s²."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from sovkit.vtsyn import checkpoint as ckpt
+from sovkit.vtsyn.condition import ImageEncoder
+from sovkit.vtsyn.config import TrainerConfig, parse_config
+from sovkit.vtsyn.data import decode_image, images_to_tensor
+from sovkit.vtsyn.diffusion import GaussianDiffusion
+from sovkit.vtsyn.errors import CheckpointError
+from sovkit.vtsyn.objectives import Denoiser
+from sovkit.vtsyn.vae import TactileVAE
+
+
+@dataclass
+class Synthesizer:
+    """The frozen pieces of a run: VAE decoder, image encoder, EMA denoiser, schedule, scales."""
+
+    cfg: TrainerConfig
+    vae: TactileVAE
+    encoder: ImageEncoder
+    denoiser: Denoiser
+    diffusion: GaussianDiffusion
+    scale: npt.NDArray[np.float32]  # [3] m/s² per unit of the VAE's [-1, 1]
+    latent_mean: torch.Tensor  # [Cz] per-channel normalisation of the latents
+    latent_std: torch.Tensor  # [Cz]
+    length: int
+    device: torch.device
+
+    @classmethod
+    def from_run(cls, run: str | Path, device: str | torch.device = "cpu") -> Synthesizer:
+        root, dev = Path(run), torch.device(device)
+        states = {s: ckpt.load(ckpt.checkpoint_path(root, s), dev) for s in ("vae", "condition", "diffusion")}
+        if not all(s["done"] for s in states.values()):
+            raise CheckpointError(f"{root}: a stage is unfinished; finish it with `sov train ... --resume`")
+        diff = states["diffusion"]
+        cfg = parse_config(diff["config"])
+        vae = TactileVAE(cfg.vae).to(dev)
+        vae.load_state_dict(states["vae"]["model"]["vae"])
+        encoder = ImageEncoder(cfg.condition.dim).to(dev)
+        encoder.load_state_dict(diff["model"].get("encoder") or states["condition"]["model"]["encoder"])
+        denoiser = Denoiser(cfg).to(dev)
+        ema = diff.get("ema")
+        if ema is not None:
+            ema = {k.removeprefix("shadow."): v for k, v in ema.items() if k.startswith("shadow.")}
+        denoiser.load_state_dict(ema if ema is not None else diff["model"]["denoiser"])
+        dc = cfg.diffusion
+        return cls(cfg, vae.eval(), encoder.eval(), denoiser.eval(),
+                   GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev),
+                   np.asarray(diff["extra"]["scale"], dtype=np.float32),
+                   torch.tensor(diff["extra"]["latent_mean"], device=dev), torch.tensor(diff["extra"]["latent_std"], device=dev),
+                   int(diff["extra"]["length"]), dev)  # fmt: skip
+
+    @torch.no_grad()
+    def features(self, images: Sequence[str | Path], batch: int = 64) -> torch.Tensor:
+        """Image files -> condition features [N, dim] (same crop and resize as training)."""
+        d, out = self.cfg.data, []
+        for i in range(0, len(images), batch):
+            arr = np.stack([decode_image(p, d.crop_top, d.image_size) for p in images[i : i + batch]])
+            out.append(self.encoder(images_to_tensor(arr).to(self.device)).float())
+        return torch.cat(out)
+
+    @torch.no_grad()
+    def generate(self, features: torch.Tensor, speed: torch.Tensor, *, sampler: str = "ddim", steps: int = 50,
+                 guidance: float = 1.0, eta: float = 0.0, seed: int = 0, batch: int = 256) -> npt.NDArray[np.float32]:  # fmt: skip
+        """Features [N, dim] and speeds [N] m/s -> windows [N, 3, L] float32 in m/s²."""
+        gen = torch.Generator(self.device).manual_seed(seed)
+        cz, lz = self.cfg.vae.latent_channels, self.length // self.vae.factor
+        out = []
+        for i in range(0, len(features), batch):
+            f = features[i : i + batch].to(self.device)
+            v = speed[i : i + batch].to(self.device, torch.float32)
+
+            def eps(x: torch.Tensor, t: torch.Tensor, f: torch.Tensor = f, v: torch.Tensor = v) -> torch.Tensor:
+                return self.denoiser.guided(x, t, f, v, guidance)
+
+            z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta, gen, self.device)
+            x = self.vae.decoder(z * self.latent_std[None, :, None] + self.latent_mean[None, :, None]).float().cpu().numpy()  # [b, 3, L] in [-1, 1]
+            out.append(x * self.scale[None, :, None])
+        return np.concatenate(out).astype(np.float32)
