@@ -9,24 +9,23 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch  # the dev extra brings torch and diffusers: these tests never skip
 
-torch = pytest.importorskip("torch")  # the dev extra brings torch; CI must not skip (see pyproject)
-
-from sovkit.errors import ConfigError  # noqa: E402
-from sovkit.vtsyn import checkpoint as ckpt  # noqa: E402
-from sovkit.vtsyn.condition import ConditionEmbedding, ImageEncoder  # noqa: E402
-from sovkit.vtsyn.config import load_config  # noqa: E402
-from sovkit.vtsyn.diffusion import GaussianDiffusion, ddim_timesteps, linear_beta_schedule  # noqa: E402
-from sovkit.vtsyn.distributed import Context  # noqa: E402
-from sovkit.vtsyn.errors import CheckpointError, TrainingError  # noqa: E402
-from sovkit.vtsyn.layers import SyncBatchNorm1d  # noqa: E402
-from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match  # noqa: E402
-from sovkit.vtsyn.objectives import Denoiser  # noqa: E402
-from sovkit.vtsyn.run import Run  # noqa: E402
-from sovkit.vtsyn.train import fit  # noqa: E402
-from sovkit.vtsyn.unet1d import UNet1D  # noqa: E402
-from sovkit.vtsyn.vae import ConvLayer, SelfAttention1D, TactileVAE  # noqa: E402
-from tests.conftest import sov_cmd  # noqa: E402
+from sovkit.errors import ConfigError
+from sovkit.vtsyn import checkpoint as ckpt
+from sovkit.vtsyn.condition import ConditionEmbedding, ImageEncoder
+from sovkit.vtsyn.config import load_config
+from sovkit.vtsyn.diffusion import GaussianDiffusion, ddim_timesteps, linear_beta_schedule
+from sovkit.vtsyn.distributed import Context
+from sovkit.vtsyn.errors import CheckpointError, TrainingError
+from sovkit.vtsyn.layers import SyncBatchNorm1d
+from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match
+from sovkit.vtsyn.objectives import Denoiser
+from sovkit.vtsyn.run import Run
+from sovkit.vtsyn.train import fit
+from sovkit.vtsyn.unet1d import UNet1D
+from sovkit.vtsyn.vae import ConvLayer, SelfAttention1D, TactileVAE
+from tests.conftest import sov_cmd
 
 torch.set_num_threads(1)
 
@@ -86,8 +85,10 @@ def test_unet_condition_and_image_encoder_shapes() -> None:
     assert c.shape == (2, 256) and torch.equal(c[1], emb.null.detach())
     d = Denoiser(cfg)
     assert d.guided(torch.randn(2, 4, 32), torch.tensor([1, 2]), torch.randn(2, 256), torch.ones(2), 2.0).shape == (
-        2, 4, 32,
-    )  # fmt: skip
+        2,
+        4,
+        32,
+    )
 
 
 def test_sync_batchnorm_is_batchnorm_in_one_process() -> None:
@@ -98,7 +99,8 @@ def test_sync_batchnorm_is_batchnorm_in_one_process() -> None:
 
 
 def test_schedule_matches_diffusers() -> None:
-    diffusers = pytest.importorskip("diffusers")
+    import diffusers
+
     ours = GaussianDiffusion(1000, 1e-4, 0.02)
     ref = diffusers.DDPMScheduler(num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, beta_schedule="linear")
     assert torch.allclose(ours.betas.float(), ref.betas, atol=1e-8)
@@ -111,10 +113,12 @@ def test_schedule_matches_diffusers() -> None:
 
 @pytest.mark.parametrize("t", [999, 500, 10, 1])
 def test_ddpm_step_matches_diffusers_fixed_large(t: int) -> None:
-    diffusers = pytest.importorskip("diffusers")
+    import diffusers
+
     ours = GaussianDiffusion(1000, 1e-4, 0.02, sigma="beta")  # paper Eq. 9: sigma_t^2 = 1 - alpha_t
-    ref = diffusers.DDPMScheduler(num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, clip_sample=False,
-                                  variance_type="fixed_large")  # fmt: skip
+    ref = diffusers.DDPMScheduler(
+        num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, clip_sample=False, variance_type="fixed_large"
+    )
     x, eps = torch.randn(2, 4, 16, generator=torch.Generator().manual_seed(1)), torch.randn(2, 4, 16)
     expected = ref.step(eps, t, x, generator=torch.Generator().manual_seed(3)).prev_sample
     z = torch.randn(x.shape, generator=torch.Generator().manual_seed(3))
@@ -123,10 +127,12 @@ def test_ddpm_step_matches_diffusers_fixed_large(t: int) -> None:
 
 
 def test_ddim_steps_match_diffusers() -> None:
-    diffusers = pytest.importorskip("diffusers")
+    import diffusers
+
     ours = GaussianDiffusion(1000, 1e-4, 0.02)
-    ref = diffusers.DDIMScheduler(num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, clip_sample=False,
-                                  set_alpha_to_one=True)  # fmt: skip
+    ref = diffusers.DDIMScheduler(
+        num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, clip_sample=False, set_alpha_to_one=True
+    )
     ref.set_timesteps(50)
     ts = ddim_timesteps(1000, 50)
     assert ts == ref.timesteps.tolist()
@@ -165,8 +171,20 @@ def _fit(tmp: Path, model: Toy, **kw: Any) -> Any:
 
     batches = lambda epoch, skip: [{"x": torch.full((2,), float(i))} for i in range(skip, 4)]  # noqa: E731
     ctx = Context(torch.device("cpu"), None, seed=0, quiet=True)
-    return fit("toy", model, ctx, OptimConfig(epochs=2, batch_size=2, lr=0.1), batches, 4, Run(tmp),
-               save={"toy": model}, extra={"scale": [1.0, 2.0, 3.0]}, config_text="name: toy\n", quiet=True, **kw)  # fmt: skip
+    return fit(
+        "toy",
+        model,
+        ctx,
+        OptimConfig(epochs=2, batch_size=2, lr=0.1),
+        batches=batches,
+        steps_per_epoch=4,
+        run=Run(tmp),
+        save={"toy": model},
+        extra={"scale": [1.0, 2.0, 3.0]},
+        config_text="name: toy\n",
+        quiet=True,
+        **kw,
+    )
 
 
 def test_nan_loss_stops_with_stage_and_step(tmp_path: Path) -> None:
@@ -222,8 +240,12 @@ def test_cli_config_error_is_one_line(tmp_path: Path) -> None:
     bad.write_text("unet: {channels: [30]}\n")
     (tmp_path / "ds").mkdir()
     (tmp_path / "ds" / "manifest.json").write_text("{}")
-    proc = subprocess.run(sov_cmd("train", "vae", str(tmp_path / "ds"), "--config", str(bad), "--out", str(tmp_path / "r")),
-                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        sov_cmd("train", "vae", str(tmp_path / "ds"), "--config", str(bad), "--out", str(tmp_path / "r")),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 1
     assert proc.stderr.strip().splitlines() == [
         f"sov train: error: {bad}: unet: channels: need one or more multiples of 8 (GroupNorm groups)"

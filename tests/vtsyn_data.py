@@ -49,6 +49,19 @@ def make_dataset(root: Path, seed: int) -> Path:
     log = root / f"d{seed}.mcap"
     if not log.exists():
         _run(["simulate", str(root / f"sc{seed}.yaml"), "--out", str(log), "--duration", "80", "-q"])
-    _run(["align", str(log), "--out", str(out), "--length", str(LENGTH), "--keyframe-every", "1",
-          "--config", str(root / "align.yaml"), "-q"])  # fmt: skip
+    _run(
+        [
+            "align",
+            str(log),
+            "--out",
+            str(out),
+            "--length",
+            str(LENGTH),
+            "--keyframe-every",
+            "1",
+            "--config",
+            str(root / "align.yaml"),
+            "-q",
+        ]
+    )
     return out

@@ -5,12 +5,15 @@
    recorder logs them with the real drivers;
 2. ``sov simulate`` writes the whole default drive (six road types, day and night) as fast
    as the CPU allows, through the same protocol decoders;
-3. ``sov align`` turns both logs into a paired visual-tactile dataset and prints Table I.
+3. ``sov align`` turns both logs into a paired visual-tactile dataset and prints Table I;
+4. ``sov train all`` trains the ``tiny`` vtSyn model on it (fewer epochs: a demo, not a model)
+   and ``sov sample`` writes synthetic windows for the dataset's test split.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -43,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     scenario_path = out / "scenario.yaml"
     scenario_path.write_text(scenario_yaml(scenario), encoding="utf-8")
     print(
-        "[1/3] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; "
+        "[1/4] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; "
         f"recording {args.record_seconds:g} s",
         flush=True,
     )
@@ -56,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         fake.stop()
     print(format_info(log_info(recorded)), flush=True)
 
-    print(f"\n[2/3] simulating the default drive ({args.width}x{args.height} camera) -> {simulated}", flush=True)
+    print(f"\n[2/4] simulating the default drive ({args.width}x{args.height} camera) -> {simulated}", flush=True)
     result = Simulation(
         scenario,
         simulated,
@@ -71,13 +74,71 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
 
-    print(f"\n[3/3] aligning both logs -> {out / 'dataset'}", flush=True)
+    print(f"\n[3/4] aligning both logs -> {out / 'dataset'}", flush=True)
     summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment"))
     for name, err in summary["failed"].items():
         print(f"      {name}: {err}", file=sys.stderr)
     print(format_stats(stats(PairedDataset(out / "dataset"))))
+    if not args.no_train:
+        train_demo(out)
     print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0
+
+
+def train_demo(out: Path) -> None:
+    """Step 4: train tiny (epochs cut for the demo) and sample the test split; print a short report."""
+    try:
+        import torchvision  # noqa: F401
+    except ImportError:
+        print("\n[4/4] skipped: the vtSyn trainer needs torch (pip install -e '.[demo]')")
+        return
+    import numpy as np
+    import torch
+    import yaml
+
+    from sovkit.alignment.dataset import PairedDataset
+    from sovkit.vtsyn.api import train
+    from sovkit.vtsyn.config import packaged_config
+    from sovkit.vtsyn.sample import Synthesizer
+    from sovkit.vtsyn.samples import plot_samples, write_samples
+
+    cfg = yaml.safe_load(packaged_config("tiny").read_text())
+    cfg["name"] = "tiny-demo"
+    for stage, epochs in (("vae", 3), ("condition", 1), ("diffusion", 12)):
+        cfg[stage]["train"]["epochs"] = epochs
+    (out / "vtsyn-tiny-demo.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    run = out / "vtsyn-run"
+    print(f"\n[4/4] training vtSyn (tiny config, demo epochs) on the dataset -> {run}", flush=True)
+    results = train("all", out / "dataset", str(out / "vtsyn-tiny-demo.yaml"), run, quiet=True)
+    for stage, r in results.items():
+        print(
+            f"      {stage:9s} {r['steps']:4d} steps  loss {r['first_loss']:.4g} -> {r['last_loss']:.4g}  "
+            f"{r['samples_per_s']:.0f} samples/s"
+        )
+    info = json.loads((run / "run.json").read_text())
+    print(f"      condition weights: {info['condition_weights']}")
+    ds = PairedDataset(out / "dataset", "test")
+    if not len(ds):
+        ds = PairedDataset(out / "dataset")
+    rows = [ds.rows[j] for j in ds.indices[:16]]
+    syn = Synthesizer.from_run(run)
+    feats = syn.features([out / "dataset" / r["image"] for r in rows])
+    windows = syn.generate(feats, torch.tensor([float(r["speed_mps"]) for r in rows]))
+    samples = out / "samples"
+    write_samples(
+        samples,
+        windows,
+        rows,
+        model="vtsyn:tiny-demo",
+        sampler=syn.cfg.sample.sampler,
+        steps=syn.cfg.sample.steps,
+        guidance=syn.cfg.sample.guidance,
+    )
+    plot_samples(samples, windows, rows, np.asarray(ds.tactile[ds.indices[:16]]), 4)
+    print(
+        f"      {len(windows)} synthetic windows {windows.shape[1:]} -> {samples / 'samples.npy'} (+ samples.parquet, "
+        f"plots/)\n      more: sov sample {run} --dataset {out / 'dataset'} --split test --out {out / 'samples'}"
+    )
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -96,4 +157,5 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--sim-seconds", type=float, help="simulated drive length (default: the whole default drive)")
     p.add_argument("--width", type=int, default=320, help="simulated camera width (default 320)")
     p.add_argument("--height", type=int, default=180, help="simulated camera height (default 180)")
+    p.add_argument("--no-train", action="store_true", help="skip step 4 (training the tiny vtSyn model)")
     p.set_defaults(func=run)

@@ -23,36 +23,42 @@ def run(args: argparse.Namespace) -> int:
         raise SovError("give either --images or --dataset")
     syn = Synthesizer.from_run(args.run, "cuda" if torch.cuda.is_available() else "cpu")
     sc = syn.cfg.sample
-    sampler, steps = args.sampler or sc.sampler, args.steps or sc.steps
+    sampler = args.sampler or sc.sampler
+    steps = syn.diffusion.steps if sampler == "ddpm" else args.steps or sc.steps
     guidance = sc.guidance if args.guidance is None else args.guidance
+    eta = sc.eta if args.eta is None else args.eta
     real = None
     if args.images:
-        if syn.cfg.condition.speed and args.speed is None:
-            raise SovError("this model is conditioned on speed (condition.speed: true): give --speed M/S")
+        if (syn.cfg.condition.speed or syn.wheel_radius is not None) and args.speed is None:
+            raise SovError("this model uses the keyframe speed (condition.speed / data.speed_norm): give --speed M/S")
         paths = [Path(p) for p in args.images]
         rows = [{"image": str(p), "speed_mps": args.speed or 0.0} for p in paths]
     else:
         ds = PairedDataset(args.dataset, args.split)
         js = ds.indices[: args.limit] if args.limit else ds.indices
         rows = [ds.rows[j] for j in js]
-        paths = [Path(args.dataset) / r["image"] for r in rows]
+        paths = [Path(args.dataset) / str(r["image"]) for r in rows]
         real = np.asarray(ds.tactile[np.asarray(js, dtype=np.int64)], dtype=np.float32)
     if not rows:
         raise SovError("nothing to sample: no images / no pairs in that split")
     feats = syn.features(paths)
     speed = torch.tensor([float(r["speed_mps"]) for r in rows])
-    windows = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=guidance, eta=args.eta, seed=args.seed)
+    windows = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=guidance, eta=eta, seed=args.seed)
     out = Path(args.out)
     write_samples(out, windows, rows, model=f"vtsyn:{syn.cfg.name}", sampler=sampler, steps=steps, guidance=guidance)
     plots = plot_samples(out, windows, rows, real, args.max_plots)
-    print(f"{out}: {len(windows)} windows {windows.shape[1:]} ({sampler}, {steps} steps, guidance {guidance:g}), "
-          f"{len(plots)} plots")  # fmt: skip
+    print(
+        f"{out}: {len(windows)} windows {windows.shape[1:]} ({sampler}, {steps} steps, guidance {guidance:g}), "
+        f"{len(plots)} plots"
+    )
     if real is not None:
         from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match
 
         match = per_road_spectral_match(real, windows, [str(r["road_type"]) for r in rows])
-        print(f"freq similarity {freq_similarity(real, windows):.3f}; per-road spectral match "
-              + ", ".join(f"{k} {v:.3f}" for k, v in match.items()))  # fmt: skip
+        print(
+            f"freq similarity {freq_similarity(real, windows):.3f}; per-road spectral match "
+            + ", ".join(f"{k} {v:.3f}" for k, v in match.items())
+        )
     return 0
 
 
@@ -75,7 +81,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--sampler", choices=["ddpm", "ddim"], help="default: the run's config (ddim)")
     p.add_argument("--steps", type=int, help="DDIM steps (DDPM always takes all T); default: the config's")
     p.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = conditional model)")
-    p.add_argument("--eta", type=float, default=0.0, help="DDIM eta (0 = deterministic)")
+    p.add_argument("--eta", type=float, help="DDIM eta: 0 deterministic, 1 stochastic (default: the config's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-plots", type=int, default=16, help="PNG files to draw at most (default 16)")
     p.set_defaults(func=run)

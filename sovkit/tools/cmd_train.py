@@ -25,18 +25,33 @@ def run(args: argparse.Namespace) -> int:
     """Train one stage or the whole chain (re-launched through torchrun for --nproc > 1)."""
     require_torch()
     if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
-        argv = [a for a in sys.argv[1:]]
+        argv = list(sys.argv[1:])
         i = argv.index("--nproc") if "--nproc" in argv else -1
         if i >= 0:
             del argv[i : i + 2]
         argv = [a for a in argv if not a.startswith("--nproc=")]
-        cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={args.nproc}",
-               "-m", "sovkit.tools.cli", *argv]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            f"--nproc-per-node={args.nproc}",
+            "-m",
+            "sovkit.tools.cli",
+            *argv,
+        ]
         return subprocess.run(cmd, check=False).returncode
     from sovkit.vtsyn.api import train
 
-    train(args.stage, args.dataset, args.config, args.out, resume=args.resume, stop_after=args.stop_after,
-          quiet=args.quiet)  # fmt: skip
+    train(
+        args.stage,
+        args.dataset,
+        args.config,
+        args.out,
+        resume=args.resume,
+        stop_after=args.stop_after,
+        quiet=args.quiet,
+    )
     return 0
 
 
@@ -58,8 +73,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint, exactly")
     p.add_argument("--stop-after", type=int, metavar="STEPS", help="stop (with a checkpoint) after this step")
     p.add_argument(
-        "--nproc", type=int, default=1, help="processes on this node: DistributedDataParallel via torchrun "
+        "--nproc",
+        type=int,
+        default=1,
+        help="processes on this node: DistributedDataParallel via torchrun "
         "(gloo on CPU, NCCL on GPUs); for several nodes run torchrun yourself (docs/vtsyn.md)",
-    )  # fmt: skip
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -15,8 +15,16 @@ from sovkit.vtsyn.run import Run
 from sovkit.vtsyn.stages import STAGES, Job
 
 
-def train(stage: str, dataset: str | Path, config: str, out: str | Path, *, resume: bool = False,
-          stop_after: int | None = None, quiet: bool = False) -> dict[str, Any]:  # fmt: skip
+def train(
+    stage: str,
+    dataset: str | Path,
+    config: str,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    stop_after: int | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
     """Run one stage (vae, condition, diffusion) or ``all``; returns {stage: FitResult as dict}."""
     cfg, _ = load_config(config)
     text = config_yaml(cfg)

@@ -68,13 +68,11 @@ class ConditionEmbedding(nn.Module):
         super().__init__()
         self.use_speed = speed
         self.image = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, dim))
-        self.speed = (
-            nn.Sequential(nn.Linear(64, dim), nn.SiLU(), nn.Linear(dim, dim)) if speed else None
-        )  # fmt: skip
+        self.speed = nn.Sequential(nn.Linear(64, dim), nn.SiLU(), nn.Linear(dim, dim)) if speed else None
         self.null = nn.Parameter(torch.zeros(dim))
 
     def forward(self, feature: torch.Tensor, speed: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
-        c = self.image(feature)  # [B, dim]
+        c: torch.Tensor = self.image(feature)  # [B, dim]
         if self.speed is not None:
             c = c + self.speed(sinusoidal_embedding(speed / SPEED_UNIT, 64, max_period=1000.0))
         if keep is not None:

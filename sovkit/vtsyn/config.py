@@ -40,6 +40,8 @@ class DataConfig:
 
     workers: int = 2
     scale_percentile: float = 99.5  # per-channel scale = this percentile of |a| on the train split
+    speed_norm: bool = True  # also divide each window by g + v^2 / wheel_radius (its keyframe speed v)
+    wheel_radius_m: float = 0.30
     crop_top: float = 0.4  # fraction of the image height cut from the top (sky, far field)
     image_size: tuple[int, int] = (64, 64)  # H, W after the crop
     train_split: str = "train"

@@ -22,14 +22,29 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
-def tactile_scale(tactile: npt.NDArray[np.float32], indices: Sequence[int], percentile: float) -> npt.NDArray[np.float32]:
-    """Per-channel scale [3]: the ``percentile`` of |a| over (at most 2,000 evenly spaced) train windows."""
+def speed_gain(speed: npt.ArrayLike, radius: float) -> npt.NDArray[np.float32]:
+    """[B] m/s -> [B] m/s²: g + v²/r, the size of what every window carries at that speed (physics.md §5)."""
+    v = np.asarray(speed, dtype=np.float32)
+    return (9.81 + v * v / radius).astype(np.float32)
+
+
+def tactile_scale(
+    tactile: npt.NDArray[np.float32],
+    indices: Sequence[int],
+    percentile: float,
+    gains: npt.NDArray[np.float32] | None = None,
+) -> npt.NDArray[np.float32]:
+    """Per-channel scale [3]: the ``percentile`` of |a| (/ gain) over (at most 2,000 evenly spaced) train windows."""
     idx = np.asarray(indices, dtype=np.int64)
+    pick = np.arange(len(idx))
     if len(idx) > 2000:
-        idx = idx[np.linspace(0, len(idx) - 1, 2000).astype(np.int64)]
-    a = np.abs(np.asarray(tactile[np.sort(idx)], dtype=np.float32))  # [n, 3, L]
+        pick = np.linspace(0, len(idx) - 1, 2000).astype(np.int64)
+    order = np.argsort(idx[pick])
+    a = np.abs(np.asarray(tactile[idx[pick][order]], dtype=np.float32))  # [n, 3, L]
+    if gains is not None:
+        a /= np.asarray(gains, dtype=np.float32)[pick][order][:, None, None]
     scale = np.percentile(a.transpose(1, 0, 2).reshape(3, -1), percentile, axis=1)
-    return np.maximum(scale, 1e-6).astype(np.float32)
+    return np.asarray(np.maximum(scale, 1e-6), dtype=np.float32)
 
 
 def decode_image(path: str | Path, crop_top: float, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
@@ -37,15 +52,13 @@ def decode_image(path: str | Path, crop_top: float, size: tuple[int, int]) -> np
     from PIL import Image
 
     h, w = size
-    with Image.open(path) as img:
-        full_w, full_h = img.size
-        need = (w, max(1, round(h / (1 - crop_top))))  # decoded size must still cover the crop
-        img.draft("RGB", (max(need[0], 1), max(need[1], 1)))
-        img = img.convert("RGB")
-        iw, ih = img.size
-        box = (0, round(ih * crop_top), iw, ih)
-        out = img.resize((w, h), Image.Resampling.BILINEAR, box=box)
-        return np.asarray(out, dtype=np.uint8)
+    with Image.open(path) as jpeg:
+        need = (w, max(1, round(h / (1 - crop_top))))  # the decoded size must still cover the crop
+        jpeg.draft("RGB", need)  # libjpeg decodes at 1/2, 1/4 or 1/8 scale when that is enough
+        img = jpeg.convert("RGB")
+    iw, ih = img.size
+    box = (0, round(ih * crop_top), iw, ih)
+    return np.asarray(img.resize((w, h), Image.Resampling.BILINEAR, box=box), dtype=np.uint8)
 
 
 def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
@@ -59,19 +72,38 @@ def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
 class PairBatches(Dataset[dict[str, torch.Tensor]]):
     """``ds[[i, j, ...]]`` -> one batch dict; use with :func:`make_loader` (batch_size=None).
 
+    Windows are divided by ``scale`` and, with ``wheel_radius``, by their speed_gain.
+
     Keys: ``index`` [B] (dataset ids), ``speed`` [B] m/s, and on request ``tactile`` [B, 3, L]
     divided by ``scale``, ``image`` [B, 3, H, W], ``label`` [B] (road_type x lighting class, -1 if unknown).
     """
 
-    def __init__(self, root: str | Path, split: str | None, *, scale: npt.NDArray[np.float32] | None = None,
-                 tactile: bool = True, images: bool = False, crop_top: float = 0.4,
-                 image_size: tuple[int, int] = (64, 64), classes: Sequence[str] = ()) -> None:  # fmt: skip
+    def __init__(
+        self,
+        root: str | Path,
+        split: str | None,
+        *,
+        scale: npt.NDArray[np.float32] | None = None,
+        tactile: bool = True,
+        images: bool = False,
+        crop_top: float = 0.4,
+        image_size: tuple[int, int] = (64, 64),
+        classes: Sequence[str] = (),
+        wheel_radius: float | None = None,
+    ) -> None:
         self.base = PairedDataset(root, split)
         self.root = Path(root)
         self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)[None, :, None]
         self.tactile, self.images = tactile, images
         self.crop_top, self.image_size = crop_top, image_size
         self.classes = {c: i for i, c in enumerate(classes)}
+        self.wheel_radius = wheel_radius  # not None: windows are also divided by speed_gain
+
+    def gains(self) -> npt.NDArray[np.float32] | None:
+        """speed_gain of every pair in this split (None without speed normalisation)."""
+        if self.wheel_radius is None:
+            return None
+        return speed_gain([self.row(i)["speed_mps"] for i in range(len(self))], self.wheel_radius)
 
     def __len__(self) -> int:
         return len(self.base)
@@ -91,6 +123,8 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
             order = np.argsort(j)  # memmap reads in file order
             win = np.empty((len(j), *self.base.tactile.shape[1:]), dtype=np.float32)
             win[order] = self.base.tactile[j[order]]
+            if self.wheel_radius is not None:
+                win /= speed_gain([r["speed_mps"] for r in rows], self.wheel_radius)[:, None, None]
             out["tactile"] = torch.from_numpy(win / self.scale if self.scale is not None else win)
         if self.images:
             imgs = np.stack([decode_image(self.root / r["image"], self.crop_top, self.image_size) for r in rows])
@@ -123,9 +157,20 @@ class ResumableBatches(Sampler[list[int]]):
         return max(0, full - self.skip)
 
 
-def make_loader(ds: Dataset[Any], n: int, batch_size: int, *, rank: int = 0, world: int = 1, seed: int = 0,
-                epoch: int = 0, skip: int = 0, shuffle: bool = True, workers: int = 0,
-                drop_last: bool = True) -> DataLoader[Any]:  # fmt: skip
+def make_loader(
+    ds: Dataset[Any],
+    n: int,
+    batch_size: int,
+    *,
+    rank: int = 0,
+    world: int = 1,
+    seed: int = 0,
+    epoch: int = 0,
+    skip: int = 0,
+    shuffle: bool = True,
+    workers: int = 0,
+    drop_last: bool = True,
+) -> DataLoader[Any]:
     """A loader of whole batches: DistributedSampler (also for one process), resumable mid-epoch."""
     sampler: DistributedSampler[Any] = DistributedSampler(
         ds, num_replicas=world, rank=rank, shuffle=shuffle, seed=seed, drop_last=drop_last

@@ -5,6 +5,7 @@ Indices are 0-based like diffusers: t = 0..T-1, beta[0] = beta_start, alpha_bar[
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -29,6 +30,12 @@ EpsFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # (x_t [B, ...], t
 
 class GaussianDiffusion(nn.Module):
     """Forward noising, the noise-prediction loss, and the two samplers; constants as float64 buffers."""
+
+    betas: torch.Tensor
+    alphas: torch.Tensor
+    alphas_cumprod: torch.Tensor
+    alphas_cumprod_prev: torch.Tensor
+    posterior_variance: torch.Tensor
 
     def __init__(self, steps: int = 1000, beta_start: float = 1e-4, beta_end: float = 0.02, sigma: str = "beta"):
         super().__init__()
@@ -64,28 +71,44 @@ class GaussianDiffusion(nn.Module):
     def ddpm_step(self, x: torch.Tensor, eps: torch.Tensor, t: int, z: torch.Tensor) -> torch.Tensor:
         """Eq. 9: x_{t-1} = (x_t - beta_t / sqrt(1 - abar_t) eps) / sqrt(alpha_t) + sigma_t z (no noise at t = 0)."""
         beta, alpha, abar = float(self.betas[t]), float(self.alphas[t]), float(self.alphas_cumprod[t])
-        mean = (x - beta / (1 - abar) ** 0.5 * eps) / alpha**0.5
+        mean: torch.Tensor = (x - beta / math.sqrt(1 - abar) * eps) / math.sqrt(alpha)
         if t == 0:
             return mean
         var = beta if self.sigma == "beta" else float(self.posterior_variance[t])
-        return mean + var**0.5 * z
+        return mean + math.sqrt(var) * z
 
-    def ddim_step(self, x: torch.Tensor, eps: torch.Tensor, t: int, t_prev: int, eta: float = 0.0,
-                  z: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def ddim_step(
+        self,
+        x: torch.Tensor,
+        eps: torch.Tensor,
+        t: int,
+        t_prev: int,
+        *,
+        eta: float = 0.0,
+        z: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """One DDIM update t -> t_prev (t_prev < 0: to the clean sample, abar = 1)."""
         abar = float(self.alphas_cumprod[t])
         abar_prev = float(self.alphas_cumprod[t_prev]) if t_prev >= 0 else 1.0
-        x0 = (x - (1 - abar) ** 0.5 * eps) / abar**0.5
-        sigma = eta * ((1 - abar_prev) / (1 - abar) * (1 - abar / abar_prev)) ** 0.5
-        out = abar_prev**0.5 * x0 + (1 - abar_prev - sigma**2) ** 0.5 * eps
+        x0 = (x - math.sqrt(1 - abar) * eps) / math.sqrt(abar)
+        sigma = eta * math.sqrt((1 - abar_prev) / (1 - abar) * (1 - abar / abar_prev))
+        out: torch.Tensor = math.sqrt(abar_prev) * x0 + math.sqrt(max(0.0, 1 - abar_prev - sigma**2)) * eps
         if sigma > 0 and z is not None:
             out = out + sigma * z
         return out
 
     @torch.no_grad()
-    def sample(self, eps_model: EpsFn, shape: tuple[int, ...], sampler: str = "ddim", steps: int = 50,
-               eta: float = 0.0, generator: torch.Generator | None = None,
-               device: torch.device | str = "cpu") -> torch.Tensor:  # fmt: skip
+    def sample(
+        self,
+        eps_model: EpsFn,
+        shape: tuple[int, ...],
+        sampler: str = "ddim",
+        steps: int = 50,
+        *,
+        eta: float = 0.0,
+        generator: torch.Generator | None = None,
+        device: torch.device | str = "cpu",
+    ) -> torch.Tensor:
         """x_T ~ N(0, I) -> x_0, by ancestral DDPM (all T steps) or DDIM (``steps`` steps)."""
         x = torch.randn(shape, generator=generator, device=device)
 
@@ -104,5 +127,5 @@ class GaussianDiffusion(nn.Module):
         ts = ddim_timesteps(self.steps, steps)
         for i, t in enumerate(ts):
             t_prev = ts[i + 1] if i + 1 < len(ts) else -1
-            x = self.ddim_step(x, eps_model(x, tt(t)), t, t_prev, eta, noise() if eta > 0 else None)
+            x = self.ddim_step(x, eps_model(x, tt(t)), t, t_prev, eta=eta, z=noise() if eta > 0 else None)
         return x

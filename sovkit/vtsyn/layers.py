@@ -20,12 +20,13 @@ class SyncBatchNorm1d(nn.BatchNorm1d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: [B, C, L]
         if not (self.training and dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1):
-            return super().forward(x)
+            out: torch.Tensor = super().forward(x)
+            return out
         from torch.distributed.nn.functional import all_reduce
 
         n_local = torch.tensor([x.shape[0] * x.shape[2]], dtype=x.dtype, device=x.device)
         stats = torch.cat([x.sum(dim=(0, 2)), (x * x).sum(dim=(0, 2)), n_local])  # [2C+1]
-        stats = all_reduce(stats)
+        stats = all_reduce(stats)  # type: ignore[no-untyped-call]
         c = x.shape[1]
         n = stats[-1]
         mean = stats[:c] / n  # [C]
@@ -37,7 +38,7 @@ class SyncBatchNorm1d(nn.BatchNorm1d):
                 self.running_var.lerp_((var * n / (n - 1)).detach(), m)
                 if self.num_batches_tracked is not None:
                     self.num_batches_tracked.add_(1)
-        y = (x - mean[None, :, None]) / torch.sqrt(var[None, :, None] + self.eps)
+        y: torch.Tensor = (x - mean[None, :, None]) / torch.sqrt(var[None, :, None] + self.eps)
         if self.affine:
             y = y * self.weight[None, :, None] + self.bias[None, :, None]
         return y

@@ -23,7 +23,8 @@ def magnitude_spectrum(x: Array) -> Array:
 
 
 def _cos(a: Array, b: Array) -> Array:
-    return (a * b).sum(-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    den = np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
+    return np.asarray((a * b).sum(-1) / den, dtype=np.float64)
 
 
 def freq_similarity(real: Array, synthetic: Array) -> float:
@@ -32,7 +33,7 @@ def freq_similarity(real: Array, synthetic: Array) -> float:
 
 
 def per_road_spectral_match(real: Array, synthetic: Array, roads: Sequence[str]) -> dict[str, float]:
-    """Per road type: cosine similarity of the mean |rfft| of its real and of its synthetic windows (mean over channels)."""
+    """Per road type: cosine similarity of the mean |rfft| of its real and its synthetic windows (channel mean)."""
     r, s = magnitude_spectrum(real), magnitude_spectrum(synthetic)
     labels = np.asarray(roads)
     return {

@@ -22,20 +22,28 @@ class Denoiser(nn.Module):
         self.cond = ConditionEmbedding(dim, cfg.condition.speed)
         self.unet = UNet1D(cfg.unet, cfg.vae.latent_channels, dim)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor,
-                keep: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    def forward(
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        feature: torch.Tensor,
+        speed: torch.Tensor,
+        keep: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """x [B, Cz, Lz], t [B], feature [B, dim], speed [B] -> eps [B, Cz, Lz]."""
         return self.unet(x, t, self.cond(feature, speed, keep))  # type: ignore[no-any-return]
 
-    def guided(self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor,
-               guidance: float) -> torch.Tensor:  # fmt: skip
+    def guided(
+        self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor, guidance: float
+    ) -> torch.Tensor:
         """Classifier-free guidance: eps_u + w (eps_c - eps_u); w = 1 is the plain conditional model."""
         if guidance == 1.0:
-            return self(x, t, feature, speed)
+            out: torch.Tensor = self(x, t, feature, speed)
+            return out
         b = x.shape[0]
         keep = torch.cat([torch.ones(b, dtype=torch.bool), torch.zeros(b, dtype=torch.bool)]).to(x.device)
         eps = self(torch.cat([x, x]), torch.cat([t, t]), torch.cat([feature, feature]), torch.cat([speed, speed]), keep)
-        eps_c, eps_u = eps.chunk(2)
+        eps_c, eps_u = torch.Tensor.chunk(eps, 2)
         return eps_u + guidance * (eps_c - eps_u)
 
 
@@ -71,8 +79,9 @@ class LabelObjective(nn.Module):
 class DiffusionObjective(nn.Module):
     """Stage 3: Eq. 8 on normalised VAE latents; condition dropped for a share of samples (CFG)."""
 
-    def __init__(self, denoiser: Denoiser, diffusion: GaussianDiffusion, cond_dropout: float,
-                 encoder: ImageEncoder | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, denoiser: Denoiser, diffusion: GaussianDiffusion, cond_dropout: float, encoder: ImageEncoder | None = None
+    ) -> None:
         super().__init__()
         self.denoiser, self.diffusion, self.encoder = denoiser, diffusion, encoder
         self.cond_dropout = cond_dropout

@@ -13,7 +13,7 @@ import torch
 from sovkit.vtsyn import checkpoint as ckpt
 from sovkit.vtsyn.condition import ImageEncoder
 from sovkit.vtsyn.config import TrainerConfig, parse_config
-from sovkit.vtsyn.data import decode_image, images_to_tensor
+from sovkit.vtsyn.data import decode_image, images_to_tensor, speed_gain
 from sovkit.vtsyn.diffusion import GaussianDiffusion
 from sovkit.vtsyn.errors import CheckpointError
 from sovkit.vtsyn.objectives import Denoiser
@@ -33,6 +33,7 @@ class Synthesizer:
     latent_mean: torch.Tensor  # [Cz] per-channel normalisation of the latents
     latent_std: torch.Tensor  # [Cz]
     length: int
+    wheel_radius: float | None  # windows were also divided by speed_gain(v, r)
     device: torch.device
 
     @classmethod
@@ -53,11 +54,19 @@ class Synthesizer:
             ema = {k.removeprefix("shadow."): v for k, v in ema.items() if k.startswith("shadow.")}
         denoiser.load_state_dict(ema if ema is not None else diff["model"]["denoiser"])
         dc = cfg.diffusion
-        return cls(cfg, vae.eval(), encoder.eval(), denoiser.eval(),
-                   GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev),
-                   np.asarray(diff["extra"]["scale"], dtype=np.float32),
-                   torch.tensor(diff["extra"]["latent_mean"], device=dev), torch.tensor(diff["extra"]["latent_std"], device=dev),
-                   int(diff["extra"]["length"]), dev)  # fmt: skip
+        return cls(
+            cfg,
+            vae.eval(),
+            encoder.eval(),
+            denoiser.eval(),
+            GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev),
+            np.asarray(diff["extra"]["scale"], dtype=np.float32),
+            torch.tensor(diff["extra"]["latent_mean"], device=dev),
+            torch.tensor(diff["extra"]["latent_std"], device=dev),
+            int(diff["extra"]["length"]),
+            diff["extra"].get("wheel_radius"),
+            dev,
+        )
 
     @torch.no_grad()
     def features(self, images: Sequence[str | Path], batch: int = 64) -> torch.Tensor:
@@ -69,9 +78,24 @@ class Synthesizer:
         return torch.cat(out)
 
     @torch.no_grad()
-    def generate(self, features: torch.Tensor, speed: torch.Tensor, *, sampler: str = "ddim", steps: int = 50,
-                 guidance: float = 1.0, eta: float = 0.0, seed: int = 0, batch: int = 256) -> npt.NDArray[np.float32]:  # fmt: skip
-        """Features [N, dim] and speeds [N] m/s -> windows [N, 3, L] float32 in m/s²."""
+    def generate(
+        self,
+        features: torch.Tensor,
+        speed: torch.Tensor,
+        *,
+        sampler: str | None = None,
+        steps: int | None = None,
+        guidance: float | None = None,
+        eta: float | None = None,
+        seed: int = 0,
+        batch: int = 256,
+    ) -> npt.NDArray[np.float32]:
+        """Features [N, dim], speeds [N] m/s -> windows [N, 3, L] float32 m/s² (defaults: config ``sample``)."""
+        sc = self.cfg.sample
+        sampler = sc.sampler if sampler is None else sampler
+        steps = sc.steps if steps is None else steps
+        guidance = sc.guidance if guidance is None else guidance
+        eta = sc.eta if eta is None else eta
         gen = torch.Generator(self.device).manual_seed(seed)
         cz, lz = self.cfg.vae.latent_channels, self.length // self.vae.factor
         out = []
@@ -82,7 +106,22 @@ class Synthesizer:
             def eps(x: torch.Tensor, t: torch.Tensor, f: torch.Tensor = f, v: torch.Tensor = v) -> torch.Tensor:
                 return self.denoiser.guided(x, t, f, v, guidance)
 
-            z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta, gen, self.device)
-            x = self.vae.decoder(z * self.latent_std[None, :, None] + self.latent_mean[None, :, None]).float().cpu().numpy()  # [b, 3, L] in [-1, 1]
-            out.append(x * self.scale[None, :, None])
+            z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta=eta, generator=gen, device=self.device)
+            x = self.vae.decoder(z * self.latent_std[None, :, None] + self.latent_mean[None, :, None])
+            out.append(self.from_model(x.float().cpu().numpy(), v.cpu().numpy()))  # [b, 3, L] m/s²
         return np.concatenate(out).astype(np.float32)
+
+    def gain(self, speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """[N, 3, 1] factor between the model's [-1, 1] and m/s² for windows at these speeds."""
+        g = np.ones(len(np.atleast_1d(speed)), np.float32)
+        if self.wheel_radius is not None:
+            g = speed_gain(speed, self.wheel_radius)
+        return g[:, None, None] * self.scale[None, :, None]
+
+    def to_model(self, windows: npt.NDArray[np.float32], speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """m/s² windows [N, 3, L] -> the VAE's input scale."""
+        return (windows / self.gain(speed)).astype(np.float32)
+
+    def from_model(self, x: npt.NDArray[np.float32], speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """VAE output [N, 3, L] -> m/s²."""
+        return (x * self.gain(speed)).astype(np.float32)

@@ -14,8 +14,16 @@ from sovkit.alignment.dataset import CHANNELS
 COLUMNS = ("id", "road_type", "lighting", "split", "model", "sampler", "steps", "guidance", "image", "speed_mps")
 
 
-def write_samples(out: Path, windows: npt.NDArray[np.float32], rows: Sequence[dict[str, Any]], *,
-                  model: str, sampler: str, steps: int, guidance: float) -> None:  # fmt: skip
+def write_samples(
+    out: Path,
+    windows: npt.NDArray[np.float32],
+    rows: Sequence[dict[str, Any]],
+    *,
+    model: str,
+    sampler: str,
+    steps: int,
+    guidance: float,
+) -> None:
     """samples.npy and samples.parquet (one row per window, joinable to the dataset by ``id``)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -37,8 +45,13 @@ def write_samples(out: Path, windows: npt.NDArray[np.float32], rows: Sequence[di
     pq.write_table(pa.table(table), out / "samples.parquet")
 
 
-def plot_samples(out: Path, windows: npt.NDArray[np.float32], rows: Sequence[dict[str, Any]],
-                 real: npt.NDArray[np.float32] | None, max_plots: int) -> list[Path]:  # fmt: skip
+def plot_samples(
+    out: Path,
+    windows: npt.NDArray[np.float32],
+    rows: Sequence[dict[str, Any]],
+    real: npt.NDArray[np.float32] | None,
+    max_plots: int,
+) -> list[Path]:
     """One PNG per window (at most ``max_plots``): three axes over distance, real beside synthetic."""
     import matplotlib as mpl
 

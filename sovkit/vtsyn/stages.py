@@ -6,16 +6,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from torch import nn
 from torch.utils.data import Dataset
 
 from sovkit.alignment.dataset import CHANNELS, PairedDataset, sha256_file
 from sovkit.errors import ConfigError
 from sovkit.vtsyn import checkpoint as ckpt
+from sovkit.vtsyn.cache import CachedPairs, encode_all
 from sovkit.vtsyn.condition import ImageEncoder, LabelHead, load_backbone
 from sovkit.vtsyn.config import OptimConfig, TrainerConfig
-from sovkit.vtsyn.data import PairBatches, label_of, make_loader, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.data import PairBatches, label_of, make_loader, speed_gain, steps_per_epoch, tactile_scale
 from sovkit.vtsyn.diffusion import GaussianDiffusion
 from sovkit.vtsyn.distributed import Context
 from sovkit.vtsyn.errors import TrainingError
@@ -30,8 +30,18 @@ STAGES = ("vae", "condition", "diffusion")
 class Job:
     """One ``sov train`` invocation: config, dataset, run directory, process context."""
 
-    def __init__(self, cfg: TrainerConfig, text: str, dataset: Path, run: Run, ctx: Context, *,
-                 resume: bool = False, stop_after: int | None = None, quiet: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cfg: TrainerConfig,
+        text: str,
+        dataset: Path,
+        run: Run,
+        ctx: Context,
+        *,
+        resume: bool = False,
+        stop_after: int | None = None,
+        quiet: bool = False,
+    ) -> None:
         self.cfg, self.text, self.dataset, self.run, self.ctx = cfg, text, dataset, run, ctx
         self.resume, self.stop_after, self.quiet = resume, stop_after, quiet
         self.manifest_sha = sha256_file(dataset / "manifest.json")
@@ -41,18 +51,43 @@ class Job:
             raise ConfigError(f"batch_size {opt.batch_size} is not divisible by {self.ctx.world} processes")
         return opt.batch_size // self.ctx.world
 
-    def fit(self, stage: str, objective: nn.Module, ds: Dataset[Any], n: int, opt: OptimConfig, workers: int,
-            save: dict[str, nn.Module], extra: dict[str, Any], **kw: Any) -> FitResult:  # fmt: skip
+    def fit(
+        self,
+        stage: str,
+        objective: nn.Module,
+        ds: Dataset[Any],
+        n: int,
+        opt: OptimConfig,
+        *,
+        workers: int,
+        save: dict[str, nn.Module],
+        extra: dict[str, Any],
+        **kw: Any,
+    ) -> FitResult:
         b, c = self.local_batch(opt), self.ctx
 
         def batches(epoch: int, skip: int) -> Any:
-            return make_loader(ds, n, b, rank=c.rank, world=c.world, seed=self.cfg.seed, epoch=epoch, skip=skip,
-                               workers=workers)  # fmt: skip
+            return make_loader(
+                ds, n, b, rank=c.rank, world=c.world, seed=self.cfg.seed, epoch=epoch, skip=skip, workers=workers
+            )
 
         extra = {**extra, "manifest_sha256": self.manifest_sha}
-        return fit(stage, objective.to(c.device), c, opt, batches, steps_per_epoch(n, b, c.world), self.run,
-                   save=save, extra=extra, config_text=self.text, resume=self.resume, stop_after=self.stop_after,
-                   quiet=self.quiet, **kw)  # fmt: skip
+        return fit(
+            stage,
+            objective.to(c.device),
+            c,
+            opt,
+            batches=batches,
+            steps_per_epoch=steps_per_epoch(n, b, c.world),
+            run=self.run,
+            save=save,
+            extra=extra,
+            config_text=self.text,
+            resume=self.resume,
+            stop_after=self.stop_after,
+            quiet=self.quiet,
+            **kw,
+        )
 
     def finished(self, stage: str) -> dict[str, Any]:
         path = ckpt.checkpoint_path(self.run.root, stage)
@@ -70,15 +105,26 @@ class Job:
         base = PairedDataset(self.dataset, split)
         if not len(base):
             raise TrainingError(f"{self.dataset}: no pairs in split {split!r}")
-        scale = tactile_scale(base.tactile, base.indices, cfg.data.scale_percentile)
+        radius = cfg.data.wheel_radius_m if cfg.data.speed_norm else None
+        gains = None if radius is None else speed_gain([base.rows[j]["speed_mps"] for j in base.indices], radius)
+        scale = tactile_scale(base.tactile, base.indices, cfg.data.scale_percentile, gains)
         vae = TactileVAE(cfg.vae)
         length = int(base.tactile.shape[2])
         if length % vae.factor:
             raise ConfigError(f"vae: window length {length} is not divisible by the VAE's downsampling {vae.factor}")
         self.run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
-        ds = PairBatches(self.dataset, split, scale=scale)
-        extra = {"scale": [float(s) for s in scale], "length": length}
-        return self.fit("vae", VaeObjective(vae), ds, len(ds), cfg.vae.train, cfg.data.workers, {"vae": vae}, extra)
+        ds = PairBatches(self.dataset, split, scale=scale, wheel_radius=radius)
+        extra = {"scale": [float(s) for s in scale], "length": length, "wheel_radius": radius}
+        return self.fit(
+            "vae",
+            VaeObjective(vae),
+            ds,
+            len(ds),
+            cfg.vae.train,
+            workers=cfg.data.workers,
+            save={"vae": vae},
+            extra=extra,
+        )
 
     def condition(self) -> FitResult:
         cfg = self.cfg.condition
@@ -95,11 +141,18 @@ class Job:
             opt = OptimConfig(epochs=0, batch_size=opt.batch_size, lr=opt.lr)
         self.ctx.say(f"condition: {source}")
         self.run.update(condition_weights=source)
-        ds = PairBatches(self.dataset, d.train_split, tactile=False, images=True, crop_top=d.crop_top,
-                         image_size=d.image_size, classes=classes)  # fmt: skip
+        ds = PairBatches(
+            self.dataset,
+            d.train_split,
+            tactile=False,
+            images=True,
+            crop_top=d.crop_top,
+            image_size=d.image_size,
+            classes=classes,
+        )
         extra = {"classes": classes, "source": source}
         save = {"encoder": encoder, "head": head.head}
-        return self.fit("condition", LabelObjective(head), ds, len(ds), opt, d.workers, save, extra)
+        return self.fit("condition", LabelObjective(head), ds, len(ds), opt, workers=d.workers, save=save, extra=extra)
 
     def diffusion(self) -> FitResult:
         cfg, d, dev = self.cfg, self.cfg.data, self.ctx.device
@@ -111,55 +164,43 @@ class Job:
         encoder.load_state_dict(cond_state["model"]["encoder"])
         finetune = cfg.condition.mode == "finetune"
         scale = np.asarray(vae_state["extra"]["scale"], dtype=np.float32)
-        ds = PairBatches(self.dataset, d.train_split, scale=scale, images=True, crop_top=d.crop_top,
-                         image_size=d.image_size)  # fmt: skip
+        ds = PairBatches(
+            self.dataset,
+            d.train_split,
+            scale=scale,
+            images=True,
+            crop_top=d.crop_top,
+            image_size=d.image_size,
+            wheel_radius=vae_state["extra"]["wheel_radius"],
+        )
         latents, features = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev)
         mean, std = latents.mean(dim=(0, 2)), latents.std(dim=(0, 2)).clamp_min(1e-6)  # [Cz] each
         self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {std.mean():.3g}")
         normalised = (latents - mean[None, :, None]) / std[None, :, None]
-        cached = CachedPairs(ds, {"latent": normalised, **({} if finetune else {"feature": features})},
-                             images=finetune)  # fmt: skip
+        cached = CachedPairs(ds, {"latent": normalised, **({} if finetune else {"feature": features})}, images=finetune)
         denoiser = build_denoiser(cfg)
         dc = cfg.diffusion
         diffusion = GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma)
         trainable = encoder.train() if finetune else None
         objective = DiffusionObjective(denoiser, diffusion, dc.cond_dropout, trainable)
         save: dict[str, nn.Module] = {"denoiser": denoiser, **({"encoder": encoder} if finetune else {})}
-        extra = {"latent_mean": mean.tolist(), "latent_std": std.tolist(), "scale": [float(s) for s in scale], "length": vae_state["extra"]["length"]}
+        extra = {
+            "latent_mean": mean.tolist(),
+            "latent_std": std.tolist(),
+            "scale": [float(s) for s in scale],
+            "length": vae_state["extra"]["length"],
+            "wheel_radius": vae_state["extra"]["wheel_radius"],
+        }
         ema = EMA(denoiser, dc.ema).to(dev)
-        return self.fit("diffusion", objective, cached, len(ds), dc.train, d.workers if finetune else 0, save, extra,
-                        ema=ema, ema_of=denoiser)  # fmt: skip
-
-
-class CachedPairs(Dataset[dict[str, torch.Tensor]]):
-    """Cached per-pair tensors (latents, frozen features) with, on request, the images from disk."""
-
-    def __init__(self, base: PairBatches, tensors: dict[str, torch.Tensor], images: bool) -> None:
-        self.base, self.tensors, self.images = base, tensors, images
-        self.speed = torch.tensor([float(base.row(i)["speed_mps"]) for i in range(len(base))])
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def __getitem__(self, items: list[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
-        out = {k: v[items] for k, v in self.tensors.items()}
-        out["speed"] = self.speed[items]
-        if self.images:
-            self.base.tactile = False
-            out["image"] = self.base[items]["image"]
-        return out
-
-
-@torch.no_grad()
-def encode_all(vae: TactileVAE, encoder: ImageEncoder | None, ds: PairBatches, workers: int,
-               device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-    """Latent means [N, Cz, Lz] of every pair (dataset order) and, with an encoder, image features [N, dim]."""
-    ds.images = encoder is not None
-    loader = make_loader(ds, len(ds), 64, shuffle=False, drop_last=False, workers=workers)
-    lat, feat = [], []
-    for batch in loader:
-        lat.append(vae.encoder(batch["tactile"].to(device))[0].float().cpu())
-        if encoder is not None:
-            feat.append(encoder(batch["image"].to(device)).float().cpu())
-    ds.images = True
-    return torch.cat(lat), torch.cat(feat) if feat else torch.zeros(0)
+        return self.fit(
+            "diffusion",
+            objective,
+            cached,
+            len(ds),
+            dc.train,
+            workers=d.workers if finetune else 0,
+            save=save,
+            extra=extra,
+            ema=ema,
+            ema_of=denoiser,
+        )

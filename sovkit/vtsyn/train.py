@@ -38,6 +38,7 @@ class EMA(nn.Module):
         super().__init__()
         self.decay = decay
         self.shadow = copy.deepcopy(model).requires_grad_(False).eval()
+        self.updates: torch.Tensor
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
 
     @torch.no_grad()
@@ -47,8 +48,8 @@ class EMA(nn.Module):
         self.updates += 1
         for e, p in zip(self.shadow.parameters(), model.parameters(), strict=True):
             e.lerp_(p.detach(), 1.0 - decay)
-        for e, b in zip(self.shadow.buffers(), model.buffers(), strict=True):
-            e.copy_(b)
+        for eb, b in zip(self.shadow.buffers(), model.buffers(), strict=True):
+            eb.copy_(b)
 
 
 @dataclass
@@ -64,10 +65,24 @@ class FitResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batches: Batches, steps_per_epoch: int,
-        run: Run, *, save: dict[str, nn.Module], extra: dict[str, Any], config_text: str, ema: EMA | None = None,
-        ema_of: nn.Module | None = None, resume: bool = False, stop_after: int | None = None,
-        quiet: bool = False) -> FitResult:  # fmt: skip
+def fit(
+    stage: str,
+    objective: nn.Module,
+    ctx: Context,
+    opt: OptimConfig,
+    *,
+    batches: Batches,
+    steps_per_epoch: int,
+    run: Run,
+    save: dict[str, nn.Module],
+    extra: dict[str, Any],
+    config_text: str,
+    ema: EMA | None = None,
+    ema_of: nn.Module | None = None,
+    resume: bool = False,
+    stop_after: int | None = None,
+    quiet: bool = False,
+) -> FitResult:
     """Train ``objective`` for ``opt.epochs`` epochs; ``save`` names the modules the checkpoint keeps."""
     from tqdm import tqdm
 
@@ -95,12 +110,22 @@ def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batche
 
     def write(done: bool) -> None:
         if ctx.is_main:
-            ckpt.save(path, {
-                "stage": stage, "step": step, "done": done, "total_steps": total, "config": config_text,
-                "model": {n: m.state_dict() for n, m in save.items()}, "optimizer": optimizer.state_dict(),
-                "scaler": scaler.state_dict(), "ema": None if ema is None else ema.state_dict(),
-                "rng": ckpt.rng_state(gen), "extra": extra,
-            })  # fmt: skip
+            ckpt.save(
+                path,
+                {
+                    "stage": stage,
+                    "step": step,
+                    "done": done,
+                    "total_steps": total,
+                    "config": config_text,
+                    "model": {n: m.state_dict() for n, m in save.items()},
+                    "optimizer": optimizer.state_dict(),
+                    "scaler": scaler.state_dict(),
+                    "ema": None if ema is None else ema.state_dict(),
+                    "rng": ckpt.rng_state(gen),
+                    "extra": extra,
+                },
+            )
         ctx.barrier()
 
     bar = tqdm(total=total, initial=step, desc=stage, unit="step", disable=quiet or not ctx.is_main, file=sys.stderr)
@@ -109,12 +134,14 @@ def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batche
     model.train()
     while step < total and not stopped:
         epoch = step // steps_per_epoch
-        for batch in batches(epoch, step % steps_per_epoch):
+        for cpu_batch in batches(epoch, step % steps_per_epoch):
             lr = opt.lr * min(1.0, (step + 1) / opt.warmup_steps) if opt.warmup_steps else opt.lr
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            batch = {k: v.to(ctx.device, non_blocking=True) for k, v in batch.items()}
-            with torch.autocast(ctx.device.type, dtype=ctx.amp_dtype or torch.float32, enabled=ctx.amp_dtype is not None):
+            batch = {k: v.to(ctx.device, non_blocking=True) for k, v in cpu_batch.items()}
+            with torch.autocast(
+                ctx.device.type, dtype=ctx.amp_dtype or torch.float32, enabled=ctx.amp_dtype is not None
+            ):
                 loss = model(batch, ctx.noise(gen))
             value = ctx.mean(loss.detach().float())
             if not math.isfinite(value):
@@ -149,11 +176,21 @@ def fit(stage: str, objective: nn.Module, ctx: Context, opt: OptimConfig, batche
     result.extra["param_checksums"] = ctx.checksums(save)
     if ctx.is_main:
         run.plot(stage)
-        run.update(stages={stage: {
-            "steps": step, "total_steps": total, "finished": result.finished, "first_loss": first, "last_loss": last,
-            "seconds": round(elapsed, 2), "samples_per_s": round(result.samples_per_s, 1),
-            "world_size": ctx.world, "param_checksums": result.extra["param_checksums"],
-        }})  # fmt: skip
+        run.update(
+            stages={
+                stage: {
+                    "steps": step,
+                    "total_steps": total,
+                    "finished": result.finished,
+                    "first_loss": first,
+                    "last_loss": last,
+                    "seconds": round(elapsed, 2),
+                    "samples_per_s": round(result.samples_per_s, 1),
+                    "world_size": ctx.world,
+                    "param_checksums": result.extra["param_checksums"],
+                }
+            }
+        )
     with contextlib.suppress(Exception):
         model.eval()
     return result

@@ -33,7 +33,8 @@ class ResBlock(nn.Module):
         h = self.in_layers(x)  # [B, c_out, L]
         scale, shift = self.emb(emb)[:, :, None].chunk(2, dim=1)  # [B, c_out, 1] each
         h = self.out_norm(h) * (1 + scale) + shift
-        return self.out_layers(h) + self.skip(x)
+        out: torch.Tensor = self.out_layers(h) + self.skip(x)
+        return out
 
 
 class Attention(nn.Module):
@@ -46,7 +47,8 @@ class Attention(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # [B, C, L]
         h = self.norm(x).transpose(1, 2)  # [B, L, C]
-        return x + self.mha(h, h, h, need_weights=False)[0].transpose(1, 2)
+        out: torch.Tensor = x + self.mha(h, h, h, need_weights=False)[0].transpose(1, 2)
+        return out
 
 
 class UNet1D(nn.Module):
@@ -84,8 +86,10 @@ class UNet1D(nn.Module):
                 nn.Identity() if i == 0 else nn.Sequential(nn.Upsample(scale_factor=2), nn.Conv1d(c, c, 3, padding=1))
             )
         self.out = nn.Sequential(_norm(c), nn.SiLU(), nn.Conv1d(c, latent_channels, 3, padding=1))
-        nn.init.zeros_(self.out[-1].weight)
-        nn.init.zeros_(self.out[-1].bias)
+        final = self.out[-1]
+        if isinstance(final, nn.Conv1d) and final.bias is not None:
+            nn.init.zeros_(final.weight)  # the untrained net predicts zero noise
+            nn.init.zeros_(final.bias)
         self.levels, self.blocks = len(ch), cfg.blocks
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:

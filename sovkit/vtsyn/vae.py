@@ -24,7 +24,8 @@ class ConvLayer(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # [B, c_in, L] -> [B, c_out, L / stride or L * stride]
-        return self.body(x) + self.skip(x)
+        out: torch.Tensor = self.body(x) + self.skip(x)
+        return out
 
 
 class SelfAttention1D(nn.Module):
@@ -43,7 +44,8 @@ class SelfAttention1D(nn.Module):
         ln = self.norm(xt)
         attn = self.mha(ln, ln, ln, need_weights=False)[0] + xt  # Eq. 3
         out = self.ffn(attn) + attn  # Eq. 4
-        return out.transpose(1, 2)  # Eq. 5
+        y: torch.Tensor = out.transpose(1, 2)  # Eq. 5
+        return y
 
 
 class Encoder(nn.Module):
@@ -52,9 +54,7 @@ class Encoder(nn.Module):
     def __init__(self, cfg: VaeConfig) -> None:
         super().__init__()
         c, s = cfg.channels, cfg.strides
-        self.layers = nn.ModuleList(
-            [ConvLayer(IN_CHANNELS if i == 0 else c[i - 1], c[i], s[i]) for i in range(4)]
-        )  # fmt: skip
+        self.layers = nn.ModuleList([ConvLayer(IN_CHANNELS if i == 0 else c[i - 1], c[i], s[i]) for i in range(4)])
         self.attention = SelfAttention1D(c[1], cfg.heads)
         k = 4 if cfg.latent_stride == 2 else 3
         self.out = nn.Conv1d(c[3], 2 * cfg.latent_channels, k, cfg.latent_stride, 1)
@@ -78,7 +78,7 @@ class Decoder(nn.Module):
         self.inp = nn.ConvTranspose1d(cfg.latent_channels, c[0], k, cfg.latent_stride, 1)
         self.layers = nn.ModuleList(
             [ConvLayer(c[i], c[i + 1] if i < 3 else c[3], s[i], transpose=True) for i in range(4)]
-        )  # fmt: skip
+        )
         self.attention = SelfAttention1D(c[2], cfg.heads)  # mirrors the encoder's (after its 2nd layer)
         self.out = nn.Conv1d(c[3], IN_CHANNELS, 3, 1, 1)
 

@@ -4,7 +4,7 @@
 # docs/vtsyn.md explains each.
 name: paper
 seed: 0
-data: {workers: 4, scale_percentile: 99.5, crop_top: 0.4, image_size: [224, 224]}
+data: {workers: 4, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, crop_top: 0.4, image_size: [224, 224]}
 vae:
   channels: [64, 128, 128, 256]
   strides: [2, 2, 2, 2]
@@ -34,4 +34,4 @@ diffusion:
   cond_dropout: 0.1
   ema: 0.999
   train: {epochs: 300, batch_size: 128, lr: 2.0e-4, weight_decay: 0.0, warmup_steps: 1000, checkpoint_every: 5000}
-sample: {sampler: ddim, steps: 50, guidance: 1.5, eta: 0.0}
+sample: {sampler: ddim, steps: 50, guidance: 1.0, eta: 1.0}

@@ -1,8 +1,8 @@
 # Trains in well under a minute on 2 CPU cores (tests, `sov demo`). Not a model to report.
 name: tiny
 seed: 0
-threads: 2
-data: {workers: 1, scale_percentile: 99.5, crop_top: 0.4, image_size: [48, 64]}
+threads: 1  # tiny tensors: one thread is fastest, and robust on a shared machine
+data: {workers: 1, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, crop_top: 0.4, image_size: [48, 64]}
 vae:
   channels: [32, 32, 48, 48]
   strides: [2, 2, 2, 1]
@@ -17,7 +17,7 @@ condition:
   pretrain: true
   mode: frozen
   speed: true
-  train: {epochs: 3, batch_size: 32, lr: 2.0e-3, weight_decay: 1.0e-4, checkpoint_every: 1000}
+  train: {epochs: 1, batch_size: 32, lr: 2.0e-3, weight_decay: 1.0e-4, checkpoint_every: 1000}
 unet:
   channels: [32, 64]
   blocks: 1
@@ -31,5 +31,5 @@ diffusion:
   sigma: beta
   cond_dropout: 0.1
   ema: 0.99
-  train: {epochs: 40, batch_size: 64, lr: 2.0e-3, warmup_steps: 20, checkpoint_every: 1000}
-sample: {sampler: ddim, steps: 25, guidance: 1.0, eta: 0.0}
+  train: {epochs: 60, batch_size: 48, lr: 2.0e-3, warmup_steps: 20, checkpoint_every: 1000}
+sample: {sampler: ddim, steps: 50, guidance: 1.0, eta: 1.0}  # eta 1: stochastic, as good as 1000-step DDPM here

@@ -1,0 +1,45 @@
+"""Per-pair tensors computed once per diffusion run: VAE latents and frozen image features."""
+
+from __future__ import annotations
+
+import torch
+from torch.utils.data import Dataset
+
+from sovkit.vtsyn.condition import ImageEncoder
+from sovkit.vtsyn.data import PairBatches, make_loader
+from sovkit.vtsyn.vae import TactileVAE
+
+
+class CachedPairs(Dataset[dict[str, torch.Tensor]]):
+    """Cached per-pair tensors (latents, frozen features) with, on request, the images from disk."""
+
+    def __init__(self, base: PairBatches, tensors: dict[str, torch.Tensor], images: bool) -> None:
+        self.base, self.tensors, self.images = base, tensors, images
+        self.speed = torch.tensor([float(base.row(i)["speed_mps"]) for i in range(len(base))])
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, items: list[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        out = {k: v[items] for k, v in self.tensors.items()}
+        out["speed"] = self.speed[items]
+        if self.images:
+            self.base.tactile = False
+            out["image"] = self.base[items]["image"]
+        return out
+
+
+@torch.no_grad()
+def encode_all(
+    vae: TactileVAE, encoder: ImageEncoder | None, ds: PairBatches, workers: int, device: torch.device
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Latent means [N, Cz, Lz] of every pair (dataset order) and, with an encoder, image features [N, dim]."""
+    ds.images = encoder is not None
+    loader = make_loader(ds, len(ds), 64, shuffle=False, drop_last=False, workers=workers)
+    lat, feat = [], []
+    for batch in loader:
+        lat.append(vae.encoder(batch["tactile"].to(device))[0].float().cpu())
+        if encoder is not None:
+            feat.append(encoder(batch["image"].to(device)).float().cpu())
+    ds.images = True
+    return torch.cat(lat), torch.cat(feat) if feat else torch.zeros(0)
