@@ -21,7 +21,7 @@ from sovkit.vtsyn.api import train
 from sovkit.vtsyn.metrics import per_road_spectral_match
 from sovkit.vtsyn.sample import Synthesizer
 from tests.conftest import sov_cmd
-from tests.vtsyn_data import make_dataset
+from tests.vtsyn_data import make_datasets
 
 torch.set_num_threads(1)
 # dataset + tiny training run once per session: generous timeouts for a loaded CI machine
@@ -31,7 +31,8 @@ pytestmark = pytest.mark.timeout(900)
 @pytest.fixture(scope="session")
 def drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.getbasetemp() / "vtsyn-data"
-    return {"train": make_dataset(root, 5), "heldout": make_dataset(root, 6)}
+    train_ds, heldout = make_datasets(root, (5, 6))
+    return {"train": train_ds, "heldout": heldout}
 
 
 @pytest.fixture(scope="session")

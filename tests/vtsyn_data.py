@@ -38,6 +38,23 @@ def _run(args: list[str]) -> None:
         raise RuntimeError(f"sov {' '.join(args)} failed: {proc.stderr}")
 
 
+def make_datasets(root: Path, seeds: tuple[int, ...]) -> list[Path]:
+    """Several drives, simulated in parallel processes."""
+    root.mkdir(parents=True, exist_ok=True)
+    procs = []
+    for seed in seeds:
+        (root / f"sc{seed}.yaml").write_text(SCENARIO.format(seed=seed))
+        log = root / f"d{seed}.mcap"
+        if not log.exists() and not (root / f"ds{seed}" / "manifest.json").exists():
+            cmd = sov_cmd("simulate", str(root / f"sc{seed}.yaml"), "--out", str(log), "--duration", "80", "-q")
+            procs.append(subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True))
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        if p.returncode:
+            raise RuntimeError(f"sov simulate failed: {err}")
+    return [make_dataset(root, seed) for seed in seeds]
+
+
 def make_dataset(root: Path, seed: int) -> Path:
     """Simulate and align one drive (~365 pairs, 1 m keyframe spacing); reuse it if already made."""
     out = root / f"ds{seed}"

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from sovkit.vtsyn.errors import CheckpointError
+from sovkit.vtsyn.errors import CheckpointError, TrainingError
 
 
 def rng_state(generator: torch.Generator) -> dict[str, Any]:
@@ -61,3 +61,16 @@ def load(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]
 
 def checkpoint_path(run: Path, stage: str) -> Path:
     return run / "checkpoints" / f"{stage}.pt"
+
+
+def load_finished(run: Path, stage: str, manifest_sha: str) -> dict[str, Any]:
+    """A finished stage's checkpoint, trained on this dataset (the next stage builds on it)."""
+    path = checkpoint_path(run, stage)
+    if not path.exists():
+        raise TrainingError(f"{run}: no {stage} checkpoint; run `sov train {stage}` first")
+    state = load(path)
+    if not state["done"]:
+        raise TrainingError(f"{path}: the {stage} stage is unfinished; continue it with --resume")
+    if state["extra"].get("manifest_sha256") != manifest_sha:
+        raise TrainingError(f"{path} was trained on another dataset")
+    return state

@@ -90,15 +90,7 @@ class Job:
         )
 
     def finished(self, stage: str) -> dict[str, Any]:
-        path = ckpt.checkpoint_path(self.run.root, stage)
-        if not path.exists():
-            raise TrainingError(f"{self.run.root}: no {stage} checkpoint; run `sov train {stage}` first")
-        state = ckpt.load(path)
-        if not state["done"]:
-            raise TrainingError(f"{path}: the {stage} stage is unfinished; continue it with --resume")
-        if state["extra"].get("manifest_sha256") != self.manifest_sha:
-            raise TrainingError(f"{path} was trained on another dataset")
-        return state
+        return ckpt.load_finished(self.run.root, stage, self.manifest_sha)
 
     def vae(self) -> FitResult:
         cfg, split = self.cfg, self.cfg.data.train_split
