@@ -44,6 +44,8 @@ class Synthesizer:
             raise CheckpointError(f"{root}: a stage is unfinished; finish it with `sov train ... --resume`")
         diff = states["diffusion"]
         cfg = parse_config(diff["config"])
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
         vae = TactileVAE(cfg.vae).to(dev)
         vae.load_state_dict(states["vae"]["model"]["vae"])
         encoder = ImageEncoder(cfg.condition.dim).to(dev)
