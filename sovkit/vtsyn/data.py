@@ -133,6 +133,30 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
         return out
 
 
+class TorchPairedDataset(Dataset[tuple[torch.Tensor, torch.Tensor, dict[str, Any]]]):
+    """Per-item view: ``ds[i]`` -> (image [3, H, W] in [0, 1], tactile [3, L] / scale, row)."""
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str | None = "train",
+        image_size: tuple[int, int] = (224, 224),
+        scale: float = 1.0,
+    ) -> None:
+        self.base = PairedDataset(root, split)
+        self.image_size, self.scale = image_size, scale
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
+        row = self.base.rows[self.base.indices[i]]
+        img = decode_image(self.base.root / row["image"], 0.0, self.image_size)
+        image = torch.from_numpy(img).permute(2, 0, 1).float() / 255.0
+        tactile = torch.from_numpy(np.asarray(self.base.tactile[self.base.indices[i]], dtype=np.float32) / self.scale)
+        return image, tactile, dict(row)
+
+
 def label_of(row: dict[str, Any]) -> str:
     """The pretraining label of a pair: road_type x lighting."""
     return f"{row.get('road_type') or 'unknown'}/{row.get('lighting') or 'unknown'}"
