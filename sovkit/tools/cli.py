@@ -27,6 +27,8 @@ COMMANDS = [
     "sovkit.tools.cmd_devices",
     "sovkit.tools.cmd_rig",
     "sovkit.tools.cmd_layout",
+    "sovkit.tools.cmd_train",
+    "sovkit.tools.cmd_sample",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
