@@ -1,0 +1,100 @@
+"""The paper's figures of merit on arrays (numpy): RMSE (Eq. 10), freq ssim, Fréchet distance, P/R/F1.
+
+Per-window values are returned where a figure is a mean over windows, so the bootstrap
+(:mod:`sovkit.vtsyn.eval.bootstrap`) can resample them without recomputing spectra.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+Array = npt.NDArray[np.float64]
+
+
+def squared_error(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
+    """Mean squared error of each window pair [N, C, L] -> [N] (m/s²)²; RMSE = sqrt(mean of these)."""
+    a, b = np.asarray(real, np.float64), np.asarray(synthetic, np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"real {a.shape} and synthetic {b.shape} windows differ in shape")
+    return np.asarray(((a - b) ** 2).reshape(len(a), -1).mean(axis=1))
+
+
+def rmse(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> float:
+    """Eq. 10: sqrt(1/n sum (x - x_hat)^2) over every point of every window pair, in m/s²."""
+    return float(np.sqrt(squared_error(real, synthetic).mean()))
+
+
+def magnitude_spectrum(x: npt.ArrayLike) -> Array:
+    """[..., L] -> [..., L//2+1]: |rfft| over the positive frequencies of the mean-removed signal.
+
+    The mean (the radial channel's centripetal v²/r) is removed first: otherwise the DC bin
+    dominates every spectrum and all windows look alike.
+    """
+    a = np.asarray(x, np.float64)
+    return np.abs(np.fft.rfft(a - a.mean(axis=-1, keepdims=True), axis=-1))
+
+
+def freq_ssim(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
+    """Cosine similarity of |rfft| per window pair, averaged over channels: [N, C, L] -> [N] in [0, 1].
+
+    1 for identical spectra (up to a positive factor), 0 for spectra with disjoint support.
+    The paper prints ``1 - cos``; its text reads higher as better, so this is ``cos`` (docs/vtsyn.md).
+    """
+    y, y_hat = magnitude_spectrum(real), magnitude_spectrum(synthetic)
+    num = (y * y_hat).sum(axis=-1)
+    den = np.linalg.norm(y, axis=-1) * np.linalg.norm(y_hat, axis=-1)
+    cos = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)  # [N, C]
+    return np.asarray(cos.reshape(len(cos), -1).mean(axis=1))
+
+
+def frechet_distance(real_features: npt.ArrayLike, synthetic_features: npt.ArrayLike) -> float:
+    """FID: Fréchet distance of Gaussians fitted to two feature sets [N, D] (pytorch_fid's implementation).
+
+    NaN when either set has fewer than two rows or the covariance product has no real square root.
+    """
+    from pytorch_fid.fid_score import calculate_frechet_distance
+
+    a, b = np.asarray(real_features, np.float64), np.asarray(synthetic_features, np.float64)
+    if len(a) < 2 or len(b) < 2:
+        return float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # scipy's sqrtm(disp=...) inside pytorch_fid
+        try:
+            d = calculate_frechet_distance(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False))
+        except ValueError:  # imaginary component: ill-conditioned covariances (tiny sets)
+            return float("nan")
+    return float(d)
+
+
+def confusion(y_true: Sequence[int] | npt.NDArray[np.int64], y_pred: Sequence[int] | npt.NDArray[np.int64],
+              n_classes: int) -> npt.NDArray[np.int64]:  # fmt: skip
+    """[n_classes, n_classes] counts, rows = true class, columns = predicted class."""
+    m = np.zeros((n_classes, n_classes), dtype=np.int64)
+    np.add.at(m, (np.asarray(y_true, np.int64), np.asarray(y_pred, np.int64)), 1)
+    return m
+
+
+def classification_scores(cm: npt.NDArray[np.int64]) -> dict[str, float]:
+    """Accuracy and precision/recall/F1, support-weighted and macro, from a confusion matrix.
+
+    The averages run over the classes that occur in the truth or the predictions (scikit-learn's
+    default ``labels``); a class never predicted has precision 0, one never true recall 0.
+    """
+    m = np.asarray(cm, np.float64)
+    tp, support, predicted = np.diag(m), m.sum(axis=1), m.sum(axis=0)
+    n = support.sum()
+    precision = np.divide(tp, predicted, out=np.zeros_like(tp), where=predicted > 0)
+    recall = np.divide(tp, support, out=np.zeros_like(tp), where=support > 0)
+    pr = precision + recall
+    f1 = np.divide(2 * precision * recall, pr, out=np.zeros_like(tp), where=pr > 0)
+    present = (support > 0) | (predicted > 0)
+    w = support[present] / max(n, 1.0)
+    out = {"accuracy": float(tp.sum() / n) if n else float("nan")}
+    for name, v in (("precision", precision), ("recall", recall), ("f1", f1)):
+        out[name] = float((v[present] * w).sum()) if n else float("nan")
+        out[f"{name}_macro"] = float(v[present].mean()) if present.any() else float("nan")
+    return out
