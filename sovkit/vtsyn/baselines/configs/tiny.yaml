@@ -3,7 +3,7 @@
 # (`sov train cgan DATASET --condition-from RUN`).
 name: tiny
 seed: 0
-threads: 2
+threads: 1  # on a shared 2-core machine two OpenMP threads can be 10x slower than one
 data: {workers: 0, scale_percentile: 99.5, crop_top: 0.4, image_size: [48, 64]}
 condition:
   dim: 256

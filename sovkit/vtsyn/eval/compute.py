@@ -1,0 +1,62 @@
+"""Table II (RMSE, FID, freq ssim per road type) and Table III (downstream classifier) with bootstrap CIs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sovkit.vtsyn.eval.bootstrap import bootstrap, mean_of, root_mean_of
+from sovkit.vtsyn.eval.scores import classification_scores, confusion, frechet_distance, freq_ssim, squared_error
+
+ALL = "all"
+TABLE2_METRICS = ("rmse", "fid", "freq_ssim")
+TABLE3_METRICS = ("accuracy", "precision", "recall", "f1", "precision_macro", "recall_macro", "f1_macro")
+
+
+def road_groups(roads: Sequence[str]) -> dict[str, npt.NDArray[np.int64]]:
+    """Indices per road type (sorted) and ``all``."""
+    labels = np.asarray(roads)
+    groups = {str(r): np.flatnonzero(labels == r) for r in sorted(set(labels.tolist()))}
+    return {**groups, ALL: np.arange(len(labels), dtype=np.int64)}
+
+
+def table_two(real: npt.NDArray[np.float32], synthetic: npt.NDArray[np.float32], real_features: npt.NDArray[np.float32],
+              synthetic_features: npt.NDArray[np.float32], roads: Sequence[str], *, resamples: int = 200,
+              seed: int = 0) -> dict[str, dict[str, dict[str, Any]]]:  # fmt: skip
+    """{road: {metric: Estimate dict}} for windows paired by image (row i of both arrays)."""
+    se, fs = squared_error(real, synthetic), freq_ssim(real, synthetic)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for road, idx in road_groups(roads).items():
+        fa, fb = real_features[idx], synthetic_features[idx]
+
+        def fid(i: npt.NDArray[np.int64], fa: Any = fa, fb: Any = fb) -> float:
+            return frechet_distance(fa[i], fb[i])
+
+        kw = {"resamples": resamples, "seed": seed}
+        out[road] = {
+            "rmse": bootstrap(root_mean_of(se[idx]), len(idx), **kw).as_dict(),
+            "fid": bootstrap(fid, len(idx), **kw).as_dict(),
+            "freq_ssim": bootstrap(mean_of(fs[idx]), len(idx), **kw).as_dict(),
+        }
+    return out
+
+
+def table_three(y_true: npt.NDArray[np.int64], y_pred: npt.NDArray[np.int64], classes: Sequence[str], *,
+                resamples: int = 200, seed: int = 0) -> dict[str, Any]:  # fmt: skip
+    """Scores of one classifier on the real test windows: {metric: Estimate dict, confusion, classes}."""
+    n = len(classes)
+
+    def stat(key: str) -> Any:
+        return lambda i: classification_scores(confusion(y_true[i], y_pred[i], n))[key]
+
+    out: dict[str, Any] = {k: bootstrap(stat(k), len(y_true), resamples=resamples, seed=seed).as_dict()
+                           for k in TABLE3_METRICS}  # fmt: skip
+    out["confusion"] = confusion(y_true, y_pred, n).tolist()
+    out["classes"] = list(classes)
+    counts = np.bincount(y_true, minlength=n)
+    out["majority_rate"] = float(counts.max() / max(len(y_true), 1))
+    out["chance_rate"] = 1.0 / n
+    return out

@@ -1,0 +1,105 @@
+"""Samples of a run for a dataset split (DESIGN.md "Samples"): made by the run's model, or read from a folder.
+
+``samples.npy`` float32 [N, 3, L] in m/s² + ``samples.parquet`` (id, road_type, lighting,
+split, model, sampler, steps, ...). A RUN given to ``sov evaluate`` is either a training run
+(vtSyn or a baseline; its ``run.json`` says which) or such a samples folder.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sovkit.alignment.dataset import PairedDataset
+from sovkit.errors import SovError
+from sovkit.vtsyn.baselines.config import KINDS
+
+SAMPLE_COLUMNS = ("id", "road_type", "lighting", "split", "model", "sampler", "steps", "guidance", "image", "speed_mps")
+
+
+@dataclass
+class Samples:
+    """Synthetic windows and their rows (one per window, joinable to the dataset by ``id``)."""
+
+    windows: npt.NDArray[np.float32]
+    rows: list[dict[str, Any]]
+
+    def split(self, name: str) -> Samples:
+        keep = [i for i, r in enumerate(self.rows) if r.get("split") == name]
+        return Samples(self.windows[keep], [self.rows[i] for i in keep])
+
+
+def read_samples(folder: str | Path) -> Samples:
+    """Read a samples folder."""
+    import pyarrow.parquet as pq
+
+    root = Path(folder)
+    if not (root / "samples.npy").is_file() or not (root / "samples.parquet").is_file():
+        raise SovError(f"{root}: no samples.npy + samples.parquet")
+    windows = np.load(root / "samples.npy").astype(np.float32)
+    rows = pq.read_table(root / "samples.parquet").to_pylist()
+    if windows.ndim != 3 or len(windows) != len(rows):
+        raise SovError(f"{root}: samples.npy {windows.shape} does not match {len(rows)} rows of samples.parquet")
+    return Samples(windows, rows)
+
+
+def write_samples(folder: Path, s: Samples, *, model: str, sampler: str, steps: int) -> None:
+    """Write a samples folder in the shared layout (columns of ``sov sample``)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    folder.mkdir(parents=True, exist_ok=True)
+    np.save(folder / "samples.npy", s.windows.astype(np.float32))
+    table: dict[str, list[Any]] = {c: [] for c in SAMPLE_COLUMNS}
+    for r in s.rows:
+        full = {**r, "model": model, "sampler": sampler, "steps": steps, "guidance": 1.0}
+        for c in SAMPLE_COLUMNS:
+            table[c].append(str(full.get(c) or "") if c == "image" else full.get(c))
+    pq.write_table(pa.table(table), folder / "samples.parquet")
+
+
+def run_kind(run: Path) -> str:
+    """'samples', a baseline kind, or 'vtsyn'."""
+    if (run / "samples.npy").exists():
+        return "samples"
+    info = json.loads((run / "run.json").read_text()) if (run / "run.json").exists() else None
+    if info is None:
+        raise SovError(f"{run}: neither a run directory (run.json) nor a samples folder (samples.npy)")
+    kind = str(info.get("model", "vtsyn"))
+    if kind == "classifier":
+        raise SovError(f"{run} is a classifier run, not a generator")
+    if kind not in (*KINDS, "vtsyn"):
+        raise SovError(f"{run}: unknown model {kind!r} in run.json")
+    return kind
+
+
+def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: str = "cpu") -> Samples:
+    """Windows the run's model makes for every pair of ``split`` (from the pair's image and speed)."""
+    import torch
+
+    kind = run_kind(run)
+    ds = PairedDataset(dataset, split)
+    rows = [ds.rows[j] for j in ds.indices]
+    paths = [dataset / r["image"] for r in rows]
+    speed = torch.tensor([float(r["speed_mps"]) for r in rows], dtype=torch.float32)
+    if kind == "vtsyn":
+        from sovkit.vtsyn.sample import Synthesizer
+
+        syn = Synthesizer.from_run(run, device)
+        sc = syn.cfg.sample
+        w = syn.generate(syn.features(paths), speed, sampler=sc.sampler, steps=sc.steps, guidance=sc.guidance,
+                         eta=sc.eta, seed=seed)  # fmt: skip
+        meta = {"model": f"vtsyn:{syn.cfg.name}", "sampler": sc.sampler, "steps": sc.steps}
+    else:
+        from sovkit.vtsyn.baselines.generate import BaselineSynth
+
+        b = BaselineSynth.from_run(run, kind, device)
+        w = b.generate(b.features(paths), speed, seed=seed)
+        steps = b.cfg.diffwave.steps if kind == "diffwave" else 1
+        meta = {"model": f"{kind}:{b.cfg.name}", "sampler": "ddpm" if kind == "diffwave" else "direct", "steps": steps}
+    return Samples(w, [{**r, **meta} for r in rows])
