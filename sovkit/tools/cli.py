@@ -22,6 +22,7 @@ COMMANDS = [
     "sovkit.tools.cmd_fake",
     "sovkit.tools.cmd_train",
     "sovkit.tools.cmd_sample",
+    "sovkit.tools.cmd_evaluate",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130

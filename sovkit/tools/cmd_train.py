@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 from sovkit.errors import SovError
+from sovkit.vtsyn.baselines.config import KINDS  # classifier, cgan, cvae, diffwave (no torch)
 
 STAGES = ("vae", "condition", "diffusion", "all")
 
@@ -33,6 +34,12 @@ def run(args: argparse.Namespace) -> int:
         cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={args.nproc}",
                "-m", "sovkit.tools.cli", *argv]  # fmt: skip
         return subprocess.run(cmd, check=False).returncode
+    if args.stage in KINDS:
+        from sovkit.vtsyn.baselines.train import train_model
+
+        train_model(args.stage, args.dataset, args.config, args.out, condition_from=args.condition_from,
+                    resume=args.resume, quiet=args.quiet)  # fmt: skip
+        return 0
     from sovkit.vtsyn.api import train
 
     train(args.stage, args.dataset, args.config, args.out, resume=args.resume, stop_after=args.stop_after,
@@ -49,9 +56,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "'condition' (ResNet18 image encoder: a local weights file and/or pretraining on the "
         "dataset's road_type x lighting labels), 'diffusion' (conditional 1D U-Net DDPM in the "
         "frozen VAE's latent), or 'all' in that order. RUN gets config.yaml, run.json, "
-        "losses.jsonl, loss_<stage>.png and checkpoints/.",
+        "losses.jsonl, loss_<stage>.png and checkpoints/. 'classifier' (road-type 1D CNN), "
+        "'cgan', 'cvae', 'diffwave' (the paper's baselines) train with their own tiny|paper configs "
+        "(sovkit/vtsyn/baselines/configs) into the same run layout; see docs/vtsyn.md.",
     )
-    p.add_argument("stage", choices=STAGES)
+    p.add_argument("stage", choices=[*STAGES, *KINDS])
     p.add_argument("dataset", help="paired dataset directory (sov align)")
     p.add_argument("--config", "-c", default="tiny", help="tiny | paper | a YAML file (default tiny)")
     p.add_argument("--out", "-o", required=True, help="run directory (created; one dataset and config per run)")
@@ -61,5 +70,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--nproc", type=int, default=1, help="processes on this node: DistributedDataParallel via torchrun "
         "(gloo on CPU, NCCL on GPUs); for several nodes run torchrun yourself (docs/vtsyn.md)",
     )  # fmt: skip
+    p.add_argument("--condition-from", metavar="RUN", help="baselines: reuse this run's finished condition "
+                   "encoder (same dataset) instead of training one")  # fmt: skip
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -19,15 +19,21 @@ from sovkit.vtsyn.data import decode_image, images_to_tensor
 from sovkit.vtsyn.errors import CheckpointError
 
 
-def load_state(run: Path, stage: str, device: torch.device) -> tuple[ModelsConfig, dict[str, object]]:
-    """A finished checkpoint of ``run`` and the config stored in it."""
-    from sovkit.configtools import build
-
+def finished_state(run: Path, stage: str, device: torch.device) -> dict[str, object]:
+    """A finished checkpoint of ``run``."""
     state = ckpt.load(ckpt.checkpoint_path(run, stage), device)
     if not state.get("done"):
         raise CheckpointError(f"{run}: the {stage} stage is unfinished; finish it with --resume")
+    return state
+
+
+def load_state(run: Path, stage: str, device: torch.device) -> tuple[ModelsConfig, dict[str, object]]:
+    """A finished checkpoint of a classifier or baseline stage and the models config stored in it."""
     import yaml
 
+    from sovkit.configtools import build
+
+    state = finished_state(run, stage, device)
     return build(ModelsConfig, yaml.safe_load(str(state["config"]))), state
 
 
@@ -49,7 +55,7 @@ class BaselineSynth:
 
         root, dev = Path(run), torch.device(device)
         cfg, state = load_state(root, kind, dev)
-        _, cond = load_state(root, "condition", dev)
+        cond = finished_state(root, "condition", dev)  # may be a copy of a vtSyn run's (its config)
         extra: dict[str, object] = state["extra"]  # type: ignore[assignment]
         length = int(extra["length"])  # type: ignore[call-overload]
         model, _, _ = build_generator(kind, cfg, length)

@@ -67,6 +67,7 @@ def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes:
     if not keep:
         raise TrainingError(f"classifier: no windows with a known road type ({source})")
     x = np.asarray(windows[keep], np.float32)
+    torch.manual_seed(cfg.seed)  # the same initial weights whatever ran before
     model = RoadCNN(cfg.classifier, len(classes))
     model.scale.copy_(torch.from_numpy(fit_scale(x)))  # type: ignore[operator]
     y = torch.tensor([index[labels[i]] for i in keep], dtype=torch.long)
@@ -154,6 +155,7 @@ def train_model(kind: str, dataset: str | Path, config: str, out: str | Path, *,
         x = torch.from_numpy(np.asarray(base.tactile[np.asarray(base.indices, np.int64)], np.float32) / scale[None, :, None])
         length = int(x.shape[2])
         speed = torch.tensor([float(ds.row(i)["speed_mps"]) for i in range(len(ds))], dtype=torch.float32)
+        torch.manual_seed(cfg.seed)
         _, objective, save = build_generator(kind, cfg, length)
         run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
         extra = {"scale": [float(s) for s in scale], "length": length, "kind": kind}

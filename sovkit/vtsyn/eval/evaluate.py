@@ -19,7 +19,7 @@ import numpy as np
 from sovkit.alignment.dataset import PairedDataset
 from sovkit.errors import SovError
 from sovkit.vtsyn.eval.compute import ALL, table_three, table_two
-from sovkit.vtsyn.eval.samples_io import Samples, read_samples, run_kind, synthesize, write_samples
+from sovkit.vtsyn.eval.samples_io import Samples, read_samples, run_kind, synthesize
 
 
 def _real(dataset: Path, split: str) -> Samples:
@@ -55,8 +55,10 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     from sovkit.vtsyn.baselines.config import load_models_config
     from sovkit.vtsyn.eval.classifier import apply
     from sovkit.vtsyn.eval.downstream import load_classifier, train_on
+    from sovkit.vtsyn.samples import write_samples
 
     t0 = time.perf_counter()
+    kinds = [(Path(r), run_kind(Path(r))) for r in runs]  # every RUN checked before anything trains
     root = Path(dataset)
     outdir = Path(out) if out is not None else None
     cfg, _ = load_models_config(config)
@@ -80,9 +82,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     }  # fmt: skip
     taken: set[str] = set()
     windows_by_model: dict[str, np.ndarray] = {}
-    for run_arg in runs:
-        run = Path(run_arg)
-        kind = run_kind(run)
+    for run, kind in kinds:
         name = _name(run, kind, taken)
         if kind == "samples":
             every = read_samples(run)
@@ -93,8 +93,9 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
             if outdir is not None:
                 meta = test.rows[0] if test.rows else {}
                 for part, s in ((split, test), (train_split, train)):
-                    write_samples(outdir / "samples" / name / part, s, model=str(meta.get("model", kind)),
-                                  sampler=str(meta.get("sampler", "")), steps=int(meta.get("steps") or 0))  # fmt: skip
+                    write_samples(outdir / "samples" / name / part, s.windows, s.rows, model=str(meta.get("model", kind)),
+                                  sampler=str(meta.get("sampler", "")), steps=int(meta.get("steps") or 0),
+                                  guidance=float(meta.get("guidance") or 1.0))  # fmt: skip
         _, feat_syn = apply(clf, test.windows)
         entry: dict[str, Any] = {"run": str(run), "kind": kind, "model": test.rows[0].get("model") if test.rows else kind}
         entry["table2"] = table_two(real.windows, test.windows, feat_real, feat_syn, roads, resamples=resamples, seed=seed)

@@ -46,6 +46,7 @@ def windows_figure(path: Path, real: Windows, models: dict[str, Windows], roads:
                 ax.set_title(name, fontsize=9)
             if k == 0:
                 ax.set_ylabel(f"{road}\nm/s²", fontsize=8)
+            ax.locator_params(nbins=3)
             ax.tick_params(labelsize=7)
     fig.suptitle(f"{CHANNELS[channel]} acceleration: real and synthetic windows for the same image", fontsize=10)
     fig.tight_layout()

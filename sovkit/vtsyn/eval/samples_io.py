@@ -19,9 +19,6 @@ from sovkit.alignment.dataset import PairedDataset
 from sovkit.errors import SovError
 from sovkit.vtsyn.baselines.config import KINDS
 
-SAMPLE_COLUMNS = ("id", "road_type", "lighting", "split", "model", "sampler", "steps", "guidance", "image", "speed_mps")
-
-
 @dataclass
 class Samples:
     """Synthetic windows and their rows (one per window, joinable to the dataset by ``id``)."""
@@ -46,21 +43,6 @@ def read_samples(folder: str | Path) -> Samples:
     if windows.ndim != 3 or len(windows) != len(rows):
         raise SovError(f"{root}: samples.npy {windows.shape} does not match {len(rows)} rows of samples.parquet")
     return Samples(windows, rows)
-
-
-def write_samples(folder: Path, s: Samples, *, model: str, sampler: str, steps: int) -> None:
-    """Write a samples folder in the shared layout (columns of ``sov sample``)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    folder.mkdir(parents=True, exist_ok=True)
-    np.save(folder / "samples.npy", s.windows.astype(np.float32))
-    table: dict[str, list[Any]] = {c: [] for c in SAMPLE_COLUMNS}
-    for r in s.rows:
-        full = {**r, "model": model, "sampler": sampler, "steps": steps, "guidance": 1.0}
-        for c in SAMPLE_COLUMNS:
-            table[c].append(str(full.get(c) or "") if c == "image" else full.get(c))
-    pq.write_table(pa.table(table), folder / "samples.parquet")
 
 
 def run_kind(run: Path) -> str:
@@ -94,7 +76,7 @@ def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: s
         sc = syn.cfg.sample
         w = syn.generate(syn.features(paths), speed, sampler=sc.sampler, steps=sc.steps, guidance=sc.guidance,
                          eta=sc.eta, seed=seed)  # fmt: skip
-        meta = {"model": f"vtsyn:{syn.cfg.name}", "sampler": sc.sampler, "steps": sc.steps}
+        meta = {"model": f"vtsyn:{syn.cfg.name}", "sampler": sc.sampler, "steps": sc.steps, "guidance": sc.guidance}
     else:
         from sovkit.vtsyn.baselines.generate import BaselineSynth
 

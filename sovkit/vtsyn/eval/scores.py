@@ -1,7 +1,9 @@
 """The paper's figures of merit on arrays (numpy): RMSE (Eq. 10), freq ssim, Fréchet distance, P/R/F1.
 
 Per-window values are returned where a figure is a mean over windows, so the bootstrap
-(:mod:`sovkit.vtsyn.eval.bootstrap`) can resample them without recomputing spectra.
+(:mod:`sovkit.vtsyn.eval.bootstrap`) can resample them without recomputing spectra. They
+build on :mod:`sovkit.vtsyn.metrics` (the trainer's spectra; RMSE = its ``rmse`` =
+sqrt of the mean of :func:`squared_error`).
 """
 
 from __future__ import annotations
@@ -12,30 +14,17 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from sovkit.vtsyn.metrics import magnitude_spectrum
+
 Array = npt.NDArray[np.float64]
 
 
 def squared_error(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
-    """Mean squared error of each window pair [N, C, L] -> [N] (m/s²)²; RMSE = sqrt(mean of these)."""
+    """Mean squared error of each window pair [N, C, L] -> [N] (m/s²)²; Eq. 10's RMSE = sqrt(mean of these)."""
     a, b = np.asarray(real, np.float64), np.asarray(synthetic, np.float64)
     if a.shape != b.shape:
         raise ValueError(f"real {a.shape} and synthetic {b.shape} windows differ in shape")
     return np.asarray(((a - b) ** 2).reshape(len(a), -1).mean(axis=1))
-
-
-def rmse(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> float:
-    """Eq. 10: sqrt(1/n sum (x - x_hat)^2) over every point of every window pair, in m/s²."""
-    return float(np.sqrt(squared_error(real, synthetic).mean()))
-
-
-def magnitude_spectrum(x: npt.ArrayLike) -> Array:
-    """[..., L] -> [..., L//2+1]: |rfft| over the positive frequencies of the mean-removed signal.
-
-    The mean (the radial channel's centripetal v²/r) is removed first: otherwise the DC bin
-    dominates every spectrum and all windows look alike.
-    """
-    a = np.asarray(x, np.float64)
-    return np.abs(np.fft.rfft(a - a.mean(axis=-1, keepdims=True), axis=-1))
 
 
 def freq_ssim(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
@@ -43,8 +32,11 @@ def freq_ssim(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
 
     1 for identical spectra (up to a positive factor), 0 for spectra with disjoint support.
     The paper prints ``1 - cos``; its text reads higher as better, so this is ``cos`` (docs/vtsyn.md).
+    Spectra are vtSyn's ``metrics.magnitude_spectrum`` (mean removed: the radial mean is the
+    centripetal v²/r); the mean of these values is ``metrics.freq_similarity``.
     """
-    y, y_hat = magnitude_spectrum(real), magnitude_spectrum(synthetic)
+    y = magnitude_spectrum(np.asarray(real, np.float64))
+    y_hat = magnitude_spectrum(np.asarray(synthetic, np.float64))
     num = (y * y_hat).sum(axis=-1)
     den = np.linalg.norm(y, axis=-1) * np.linalg.norm(y_hat, axis=-1)
     cos = np.where(den > 0, num / np.maximum(den, 1e-300), 0.0)  # [N, C]
@@ -57,12 +49,15 @@ def frechet_distance(real_features: npt.ArrayLike, synthetic_features: npt.Array
     NaN when either set has fewer than two rows or the covariance product has no real square root.
     """
     from pytorch_fid.fid_score import calculate_frechet_distance
+    from scipy.linalg import LinAlgWarning
 
     a, b = np.asarray(real_features, np.float64), np.asarray(synthetic_features, np.float64)
     if len(a) < 2 or len(b) < 2:
         return float("nan")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # scipy's sqrtm(disp=...) inside pytorch_fid
+        warnings.simplefilter("ignore", LinAlgWarning)  # rank-deficient covariances of small sets
+        warnings.simplefilter("ignore", RuntimeWarning)  # sqrtm's error estimate of an all-zero product
         try:
             d = calculate_frechet_distance(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False))
         except ValueError:  # imaginary component: ill-conditioned covariances (tiny sets)

@@ -1,0 +1,66 @@
+"""``sov evaluate RUN... DATASET [--split test] [--classifier CLF] [--out DIR] [--json]``: Tables II-III."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from sovkit.errors import SovError
+from sovkit.tools.cmd_train import require_torch
+
+
+def run(args: argparse.Namespace) -> int:
+    """Score every RUN on DATASET's split; print the tables (or JSON); write files into --out."""
+    require_torch()
+    import torch
+
+    from sovkit.vtsyn.eval.evaluate import evaluate_runs
+    from sovkit.vtsyn.eval.tables import as_text
+
+    if args.out and (Path(args.out) / "results.json").exists():
+        raise SovError(f"{args.out}/results.json exists already, not overwriting; give a new --out")
+    torch.set_num_threads(args.threads)
+    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    results = evaluate_runs(args.runs, args.dataset, split=args.split, out=args.out, classifier=args.classifier,
+                            config=args.config, resamples=args.bootstrap, seed=args.seed, device=device,
+                            figures=not args.no_figures, quiet=args.quiet)  # fmt: skip
+    print(json.dumps(results, indent=2) if args.json else as_text(results))
+    if args.out and not args.json:
+        print(f"{args.out}: results.json, table2.md, table3.md, report.md" + ("" if args.no_figures else ", figures"))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Register the command."""
+    p = sub.add_parser(
+        "evaluate",
+        help="score generators (vtSyn, CGAN, CVAE, DiffWave runs or samples folders): the paper's Tables II-III",
+        description="For each RUN (a `sov train` run directory or a samples folder), synthesise windows for "
+        "DATASET's --split and train split, then report per road type and for all roads: RMSE (m/s²), FID on "
+        "the penultimate features of a road-type CNN trained on real windows, freq ssim (cosine similarity of "
+        "|rfft|), and accuracy/precision/recall/F1 of a CNN trained on the synthetic train windows and tested "
+        "on the real --split windows; each with a 95%% bootstrap interval. --out gets results.json, table2.md, "
+        "table3.md, PNG figures, report.md, the samples and the classifiers' runs.",
+    )
+    p.add_argument("paths", nargs="+", metavar="RUN... DATASET", help="one or more runs, then the paired dataset")
+    p.add_argument("--split", default="test", help="split to evaluate on (default test)")
+    p.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run for FID features "
+                   "(default: train one on the real train windows into --out)")  # fmt: skip
+    p.add_argument("--config", "-c", default="tiny", help="classifier config: tiny | paper | YAML (default tiny)")
+    p.add_argument("--out", "-o", help="output directory (results.json, tables, figures, report.md)")
+    p.add_argument("--json", action="store_true", help="print results as JSON instead of tables")
+    p.add_argument("--bootstrap", type=int, default=200, metavar="N", help="bootstrap resamples (default 200; 0 = off)")
+    p.add_argument("--seed", type=int, default=0, help="sampling and bootstrap seed")
+    p.add_argument("--device", choices=["cpu", "cuda"], help="default: cuda when available")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    p.set_defaults(func=_split_paths)
+
+
+def _split_paths(args: argparse.Namespace) -> int:
+    if len(args.paths) < 2:
+        raise SovError("give at least one RUN and then the DATASET")
+    args.runs, args.dataset = args.paths[:-1], args.paths[-1]
+    return run(args)
