@@ -25,8 +25,8 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     ds = make_eval_dataset(root)
     vt_cfg = shortened(Path(str(resources.files("sovkit.vtsyn") / "configs" / "tiny.yaml")), root / "vtsyn.yaml",
                        {"vae": 3, "condition": 1, "diffusion": 8}, {"sample": {"steps": 10}}, threads=1)  # fmt: skip
-    m_cfg = shortened(Path(str(resources.files("sovkit.vtsyn.baselines") / "configs" / "tiny.yaml")),
-                      root / "models.yaml", {"cgan": 6, "cvae": 6, "diffwave": 6}, {"diffwave": {"steps": 20}})  # fmt: skip
+    m_tiny = Path(str(resources.files("sovkit.vtsyn.baselines") / "configs" / "tiny.yaml"))
+    m_cfg = shortened(m_tiny, root / "models.yaml", {"cgan": 6, "cvae": 6, "diffwave": 6}, {"diffwave": {"steps": 20}})
     paths = {"ds": ds, "models_config": m_cfg}
     assert main(["train", "all", str(ds), "--config", str(vt_cfg), "--out", str(root / "vtsyn"), "-q"]) == 0
     assert main(["train", "classifier", str(ds), "--config", str(m_cfg), "--out", str(root / "clf"), "-q"]) == 0

@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from sovkit.configtools import build, read_yaml
+from sovkit.configtools import build, read_yaml, to_dict
 from sovkit.errors import ConfigError
 from sovkit.vtsyn.config import ConditionConfig, DataConfig, OptimConfig, TrainerConfig
 
@@ -123,3 +123,10 @@ def load_models_config(name_or_path: str) -> tuple[ModelsConfig, str]:
         return build(ModelsConfig, data), text
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def models_yaml(cfg: ModelsConfig) -> str:
+    """The resolved configuration as YAML (every field spelled out)."""
+    import yaml
+
+    return str(yaml.safe_dump(to_dict(cfg), sort_keys=False))

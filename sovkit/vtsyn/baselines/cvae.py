@@ -38,7 +38,8 @@ class Cvae(nn.Module):
         logvar = logvar.clamp(-20, 10)
         recon = self.decode(mu + torch.exp(0.5 * logvar) * eps, c)
         kl = 0.5 * (mu**2 + logvar.exp() - 1 - logvar).sum(dim=1).mean()
-        return torch.mean((recon.float() - x.float()) ** 2) + self.kl_weight * kl
+        loss: torch.Tensor = torch.mean((recon.float() - x.float()) ** 2) + self.kl_weight * kl
+        return loss
 
 
 class CvaeObjective(nn.Module):

@@ -45,13 +45,16 @@ class DiffWave(nn.Module):
         super().__init__()
         c = cfg.residual_channels
         self.input = nn.Sequential(nn.Conv1d(3, c, 1), nn.ReLU())
-        self.step_mlp = nn.Sequential(nn.Linear(STEP_DIM, 4 * STEP_DIM), nn.SiLU(), nn.Linear(4 * STEP_DIM, 4 * STEP_DIM))
+        self.step_mlp = nn.Sequential(
+            nn.Linear(STEP_DIM, 4 * STEP_DIM), nn.SiLU(), nn.Linear(4 * STEP_DIM, 4 * STEP_DIM)
+        )
         self.cond = ConditionEmbedding(dim, speed)
         self.layers = nn.ModuleList(ResidualLayer(c, 2 ** (i % cfg.dilation_cycle), dim) for i in range(cfg.layers))
         self.skip = nn.Sequential(nn.Conv1d(c, c, 1), nn.ReLU())
         self.output = nn.Conv1d(c, 3, 1)
         nn.init.zeros_(self.output.weight)
-        nn.init.zeros_(self.output.bias)
+        if self.output.bias is not None:
+            nn.init.zeros_(self.output.bias)
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
         h = self.input(x)  # [B, C, L]
@@ -86,7 +89,7 @@ class DiffwaveObjective(nn.Module):
 
 
 @torch.no_grad()
-def generate(model: DiffWave, diffusion: GaussianDiffusion, feature: torch.Tensor, speed: torch.Tensor,
+def generate(model: DiffWave, diffusion: GaussianDiffusion, feature: torch.Tensor, speed: torch.Tensor, *,
              length: int, generator: torch.Generator) -> torch.Tensor:  # fmt: skip
     """Ancestral sampling over all T steps -> windows (scaled units) [N, 3, length]."""
 

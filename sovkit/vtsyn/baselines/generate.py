@@ -89,6 +89,6 @@ class BaselineSynth:
                 x = cvae.generate(self.model, f, v, gen)  # type: ignore[arg-type]
             else:
                 sched = diffwave.schedule(self.cfg.diffwave).to(self.device)
-                x = diffwave.generate(self.model, sched, f, v, self.length, gen)  # type: ignore[arg-type]
+                x = diffwave.generate(self.model, sched, f, v, length=self.length, generator=gen)  # type: ignore[arg-type]
             out.append(x.float().cpu().numpy() * self.scale[None, :, None])
         return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 3, self.length), np.float32)

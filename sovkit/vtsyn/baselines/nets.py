@@ -37,7 +37,7 @@ class ConvEncoder(nn.Module):
 
 
 class ConvDecoder(nn.Module):
-    """[B, in_dim] -> [B, 3, length] in (-1, 1): Linear to [C0, length / 2^k], k x (upsample x2, conv, BN, ReLU), tanh."""
+    """[B, in_dim] -> [B, 3, length] in (-1, 1): Linear to [C0, length / 2^k], k x (upsample x2, conv, BN, ReLU)."""
 
     def __init__(self, in_dim: int, channels: Sequence[int], length: int, out_channels: int = 3) -> None:
         super().__init__()

@@ -20,8 +20,7 @@ from torch import nn
 from sovkit.alignment.dataset import CHANNELS, DatasetError, PairedDataset
 from sovkit.vtsyn import checkpoint as ckpt
 from sovkit.vtsyn.baselines import cgan, cvae, diffwave
-from sovkit.vtsyn.baselines.config import KINDS, ModelsConfig, load_models_config
-from sovkit.vtsyn.config import config_yaml
+from sovkit.vtsyn.baselines.config import KINDS, ModelsConfig, load_models_config, models_yaml
 from sovkit.vtsyn.data import PairBatches, make_loader, steps_per_epoch, tactile_scale
 from sovkit.vtsyn.distributed import Context, make_context, shutdown
 from sovkit.vtsyn.errors import CheckpointError, TrainingError
@@ -37,14 +36,14 @@ def open_run(cfg: ModelsConfig, dataset: Path, out: str | Path, kind: str, quiet
         raise DatasetError(f"{dataset}: no manifest.json, not a dataset")
     ctx = make_context(cfg.trainer(), quiet)
     run = Run(out, writer=ctx.is_main)
-    run.start(config_yaml(cfg), dataset, f"{ctx.device} ({platform.processor() or platform.machine()}, "
+    run.start(models_yaml(cfg), dataset, f"{ctx.device} ({platform.processor() or platform.machine()}, "
               f"torch {torch.__version__})")  # fmt: skip
     run.update(model=kind)
     return run, ctx
 
 
-def fit_arrays(stage: str, objective: nn.Module, tensors: dict[str, torch.Tensor], cfg: ModelsConfig, run: Run,
-               ctx: Context, save: dict[str, nn.Module], extra: dict[str, Any], *, resume: bool = False,
+def fit_arrays(stage: str, objective: nn.Module, tensors: dict[str, torch.Tensor], *, cfg: ModelsConfig, run: Run,
+               ctx: Context, save: dict[str, nn.Module], extra: dict[str, Any], resume: bool = False,
                quiet: bool = False) -> FitResult:  # fmt: skip
     """vtSyn's ``fit`` over in-memory tensors (cached features, windows, labels)."""
     opt = cfg.optim(stage)
@@ -56,11 +55,12 @@ def fit_arrays(stage: str, objective: nn.Module, tensors: dict[str, torch.Tensor
 
     torch.manual_seed(cfg.seed)
     return fit(stage, objective.to(ctx.device), ctx, opt, batches, steps_per_epoch(len(ds), b, ctx.world), run,
-               save=save, extra=extra, config_text=config_yaml(cfg), resume=resume, quiet=quiet)  # fmt: skip
+               save=save, extra=extra, config_text=models_yaml(cfg), resume=resume, quiet=quiet)  # fmt: skip
 
 
-def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes: list[str], cfg: ModelsConfig,
-                   run: Run, ctx: Context, *, source: str, resume: bool = False, quiet: bool = False) -> RoadCNN:  # fmt: skip
+def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes: list[str], *, cfg: ModelsConfig,
+                   run: Run, ctx: Context, source: str, resume: bool = False,
+                   quiet: bool = False) -> RoadCNN:  # fmt: skip
     """Train the road-type CNN on windows [N, 3, L] m/s² with road-type labels (``source``: real or a model)."""
     index = {c: i for i, c in enumerate(classes)}
     keep = [i for i, lab in enumerate(labels) if lab in index]
@@ -73,16 +73,17 @@ def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes:
     y = torch.tensor([index[labels[i]] for i in keep], dtype=torch.long)
     run.update(classes=classes, trained_on=source)
     extra = {"classes": classes, "trained_on": source, "length": int(x.shape[2])}
-    fit_arrays("classifier", ClassifierObjective(model), {"tactile": torch.from_numpy(x), "label": y}, cfg, run,
-               ctx, {"classifier": model}, extra, resume=resume, quiet=quiet)  # fmt: skip
+    tensors = {"tactile": torch.from_numpy(x), "label": y}
+    fit_arrays("classifier", ClassifierObjective(model), tensors, cfg=cfg, run=run, ctx=ctx,
+               save={"classifier": model}, extra=extra, resume=resume, quiet=quiet)  # fmt: skip
     return model.eval()
 
 
-def condition_stage(cfg: ModelsConfig, dataset: Path, run: Run, ctx: Context, condition_from: str | None,
+def condition_stage(cfg: ModelsConfig, dataset: Path, run: Run, ctx: Context, *, condition_from: str | None,
                     quiet: bool) -> dict[str, Any]:  # fmt: skip
     """The finished condition checkpoint of this run: trained here, or copied from ``condition_from``."""
     path = ckpt.checkpoint_path(run.root, "condition")
-    job = Job(cfg.trainer(), config_yaml(cfg), dataset, run, ctx, quiet=quiet)
+    job = Job(cfg.trainer(), models_yaml(cfg), dataset, run, ctx, quiet=quiet)
     if condition_from is not None and not path.exists():
         src = ckpt.checkpoint_path(Path(condition_from), "condition")
         state = ckpt.load(src)
@@ -140,10 +141,11 @@ def train_model(kind: str, dataset: str | Path, config: str, out: str | Path, *,
             rows = [base.rows[j] for j in base.indices]
             labels = [str(r.get("road_type") or "") for r in rows]
             windows = np.asarray(base.tactile[np.asarray(base.indices, np.int64)], np.float32)
-            fit_classifier(windows, labels, sorted({lab for lab in labels if lab}), cfg, run, ctx, source="real",
-                           resume=resume, quiet=quiet)  # fmt: skip
+            classes = sorted({lab for lab in labels if lab})
+            fit_classifier(windows, labels, classes, cfg=cfg, run=run, ctx=ctx, source="real", resume=resume,
+                           quiet=quiet)  # fmt: skip
             return run.info()
-        state = condition_stage(cfg, root, run, ctx, condition_from, quiet)
+        state = condition_stage(cfg, root, run, ctx, condition_from=condition_from, quiet=quiet)
         from sovkit.vtsyn.condition import ImageEncoder
 
         encoder = ImageEncoder(cfg.condition.dim).to(ctx.device)
@@ -152,15 +154,18 @@ def train_model(kind: str, dataset: str | Path, config: str, out: str | Path, *,
         d = cfg.data
         ds = PairBatches(root, split, scale=scale, crop_top=d.crop_top, image_size=d.image_size)
         feats = encode_features(encoder, ds, ctx.device, quiet)
-        x = torch.from_numpy(np.asarray(base.tactile[np.asarray(base.indices, np.int64)], np.float32) / scale[None, :, None])
+        x = torch.from_numpy(
+            np.asarray(base.tactile[np.asarray(base.indices, np.int64)], np.float32) / scale[None, :, None]
+        )
         length = int(x.shape[2])
         speed = torch.tensor([float(ds.row(i)["speed_mps"]) for i in range(len(ds))], dtype=torch.float32)
         torch.manual_seed(cfg.seed)
         _, objective, save = build_generator(kind, cfg, length)
         run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
         extra = {"scale": [float(s) for s in scale], "length": length, "kind": kind}
-        fit_arrays(kind, objective, {"tactile": x, "feature": feats, "speed": speed}, cfg, run, ctx, save, extra,
-                   resume=resume, quiet=quiet)  # fmt: skip
+        tensors = {"tactile": x, "feature": feats, "speed": speed}
+        fit_arrays(kind, objective, tensors, cfg=cfg, run=run, ctx=ctx, save=save, extra=extra, resume=resume,
+                   quiet=quiet)  # fmt: skip
         return run.info()
     finally:
         shutdown()

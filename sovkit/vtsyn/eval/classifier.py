@@ -26,7 +26,7 @@ class RoadCNN(nn.Module):
 
     def __init__(self, cfg: ClassifierConfig, classes: int) -> None:
         super().__init__()
-        self.window_norm = cfg.normalize == "window"
+        self.window_norm, self.n_features = cfg.normalize == "window", cfg.features
         self.register_buffer("scale", torch.ones(3))
         self.encoder = ConvEncoder(cfg.channels, kernel=cfg.kernel, norm="batch")
         self.penultimate = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.features), nn.ReLU())
@@ -52,7 +52,10 @@ def fit_scale(windows: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     idx = np.linspace(0, len(windows) - 1, min(len(windows), 2000)).astype(np.int64)
     x = np.asarray(windows[idx], np.float64)
     x = x - x.mean(axis=2, keepdims=True)
-    return np.maximum(x.transpose(1, 0, 2).reshape(3, -1).std(axis=1), 1e-6).astype(np.float32)
+    scale: npt.NDArray[np.float32] = np.maximum(x.transpose(1, 0, 2).reshape(3, -1).std(axis=1), 1e-6).astype(
+        np.float32
+    )
+    return scale
 
 
 class ClassifierObjective(nn.Module):
@@ -93,5 +96,5 @@ def apply(model: RoadCNN, windows: npt.NDArray[np.float32], batch: int = 256,
         feats.append(f.float().cpu().numpy())
         preds.append(model.head(f).argmax(dim=1).cpu().numpy())
     if not feats:
-        return np.zeros(0, np.int64), np.zeros((0, model.penultimate[0].out_features), np.float32)
+        return np.zeros(0, np.int64), np.zeros((0, model.n_features), np.float32)
     return np.concatenate(preds).astype(np.int64), np.concatenate(feats).astype(np.float32)

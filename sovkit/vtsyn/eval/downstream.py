@@ -24,9 +24,9 @@ def load_classifier(run: Path) -> tuple[RoadCNN, list[str]]:
     return model.eval(), classes
 
 
-def train_on(s: Samples, cfg: ModelsConfig, dataset: Path, out: Path | None, source: str, quiet: bool,
+def train_on(s: Samples, cfg: ModelsConfig, dataset: Path, *, out: Path | None, source: str, quiet: bool,
              classes: Sequence[str] | None = None) -> tuple[RoadCNN, list[str]]:  # fmt: skip
-    """Train the CNN on ``s`` (labels: each row's road_type) into the run directory ``out`` (a temporary one if None)."""
+    """Train the CNN on ``s`` (labels: each row's road_type) into the run ``out`` (a temporary one if None)."""
     from sovkit.vtsyn.baselines.train import fit_classifier, open_run
     from sovkit.vtsyn.distributed import shutdown
 
@@ -35,7 +35,7 @@ def train_on(s: Samples, cfg: ModelsConfig, dataset: Path, out: Path | None, sou
     with tempfile.TemporaryDirectory() as tmp:
         run, ctx = open_run(cfg, dataset, out if out is not None else Path(tmp) / "clf", "classifier", True)
         try:
-            model = fit_classifier(s.windows, labels, names, cfg, run, ctx, source=source, quiet=quiet)
+            model = fit_classifier(s.windows, labels, names, cfg=cfg, run=run, ctx=ctx, source=source, quiet=quiet)
         finally:
             shutdown()
     return model, names

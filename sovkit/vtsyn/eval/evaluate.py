@@ -26,7 +26,9 @@ def _real(dataset: Path, split: str) -> Samples:
     ds = PairedDataset(dataset, split)
     if not len(ds):
         raise SovError(f"{dataset}: no pairs in split {split!r}")
-    return Samples(np.asarray(ds.tactile[np.asarray(ds.indices, np.int64)], np.float32), [ds.rows[j] for j in ds.indices])
+    return Samples(
+        np.asarray(ds.tactile[np.asarray(ds.indices, np.int64)], np.float32), [ds.rows[j] for j in ds.indices]
+    )
 
 
 def _join(real: Samples, syn: Samples, name: str) -> Samples:
@@ -48,7 +50,8 @@ def _name(run: Path, kind: str, taken: set[str]) -> str:
     return name
 
 
-def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str = "test", out: str | Path | None = None,
+def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str = "test",
+                  out: str | Path | None = None,
                   classifier: str | Path | None = None, config: str = "tiny", resamples: int = 200, seed: int = 0,
                   device: str = "cpu", figures: bool = True, quiet: bool = False) -> dict[str, Any]:  # fmt: skip
     """Score every run; write results.json, tables and (with ``figures``) PNGs + report.md into ``out``."""
@@ -70,14 +73,14 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
         if outdir is None:
             raise SovError("give --classifier CLF or --out DIR (where the real-window classifier is trained)")
         real_train = _real(root, train_split)
-        clf, classes = train_on(real_train, cfg, root, outdir / "classifiers" / "real", "real", quiet)
+        clf, classes = train_on(real_train, cfg, root, out=outdir / "classifiers" / "real", source="real", quiet=quiet)
     cls_index = {c: i for i, c in enumerate(classes)}
     known = np.asarray([r in cls_index for r in roads])
     y_true = np.asarray([cls_index.get(r, -1) for r in roads], np.int64)
     pred_real, feat_real = apply(clf, real.windows)
     results: dict[str, Any] = {
         "dataset": str(root.resolve()), "split": split, "n_windows": len(real.rows), "classes": classes,
-        "roads": sorted(set(roads)) + [ALL], "resamples": resamples, "models": {},
+        "roads": [*sorted(set(roads)), ALL], "resamples": resamples, "models": {},
         "real_classifier": table_three(y_true[known], pred_real[known], classes, resamples=resamples, seed=seed),
     }  # fmt: skip
     taken: set[str] = set()
@@ -93,14 +96,22 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
             if outdir is not None:
                 meta = test.rows[0] if test.rows else {}
                 for part, s in ((split, test), (train_split, train)):
-                    write_samples(outdir / "samples" / name / part, s.windows, s.rows, model=str(meta.get("model", kind)),
+                    where = outdir / "samples" / name / part
+                    write_samples(where, s.windows, s.rows, model=str(meta.get("model", kind)),
                                   sampler=str(meta.get("sampler", "")), steps=int(meta.get("steps") or 0),
                                   guidance=float(meta.get("guidance") or 1.0))  # fmt: skip
         _, feat_syn = apply(clf, test.windows)
-        entry: dict[str, Any] = {"run": str(run), "kind": kind, "model": test.rows[0].get("model") if test.rows else kind}
-        entry["table2"] = table_two(real.windows, test.windows, feat_real, feat_syn, roads, resamples=resamples, seed=seed)
+        entry: dict[str, Any] = {
+            "run": str(run),
+            "kind": kind,
+            "model": test.rows[0].get("model") if test.rows else kind,
+        }
+        entry["table2"] = table_two(
+            real.windows, test.windows, feat_real, feat_syn, roads, resamples=resamples, seed=seed
+        )
         if len(train.rows):
-            own, _ = train_on(train, cfg, root, outdir / "classifiers" / name if outdir else None, name, quiet, classes)
+            clf_dir = outdir / "classifiers" / name if outdir else None
+            own, _ = train_on(train, cfg, root, out=clf_dir, source=name, quiet=quiet, classes=classes)
             pred, _ = apply(own, real.windows)
             entry["table3"] = table_three(y_true[known], pred[known], classes, resamples=resamples, seed=seed)
         results["models"][name] = entry

@@ -50,22 +50,28 @@ def report_markdown(results: dict[str, Any], pictures: Sequence[str]) -> str:
     lines = [
         "# Evaluation report",
         "",
-        f"Dataset `{results['dataset']}`, split `{results['split']}`: {results['n_windows']} windows; "
-        f"models: {', '.join(results['models']) or 'none'}. Intervals: 95% percentile bootstrap over windows "
-        f"({results['resamples']} resamples; the classifiers' training is not resampled).",
+        (
+            f"Dataset `{results['dataset']}`, split `{results['split']}`: {results['n_windows']} windows; "
+            f"models: {', '.join(results['models']) or 'none'}. Intervals: 95% percentile bootstrap over windows "
+            f"({results['resamples']} resamples; the classifiers' training is not resampled)."
+        ),
         "",
         "## Table II: synthetic against real windows of the same images",
         "",
-        "RMSE in m/s² (pointwise, dominated by the random contact-patch phase), FID on the penultimate "
-        "features of the road-type CNN trained on real windows, freq ssim = cosine similarity of |rfft| "
-        "(mean removed; 1 = same spectrum).",
+        (
+            "RMSE in m/s² (pointwise, dominated by the random contact-patch phase), FID on the penultimate "
+            "features of the road-type CNN trained on real windows, freq ssim = cosine similarity of |rfft| "
+            "(mean removed; 1 = same spectrum)."
+        ),
         "",
         table_two_markdown(results),
         "",
         "## Table III: road-type CNN trained on synthetic windows, tested on real ones",
         "",
-        f"Weighted = support-weighted averages (recall then equals accuracy), macro beside them. "
-        f"Chance {r['chance_rate']:.3f}, majority class {r['majority_rate']:.3f}.",
+        (
+            "Weighted = support-weighted averages (recall then equals accuracy), macro beside them. "
+            f"Chance {r['chance_rate']:.3f}, majority class {r['majority_rate']:.3f}."
+        ),
         "",
         table_three_markdown(results),
         "",

@@ -19,6 +19,7 @@ from sovkit.alignment.dataset import PairedDataset
 from sovkit.errors import SovError
 from sovkit.vtsyn.baselines.config import KINDS
 
+
 @dataclass
 class Samples:
     """Synthetic windows and their rows (one per window, joinable to the dataset by ``id``)."""

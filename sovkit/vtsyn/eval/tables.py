@@ -43,7 +43,16 @@ def table_three_markdown(results: dict[str, Any]) -> str:
     ]
     for name, t in entries:
         rows.append([name, *(cell(t.get(k)) for k in TABLE3_METRICS)])
-    header = ["trained on", "accuracy", "precision", "recall", "F1", "precision (macro)", "recall (macro)", "F1 (macro)"]
+    header = [
+        "trained on",
+        "accuracy",
+        "precision",
+        "recall",
+        "F1",
+        "precision (macro)",
+        "recall (macro)",
+        "F1 (macro)",
+    ]
     return _md(header, rows)
 
 
