@@ -9,14 +9,17 @@ from sovkit.vtsyn.eval.compute import ALL, TABLE3_METRICS
 LABELS = {"rmse": "RMSE (m/s²) ↓", "fid": "FID ↓", "freq_ssim": "freq ssim ↑"}
 
 
-def cell(e: dict[str, Any] | None, digits: int = 3) -> str:
-    """'value [low, high]' (or '-' for a missing or NaN figure)."""
+def cell(e: dict[str, Any] | None) -> str:
+    """'value [low, high]' (or '-' for a missing or NaN figure); 3 decimals below 100, 1 above."""
     if not e or e.get("value") is None:
         return "-"
-    v = f"{e['value']:.{digits}g}" if abs(e["value"]) >= 1000 else f"{e['value']:.{digits}f}"
+
+    def f(x: float) -> str:
+        return f"{x:.1f}" if abs(x) >= 100 else f"{x:.3f}"
+
     if e.get("low") is None:
-        return v
-    return f"{v} [{e['low']:.{digits}f}, {e['high']:.{digits}f}]"
+        return f(e["value"])
+    return f"{f(e['value'])} [{f(e['low'])}, {f(e['high'])}]"
 
 
 def _md(header: list[str], rows: list[list[str]]) -> str:
