@@ -40,10 +40,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "DATASET's --split and train split, then report per road type and for all roads: RMSE (m/s²), FID on "
         "the penultimate features of a road-type CNN trained on real windows, freq ssim (cosine similarity of "
         "|rfft|), and accuracy/precision/recall/F1 of a CNN trained on the synthetic train windows and tested "
-        "on the real --split windows; each with a 95%% bootstrap interval. --out gets results.json, table2.md, "
+        "on the real --split windows; each with a 95% bootstrap interval. --out gets results.json, table2.md, "
         "table3.md, PNG figures, report.md, the samples and the classifiers' runs.",
     )
-    p.add_argument("paths", nargs="+", metavar="RUN... DATASET", help="one or more runs, then the paired dataset")
+    p.add_argument(
+        "paths", nargs="+", metavar="PATH", help="RUN [RUN ...] DATASET: runs or samples folders, then the dataset"
+    )
     p.add_argument("--split", default="test", help="split to evaluate on (default test)")
     p.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run for FID features "
                    "(default: train one on the real train windows into --out)")  # fmt: skip
