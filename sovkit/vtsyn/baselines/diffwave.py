@@ -96,4 +96,6 @@ def generate(model: DiffWave, diffusion: GaussianDiffusion, feature: torch.Tenso
     def eps(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return model(x, t, feature, speed)  # type: ignore[no-any-return]
 
-    return diffusion.sample(eps, (len(feature), 3, length), "ddpm", diffusion.steps, 0.0, generator, feature.device)
+    return diffusion.sample(
+        eps, (len(feature), 3, length), "ddpm", diffusion.steps, eta=0.0, generator=generator, device=feature.device
+    )

@@ -54,8 +54,9 @@ def fit_arrays(stage: str, objective: nn.Module, tensors: dict[str, torch.Tensor
         return make_loader(ds, len(ds), b, rank=ctx.rank, world=ctx.world, seed=cfg.seed, epoch=epoch, skip=skip)
 
     torch.manual_seed(cfg.seed)
-    return fit(stage, objective.to(ctx.device), ctx, opt, batches, steps_per_epoch(len(ds), b, ctx.world), run,
-               save=save, extra=extra, config_text=models_yaml(cfg), resume=resume, quiet=quiet)  # fmt: skip
+    return fit(stage, objective.to(ctx.device), ctx, opt, batches=batches,
+               steps_per_epoch=steps_per_epoch(len(ds), b, ctx.world), run=run, save=save, extra=extra,
+               config_text=models_yaml(cfg), resume=resume, quiet=quiet)  # fmt: skip
 
 
 def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes: list[str], *, cfg: ModelsConfig,
