@@ -114,7 +114,10 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 def test_same_topics_and_schemas(both: dict[str, Any]) -> None:
     rec, sim = both["rec"]["schemas"], both["sim"]["schemas"]
     assert set(sim) - set(rec) == {"/sim/truth"}
-    assert set(rec) <= set(sim)
+    # the recorder also opens /sov/labels for the operator's keypresses (the simulator's road
+    # types are in /sim/truth)
+    assert set(rec) - {"/sov/labels"} <= set(sim)
+    rec = {t: s for t, s in rec.items() if t != "/sov/labels"}
     for topic, schema in rec.items():
         assert sim[topic] == schema, topic  # name and the full ros2msg text
     stats = log_info(both["rec_path"]).devices

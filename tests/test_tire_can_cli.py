@@ -121,7 +121,7 @@ def test_sov_record_and_sov_fake_end_to_end(fake_can: Any, tmp_path: Path) -> No
     fake = fake_can(f"udp_multicast:{group}", "--can-option", f"port={port}", "--seconds", "3", "--drop-every", "20")
     fake.wait()
     _, err = record.communicate(timeout=60)
-    assert record.returncode == 0, err
+    assert record.returncode == 3, err  # the fake drops every 20th frame: a degraded drive (exit code 3)
     info = log_info(out)
     accel = next(t for t in info.topics if t.topic == "/tire/fl/accel")
     raw = next(t for t in info.topics if t.topic == "/tire/fl/raw")

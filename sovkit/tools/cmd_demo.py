@@ -7,7 +7,10 @@
    as the CPU allows, through the same protocol decoders;
 3. ``sov align`` turns both logs into a paired visual-tactile dataset and prints Table I;
 4. ``sov train all`` trains the ``tiny`` vtSyn model on it (fewer epochs: a demo, not a model)
-   and ``sov sample`` writes synthetic windows for the dataset's test split.
+   and ``sov sample`` writes synthetic windows for the dataset's test split;
+5. ``sov train cgan|cvae|diffwave`` trains the paper's baselines (tiny, vtSyn's condition
+   encoder) and ``sov evaluate`` scores all four on the test split: Tables II-III, figures
+   and ``report.md`` in ``evaluation/``.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     scenario_path = out / "scenario.yaml"
     scenario_path.write_text(scenario_yaml(scenario), encoding="utf-8")
     print(
-        "[1/4] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; "
+        "[1/5] hardware-in-the-loop: fake tire + RTK receiver on ptys, fake camera; "
         f"recording {args.record_seconds:g} s",
         flush=True,
     )
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         fake.stop()
     print(format_info(log_info(recorded)), flush=True)
 
-    print(f"\n[2/4] simulating the default drive ({args.width}x{args.height} camera) -> {simulated}", flush=True)
+    print(f"\n[2/5] simulating the default drive ({args.width}x{args.height} camera) -> {simulated}", flush=True)
     result = Simulation(
         scenario,
         simulated,
@@ -74,24 +77,25 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
 
-    print(f"\n[3/4] aligning both logs -> {out / 'dataset'}", flush=True)
+    print(f"\n[3/5] aligning both logs -> {out / 'dataset'}", flush=True)
     summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment"))
     for name, err in summary["failed"].items():
         print(f"      {name}: {err}", file=sys.stderr)
     print(format_stats(stats(PairedDataset(out / "dataset"))))
-    if not args.no_train:
-        train_demo(out)
+    trained = not args.no_train and train_demo(out)
+    if trained and not args.no_eval:
+        evaluate_demo(out)
     print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0
 
 
-def train_demo(out: Path) -> None:
+def train_demo(out: Path) -> bool:
     """Step 4: train tiny (epochs cut for the demo) and sample the test split; print a short report."""
     try:
         import torchvision  # noqa: F401
     except ImportError:
-        print("\n[4/4] skipped: the vtSyn trainer needs torch (pip install -e '.[demo]')")
-        return
+        print("\n[4/5] skipped: the vtSyn trainer needs torch (pip install -e '.[demo]')")
+        return False
     import numpy as np
     import torch
     import yaml
@@ -108,7 +112,7 @@ def train_demo(out: Path) -> None:
         cfg[stage]["train"]["epochs"] = epochs
     (out / "vtsyn-tiny-demo.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
     run = out / "vtsyn-run"
-    print(f"\n[4/4] training vtSyn (tiny config, demo epochs) on the dataset -> {run}", flush=True)
+    print(f"\n[4/5] training vtSyn (tiny config, demo epochs) on the dataset -> {run}", flush=True)
     results = train("all", out / "dataset", str(out / "vtsyn-tiny-demo.yaml"), run, quiet=True)
     for stage, r in results.items():
         print(
@@ -139,16 +143,35 @@ def train_demo(out: Path) -> None:
         f"      {len(windows)} synthetic windows {windows.shape[1:]} -> {samples / 'samples.npy'} (+ samples.parquet, "
         f"plots/)\n      more: sov sample {run} --dataset {out / 'dataset'} --split test --out {out / 'samples'}"
     )
+    return True
+
+
+def evaluate_demo(out: Path) -> None:
+    """Step 5: the paper's baselines (tiny) beside vtSyn, scored by one harness: Tables II-III, report.md."""
+    from sovkit.vtsyn.baselines.train import train_model
+    from sovkit.vtsyn.eval.evaluate import evaluate_runs
+    from sovkit.vtsyn.eval.tables import as_text
+
+    dataset, runs = out / "dataset", [out / "vtsyn-run"]
+    print("\n[5/5] baselines (CGAN, CVAE, DiffWave; tiny, vtSyn's condition encoder) and evaluation", flush=True)
+    for kind in ("cgan", "cvae", "diffwave"):
+        run = out / f"{kind}-run"
+        train_model(kind, dataset, "tiny", run, condition_from=str(out / "vtsyn-run"), quiet=True)
+        runs.append(run)
+    results = evaluate_runs(runs, dataset, split="test", out=out / "evaluation", resamples=100, quiet=True)
+    print(as_text(results))
+    print(f"      report: {out / 'evaluation' / 'report.md'} (tables, figures; a demo-sized model, not a result)")
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command."""
     p = sub.add_parser(
         "demo",
-        help="record the simulated rig, simulate a drive, align both into a dataset",
+        help="record the simulated rig, simulate a drive, align both into a dataset, train and evaluate vtSyn",
         description="The whole job with no hardware: record the default scenario's fake devices "
-        "through real ptys, simulate the default drive, and align both logs into a paired "
-        "visual-tactile dataset (prints the log summary and Table I).",
+        "through real ptys, simulate the default drive, align both logs into a paired "
+        "visual-tactile dataset (prints the log summary and Table I), train the tiny vtSyn model "
+        "and the paper's baselines on it and score them (Tables II-III, evaluation/report.md).",
     )
     p.add_argument("--out", "-o", default="sov-demo", help="output directory (default sov-demo; must be new or empty)")
     p.add_argument(
@@ -157,5 +180,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--sim-seconds", type=float, help="simulated drive length (default: the whole default drive)")
     p.add_argument("--width", type=int, default=320, help="simulated camera width (default 320)")
     p.add_argument("--height", type=int, default=180, help="simulated camera height (default 180)")
-    p.add_argument("--no-train", action="store_true", help="skip step 4 (training the tiny vtSyn model)")
+    p.add_argument("--no-train", action="store_true", help="skip steps 4-5 (training and evaluating the models)")
+    p.add_argument("--no-eval", action="store_true", help="skip step 5 (baselines and evaluation)")
     p.set_defaults(func=run)

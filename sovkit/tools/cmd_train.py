@@ -24,9 +24,10 @@ def require_torch() -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train one stage or the whole chain (re-launched through torchrun for --nproc > 1)."""
-    from sovkit.vtsyn.config import load_config
+    if args.stage not in KINDS:  # the baselines validate their own configs
+        from sovkit.vtsyn.config import load_config
 
-    load_config(args.config)  # a bad config fails here, before torch is imported
+        load_config(args.config)  # a bad config fails here, before torch is imported
     require_torch()
     if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
         argv = list(sys.argv[1:])
