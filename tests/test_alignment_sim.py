@@ -137,20 +137,21 @@ def test_sov_align_builds_a_dataset_others_can_open(drives: dict[str, Path], tmp
     )
     assert set(table.column("split").to_pylist()) <= {"train", "val", "test"}
     for log in logs:
-        src = manifest["sources"][Path(log).name]
-        assert src["sha256"] == sha256_file(log) and src["pairs"] > 0
+        src = manifest["sources"][sha256_file(log)]
+        assert src["path"] == str(Path(log).resolve()) and src["name"] == Path(log).name and src["pairs"] > 0
     assert manifest["params"]["d_near"] == 0.6 and manifest["params"]["d_far"] == 20.0 and manifest["length"] == 1024
     # images are the camera's JPEG bytes, copied not re-encoded
     frames = {
         m.publish_time: _image_data(m.data)
         for _, m in LogReader(drives["v10"]).messages(["/camera/front/image/compressed"])
     }
-    rows = [r for r in table.to_pylist() if r["source"] == drives["v10"].name]
+    all_rows = table.to_pylist()
+    rows = [r for r in all_rows if r["source"] == drives["v10"].name]
     for r in rows[:: max(1, len(rows) // 10)]:
         assert (ds_dir / r["image"]).read_bytes() == frames[r["t0_ns"]]
     # the same log aligned alone gives the same windows (workers change nothing)
     alone = align_log(drives["v10"], WindowParams())
-    np.testing.assert_array_equal(tactile[: len(rows)], alone.tactile)
+    np.testing.assert_array_equal(tactile[[r["id"] for r in rows]], alone.tactile)
     # incremental: nothing changed, nothing redone
     again = subprocess.run(sov_cmd("align", *logs, "--out", str(ds_dir)), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "0 new from 0 logs, 2 unchanged logs skipped" in again.stdout
@@ -234,11 +235,11 @@ def test_bad_inputs_are_clear_errors(tmp_path: Path, drives: dict[str, Path]) ->
 
 def test_torch_dataset_reads_the_pairs(drives: dict[str, Path], tmp_path: Path) -> None:
     torch = pytest.importorskip("torch", reason="torch is the optional 'train' extra")
-    from sovkit.alignment.dataset import DatasetWriter, SplitParams
+    from sovkit.alignment.dataset import SplitParams
+    from sovkit.alignment.runner import align_logs
     from sovkit.vtsyn.data import TorchPairedDataset
 
-    pairs = align_log(drives["v20"], WindowParams())
-    DatasetWriter(tmp_path / "ds", {"d_near": 0.6, "d_far": 20.0}, 1024).add([pairs], SplitParams(val=0, test=0))
+    align_logs([drives["v20"]], tmp_path / "ds", WindowParams(), SplitParams(val=0, test=0))
     ds: Any = TorchPairedDataset(tmp_path / "ds", split="train", image_size=(32, 64))
     image, tactile, _ = ds[0]
     assert image.shape == (3, 32, 64) and tactile.shape == (3, 1024) and isinstance(tactile, torch.Tensor)

@@ -4,13 +4,14 @@
 DATASET/
   manifest.json   format, parameters, code/schema version, every source log with its sha256
   index.parquet   one row per pair (id, source, t0, s0, speed, road type, lighting, fix, image, split)
-  images/<log>/<t0_ns>.jpg   the camera's JPEG bytes, copied, never re-encoded
+  images/<log stem>-<sha12>/<t0_ns>.jpg   the camera's JPEG bytes, copied, never re-encoded
   tactile.npy     float32 [N, 3, L] (radial, tangential, lateral) on the distance grid
 ```
 
 pandas/pyarrow read ``index.parquet``, HF ``datasets`` reads it with ``load_dataset("parquet")``,
 ``np.load("tactile.npy", mmap_mode="r")`` maps the windows, and :class:`PairedDataset`
-(and the torch wrapper in ``sovkit.vtsyn.data``) joins them. Splits are by drive or by
+(and the torch wrapper in ``sovkit.vtsyn.data``) joins them. The files are written by
+:mod:`sovkit.alignment.store` (crash-safe generations). Splits are by drive or by
 road segment, never by random pair: neighbouring frames share most of their window.
 """
 
@@ -19,25 +20,36 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
-from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from sovkit import __version__
 from sovkit.errors import SovError
 
 FORMAT = "sovkit-paired/1"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: sources keyed by sha256 with their path; generations (see store.py)
 CHANNELS = ("radial", "tangential", "lateral")
 COLUMNS = (
-    "id", "source", "t0_ns", "t1_ns", "t2_ns", "s0_m", "speed_mps", "samples",
-    "road_type", "lighting", "fix_quality", "image", "segment", "split",
+    "id", "source", "source_sha256", "t0_ns", "t1_ns", "t2_ns", "s0_m", "speed_mps", "samples",
+    "road_type", "lighting", "fix_quality", "odometry", "image", "segment", "split",
 )  # fmt: skip
+
+
+def row_schema() -> Any:
+    """pyarrow schema of the index columns a log's rows carry (all but id and split)."""
+    import pyarrow as pa
+
+    i64, f64, text = pa.int64(), pa.float64(), pa.string()
+    types = {
+        "source": text, "source_sha256": text, "t0_ns": i64, "t1_ns": i64, "t2_ns": i64, "s0_m": f64,
+        "speed_mps": f64, "samples": i64, "road_type": text, "lighting": text, "fix_quality": i64,
+        "odometry": text, "image": text, "segment": i64,
+    }  # fmt: skip
+    return pa.schema([(c, types[c]) for c in COLUMNS if c in types])
 
 
 class DatasetError(SovError):
@@ -64,7 +76,7 @@ class LogPairs:
 
     source: str  # log file name
     sha256: str
-    rows: list[dict[str, Any]]  # COLUMNS except id, image, split
+    rows: list[dict[str, Any]]  # COLUMNS except id, split
     tactile: npt.NDArray[np.float32]  # [n, 3, L]
     jpegs: list[bytes]
     rejected: dict[str, int] = field(default_factory=dict)
@@ -95,124 +107,35 @@ def _bucket(key: str, sp: SplitParams) -> str:
     return "test" if u < sp.test else "val" if u < sp.test + sp.val else "train"
 
 
-def assign_splits(pairs: LogPairs, sp: SplitParams, window_m: float) -> list[str]:
-    """Split of every row; a window straddling segments of different splits is 'excluded'."""
+def split_column(
+    sha: npt.NDArray[Any], s0_m: npt.NDArray[np.float64], sp: SplitParams, window_m: float
+) -> tuple[list[str], npt.NDArray[np.int64]]:
+    """Split and segment of every row (rows given by their log's sha256 and s0).
+
+    By drive: one split per log. By segment: a window straddling segments of different
+    splits is 'excluded', so no road appears in two splits.
+    """
+    s0 = np.asarray(s0_m, dtype=np.float64)
+    first = np.floor_divide(s0, sp.segment_m).astype(np.int64)
     if sp.by == "drive":
-        return [_bucket(pairs.sha256, sp)] * len(pairs.rows)
+        cache: dict[str, str] = {}
+        return [cache.setdefault(h, _bucket(h, sp)) for h in sha.tolist()], np.zeros(len(s0), np.int64)
+    last = np.floor_divide(s0 + window_m, sp.segment_m).astype(np.int64)
+    seg_cache: dict[tuple[str, int], str] = {}
     out = []
-    for row in pairs.rows:
-        first = int(row["s0_m"] // sp.segment_m)
-        last = int((row["s0_m"] + window_m) // sp.segment_m)
-        names = {_bucket(f"{pairs.sha256}:{seg}", sp) for seg in range(first, last + 1)}
-        row["segment"] = first
+    for h, a, b in zip(sha.tolist(), first.tolist(), last.tolist(), strict=True):
+        names = {seg_cache.setdefault((h, g), _bucket(f"{h}:{g}", sp)) for g in range(a, b + 1)}
         out.append(names.pop() if len(names) == 1 else "excluded")
-    return out
+    return out, first
 
 
-class DatasetWriter:
-    """Create or extend a dataset directory; every step replaces files atomically."""
-
-    def __init__(self, root: str | Path, params: dict[str, Any], length: int) -> None:
-        self.root = Path(root)
-        self.params = params
-        self.length = length
-        self.manifest = self._load_or_new()
-
-    def _load_or_new(self) -> dict[str, Any]:
-        path = self.root / "manifest.json"
-        if path.exists():
-            manifest: dict[str, Any] = json.loads(path.read_text())
-            if manifest.get("format") != FORMAT:
-                raise DatasetError(f"{self.root}: not a {FORMAT} dataset")
-            if manifest["length"] != self.length:
-                raise DatasetError(f"{self.root}: windows have {manifest['length']} points, asked for {self.length}")
-            return manifest
-        if self.root.exists() and any(self.root.iterdir()):
-            raise DatasetError(f"{self.root} exists and is not a dataset; not writing into it")
-        return {
-            "format": FORMAT,
-            "schema_version": SCHEMA_VERSION,
-            "code_version": f"sovkit {__version__}",
-            "length": self.length,
-            "channels": list(CHANNELS),
-            "params": {},
-            "sources": {},
-            "pairs": 0,
-        }
-
-    def up_to_date(self, name: str, sha: str) -> bool:
-        """True if ``name`` is in the dataset with the same content and parameters."""
-        src = self.manifest["sources"].get(name)
-        return bool(src and src["sha256"] == sha and src["params_hash"] == params_hash(self.params))
-
-    def add(self, batch: Sequence[LogPairs], splits: SplitParams) -> int:
-        """Append the pairs of several logs (replacing older versions of the same logs)."""
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        self.root.mkdir(parents=True, exist_ok=True)
-        names = {p.source for p in batch}
-        old_table = pq.read_table(self.root / "index.parquet") if (self.root / "index.parquet").exists() else None
-        old_tactile = (
-            np.load(self.root / "tactile.npy", mmap_mode="r") if (self.root / "tactile.npy").exists() else None
-        )
-        keep = np.ones(0, dtype=bool)
-        if old_table is not None:
-            keep = ~np.isin(np.asarray(old_table.column("source").to_pylist(), dtype=object), list(names))
-        n_old = int(keep.sum())
-        n_new = sum(len(p.rows) for p in batch)
-        window_m = float(self.params.get("d_far", 20.0)) - float(self.params.get("d_near", 0.6))
-        tmp = self.root / "tactile.npy.tmp"
-        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float32, shape=(n_old + n_new, 3, self.length))
-        if old_tactile is not None and n_old:
-            arr[:n_old] = old_tactile[keep]
-        rows: list[dict[str, Any]] = []
-        pos = n_old
-        for p in batch:
-            img_dir = self.root / "images" / Path(p.source).stem
-            if img_dir.exists():
-                shutil.rmtree(img_dir)
-            img_dir.mkdir(parents=True)
-            for row, split, jpeg in zip(p.rows, assign_splits(p, splits, window_m), p.jpegs, strict=True):
-                name = f"images/{Path(p.source).stem}/{row['t0_ns']}.jpg"
-                (self.root / name).write_bytes(jpeg)
-                rows.append({**row, "image": name, "split": split})
-            arr[pos : pos + len(p.rows)] = p.tactile
-            pos += len(p.rows)
-        arr.flush()
-        del arr
-        new_cols = {c: [r.get(c) for r in rows] for c in COLUMNS if c != "id"}
-        new_table = pa.table(new_cols) if rows else None
-        parts = [
-            t for t in (old_table.filter(pa.array(keep)) if old_table is not None else None, new_table) if t is not None
-        ]
-        table = (
-            pa.concat_tables(
-                [t.drop_columns(["id"]) if "id" in t.column_names else t for t in parts], promote_options="default"
-            )
-            if parts
-            else pa.table({c: [] for c in COLUMNS if c != "id"})
-        )
-        table = table.add_column(0, "id", pa.array(np.arange(table.num_rows, dtype=np.int64)))
-        pq.write_table(table, self.root / "index.parquet.tmp")
-        os.replace(tmp, self.root / "tactile.npy")
-        os.replace(self.root / "index.parquet.tmp", self.root / "index.parquet")
-        for p in batch:
-            self.manifest["sources"][p.source] = {
-                "sha256": p.sha256,
-                "params_hash": params_hash(self.params),
-                "pairs": len(p.rows),
-                "keyframes": p.keyframes,
-                "rejected": p.rejected,
-                "odometry": p.odometry,
-            }
-        self.manifest["params"] = self.params
-        self.manifest["split"] = asdict(splits)
-        self.manifest["pairs"] = table.num_rows
-        self.manifest["code_version"] = f"sovkit {__version__}"
-        (self.root / "manifest.json.tmp").write_text(json.dumps(self.manifest, indent=2))
-        os.replace(self.root / "manifest.json.tmp", self.root / "manifest.json")
-        return n_new
+def assign_splits(pairs: LogPairs, sp: SplitParams, window_m: float) -> list[str]:
+    """Split of every row of one log (sets each row's ``segment``)."""
+    s0 = np.array([r["s0_m"] for r in pairs.rows], dtype=np.float64)
+    split, segment = split_column(np.array([pairs.sha256] * len(s0), dtype=object), s0, sp, window_m)
+    for row, g in zip(pairs.rows, segment.tolist(), strict=True):
+        row["segment"] = g
+    return split
 
 
 class PairedDataset:
@@ -224,10 +147,12 @@ class PairedDataset:
         self.root = Path(root)
         if not (self.root / "manifest.json").exists():
             raise DatasetError(f"{self.root}: no manifest.json, not a dataset")
-        self.manifest = json.loads((self.root / "manifest.json").read_text())
-        table = pq.read_table(self.root / "index.parquet")
+        link = self.root / "current"  # one generation for all three files, even while a writer commits
+        gen = self.root / os.readlink(link) if link.is_symlink() else self.root
+        self.manifest = json.loads((gen / "manifest.json").read_text())
+        table = pq.read_table(gen / "index.parquet")
         self.rows: list[dict[str, Any]] = table.to_pylist()
-        self.tactile = np.load(self.root / "tactile.npy", mmap_mode="r")
+        self.tactile = np.load(gen / "tactile.npy", mmap_mode="r")
         if len(self.rows) != len(self.tactile):
             raise DatasetError(f"{self.root}: index has {len(self.rows)} rows, tactile.npy {len(self.tactile)}")
         self.indices = [i for i, r in enumerate(self.rows) if split is None or r["split"] == split]
@@ -251,6 +176,6 @@ class PairedDataset:
 
 
 def iter_sources(manifest: dict[str, Any]) -> Iterable[tuple[str, dict[str, Any]]]:
-    """(name, entry) of every source log in a manifest."""
+    """(key, entry) of every source log in a manifest (key: sha256; entry: name, path, counts)."""
     sources: dict[str, dict[str, Any]] = manifest.get("sources", {})
     return sources.items()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import io
 import mmap
 import struct
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fnmatch import fnmatchcase
 from pathlib import Path
@@ -368,7 +368,12 @@ def read_topics(
         dict(fields or {}),
         None if payload_topics is None else set(payload_topics),
     )
-    path = Path(path)
+    *_, truncated = walk(Path(path), reader)
+    return reader.result(truncated)
+
+
+def walk(path: Path, reader: _Reader) -> Iterator[bool]:
+    """Feed the log's records to ``reader``; yields after each chunk, finally whether the log was cut."""
     with path.open("rb") as f:
         try:
             data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
@@ -394,6 +399,7 @@ def read_topics(
                 if pending is not None:
                     reader.chunk(*pending)
                     pending = None
+                    yield True
                 if opcode == Opcode.CHUNK:
                     usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
                     compression = bytes(data[body_at + 32 : body_at + 32 + clen]).decode()
@@ -410,4 +416,4 @@ def read_topics(
             pos = pos_next
         if pending is not None:
             reader.chunk(*pending)
-    return reader.result(truncated)
+    yield truncated

@@ -1,22 +1,34 @@
-"""Align logs into a dataset: per log in a worker process, merged by the parent."""
+"""Align one log, chunk by chunk: windows, rows and keyframe JPEGs of bounded memory.
+
+:class:`LogAligner` reads a log's streams (camera frames as headers only), computes s(t)
+and the keyframes, then cuts ``CHUNK_FRAMES`` keyframes at a time and reads only their
+JPEGs. :func:`align_log` collects every chunk in memory (tests, small logs);
+:func:`stage_log` (the task a worker runs) writes them to a dataset's staging area, from
+which :class:`sovkit.alignment.store.DatasetWriter` commits them.
+"""
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict
+import uuid
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
-from sovkit.alignment.dataset import DatasetWriter, LogPairs, SplitParams, sha256_file
+from sovkit.alignment.dataset import LogPairs, row_schema, sha256_file
 from sovkit.alignment.labels import LabelRow, labels_for
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
+from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
-from sovkit.alignment.windows import WindowParams, cut_windows
+from sovkit.alignment.windows import WindowParams, cut_windows, select_keyframes
 from sovkit.errors import SovError
+
+CHUNK_FRAMES = 256  # keyframes cut (and JPEGs held) at a time
+Chunk = tuple[list[dict[str, Any]], npt.NDArray[np.float32], list[bytes]]
 
 
 def lever_arm(streams: Streams, params: WindowParams) -> float:
@@ -32,13 +44,23 @@ def lever_arm(streams: Streams, params: WindowParams) -> float:
     return x_ref - x_wheel
 
 
-def align_streams(streams: Streams, params: WindowParams) -> tuple[Any, Odometry, dict[str, float]]:
-    """Windows of one drive, its odometry and the speed-vs-position drift report."""
+def log_odometry(streams: Streams, params: WindowParams) -> tuple[Odometry, dict[str, float]]:
+    """s(t) of one drive and the speed-vs-position drift report."""
     odo = Odometry.from_speed(streams.gnss_t, streams.speed, streams.course_deg)
     drift: dict[str, float] = {}
     if len(streams.fix_t) > 2:
         enu = enu_from_wgs84(streams.fix_lla[:, 0], streams.fix_lla[:, 1], streams.fix_lla[:, 2])
         drift = drift_report(odo, Odometry.from_positions(streams.fix_t, enu))
+    return odo, drift
+
+
+def align_streams(
+    streams: Streams, params: WindowParams, keys: npt.NDArray[np.intp] | None = None, odo: Odometry | None = None
+) -> tuple[Any, Odometry, dict[str, float]]:
+    """Windows of one drive (or of the keyframes ``keys``), its odometry and drift report."""
+    drift: dict[str, float] = {}
+    if odo is None:
+        odo, drift = log_odometry(streams, params)
     has_labels = bool(streams.labels)
     res = cut_windows(
         odo,
@@ -50,96 +72,149 @@ def align_streams(streams: Streams, params: WindowParams) -> tuple[Any, Odometry
         quality_t_ns=streams.quality_t if len(streams.quality_t) else None,
         quality=streams.quality if len(streams.quality) else None,
         labels_at=streams.label_at if has_labels else None,
+        keys=keys,
     )
     return res, odo, drift
 
 
+class LogAligner:
+    """One log's pairs, ``CHUNK_FRAMES`` keyframes at a time (see :meth:`chunks`)."""
+
+    def __init__(self, path: str | Path, params: WindowParams, labels: list[LabelRow] | None = None) -> None:
+        self.path = Path(path)
+        self.params = params
+        self.streams = load_streams(self.path, wheel=params.wheel, camera=params.camera)
+        s = self.streams
+        if labels is not None and len(s.tactile_t):
+            starts, values = labels_for(labels, self.path.name, int(s.tactile_t[0]))
+            s.label_t, s.labels = np.asarray(starts, dtype=np.int64), values
+        self.odo, self.odometry = log_odometry(s, params)
+        self.odometry["truncated"] = float(s.truncated)
+        self.keys = select_keyframes(s.frame_t, self.odo, params.keyframe_every_m)
+        self.rejected: Counter[str] = Counter()
+        self.pairs = 0
+
+    def _quality_at(self, t: int) -> int:
+        s = self.streams
+        if not len(s.quality):
+            return -1
+        return int(s.quality[max(int(np.searchsorted(s.quality_t, t, side="right")) - 1, 0)])
+
+    def chunks(self, images: str = "", size: int = CHUNK_FRAMES) -> Iterator[Chunk]:
+        """(rows, tactile [n, 3, L], JPEGs) per chunk of keyframes; rows name ``images``/<t0>.jpg."""
+        s, sha = self.streams, ""
+        jpegs = s.jpegs(self.keys.tolist())  # one walk through the log for all chunks
+        for a in range(0, len(self.keys), size):
+            res, _, _ = align_streams(s, self.params, keys=self.keys[a : a + size], odo=self.odo)
+            self.rejected.update(res.rejected)
+            wanted = set(res.keyframes)
+            last = int(self.keys[min(a + size, len(self.keys)) - 1])
+            picked: dict[int, bytes] = {}
+            if wanted:
+                for k, jpeg in jpegs:
+                    if k in wanted:
+                        picked[k] = jpeg
+                    if k >= last:
+                        break
+            rows = []
+            for w in res.windows:
+                road, light = s.label_at([w.t0_ns])[0]
+                rows.append(
+                    {
+                        "source": self.path.name,
+                        "source_sha256": sha,
+                        "t0_ns": w.t0_ns,
+                        "t1_ns": w.t1_ns,
+                        "t2_ns": w.t2_ns,
+                        "s0_m": w.s0_m,
+                        "speed_mps": w.speed_mps,
+                        "samples": w.samples,
+                        "road_type": road,
+                        "lighting": light,
+                        "fix_quality": self._quality_at(w.t0_ns),
+                        "odometry": "rtk",
+                        "image": f"{images}/{w.t0_ns}.jpg",
+                        "segment": 0,
+                    }
+                )
+            if res.windows:
+                tactile = np.stack([w.data for w in res.windows])
+            else:
+                tactile = np.zeros((0, 3, self.params.length), np.float32)
+            self.pairs += len(rows)
+            yield rows, tactile, [picked[k] for k in res.keyframes]
+
+    @property
+    def keyframes(self) -> int:
+        """Keyframes looked at so far (pairs + rejected)."""
+        return self.pairs + sum(self.rejected.values())
+
+
 def align_log(path: str | Path, params: WindowParams, labels: list[LabelRow] | None = None) -> LogPairs:
-    """All pairs of one log (run in a worker)."""
+    """All pairs of one log, in memory (errors in the log: an empty result with ``error``)."""
     path = Path(path)
     sha = sha256_file(path)
     try:
-        streams = load_streams(path, wheel=params.wheel, camera=params.camera)
-        if labels is not None and len(streams.tactile_t):
-            starts, values = labels_for(labels, path.name, int(streams.tactile_t[0]))
-            streams.label_t, streams.labels = np.asarray(starts, dtype=np.int64), values
+        aligner = LogAligner(path, params, labels)
     except SovError as exc:
         return LogPairs(path.name, sha, [], np.zeros((0, 3, params.length), np.float32), [], error=str(exc))
-    res, _, drift = align_streams(streams, params)
-
-    def quality_at(t: int) -> int:
-        if not len(streams.quality):
-            return -1
-        return int(streams.quality[max(int(np.searchsorted(streams.quality_t, t, side="right")) - 1, 0)])
-
-    rows, jpegs = [], []
-    for w, k in zip(res.windows, res.keyframes, strict=True):
-        road, light = streams.label_at([w.t0_ns])[0]
-        rows.append(
-            {
-                "source": path.name,
-                "t0_ns": w.t0_ns,
-                "t1_ns": w.t1_ns,
-                "t2_ns": w.t2_ns,
-                "s0_m": w.s0_m,
-                "speed_mps": w.speed_mps,
-                "samples": w.samples,
-                "road_type": road,
-                "lighting": light,
-                "fix_quality": quality_at(w.t0_ns),
-                "segment": 0,
-            }
-        )
-        jpegs.append(streams.jpeg(k))
-    tactile = np.stack([w.data for w in res.windows]) if res.windows else np.zeros((0, 3, params.length), np.float32)
-    drift["truncated"] = float(streams.truncated)
-    return LogPairs(
-        path.name, sha, rows, tactile, jpegs, dict(res.rejected), len(res.windows) + sum(res.rejected.values()), drift
-    )
+    rows: list[dict[str, Any]] = []
+    tactile, jpegs = [], []
+    for r, t, j in aligner.chunks(image_dir(path.name, sha)):
+        for row in r:
+            row["source_sha256"] = sha
+        rows += r
+        tactile.append(t)
+        jpegs += j
+    data = np.concatenate(tactile) if tactile else np.zeros((0, 3, params.length), np.float32)
+    return LogPairs(path.name, sha, rows, data, jpegs, dict(aligner.rejected), aligner.keyframes, aligner.odometry)
 
 
-def align_logs(
-    logs: Sequence[str | Path],
-    out: str | Path,
+def _write_new(path: Path, data: bytes) -> None:
+    """Write a file under a temporary name and rename it into place (never a partial file)."""
+    tmp = path.with_name(f"{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def stage_log(
+    path: str | Path,
+    sha: str,
+    dataset: str | Path,
     params: WindowParams,
-    splits: SplitParams,
-    *,
-    workers: int = 1,
-    progress: Callable[[str], None] | None = None,
     labels: list[LabelRow] | None = None,
-) -> dict[str, Any]:
-    """Align ``logs`` into the dataset ``out`` (incremental); returns a summary."""
-    settings = asdict(params)
-    if labels is not None:  # a labels file changes the pairs: it is part of the parameters
-        settings["labels"] = [asdict(r) for r in labels]
-    writer = DatasetWriter(out, settings, params.length)
-    todo, skipped = [], []
-    for log in logs:
-        p = Path(log)
-        if not p.is_file():
-            raise SovError(f"{p}: no such log")
-        if writer.up_to_date(p.name, sha256_file(p)):
-            skipped.append(p.name)
-        else:
-            todo.append(p)
-    results: list[LogPairs] = []
-    if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo), os.cpu_count() or 1)) as pool:
-            for pairs in pool.map(align_log, todo, [params] * len(todo), [labels] * len(todo)):
-                results.append(pairs)
-                if progress:
-                    progress(pairs.source)
-    else:
-        for p in todo:
-            results.append(align_log(p, params, labels))
-            if progress:
-                progress(p.name)
-    failed = {r.source: r.error for r in results if r.error}
-    added = writer.add([r for r in results if not r.error], splits) if any(not r.error for r in results) else 0
-    return {
-        "added_pairs": added,
-        "aligned": [r.source for r in results if not r.error],
-        "skipped": skipped,
-        "failed": failed,
-        "pairs": writer.manifest["pairs"],
-    }
+) -> Staged:
+    """Align one log into ``dataset``'s staging area and image folder (the task of a worker).
+
+    The JPEGs go straight to their final place (immutable, content-named files); the rows and
+    windows to a staging folder of their own, which the dataset's writer commits. What a
+    killed worker leaves is never referenced and is removed when the dataset is next opened.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path, root = Path(path), Path(dataset)
+    images = image_dir(path.name, sha)
+    staged = Staged(path.name, str(path.resolve()), sha, images)
+    try:
+        aligner = LogAligner(path, params, labels)
+    except SovError as exc:
+        staged.error = str(exc)
+        return staged
+    out = root / ".staging" / f"{sha[:16]}-{uuid.uuid4().hex[:8]}"
+    out.mkdir(parents=True)
+    (root / images).mkdir(parents=True, exist_ok=True)
+    schema = row_schema()
+    with (out / "tactile.f32").open("wb") as tac, pq.ParquetWriter(out / "rows.parquet", schema) as rows_out:
+        for rows, tactile, jpegs in aligner.chunks(images):
+            for row, jpeg in zip(rows, jpegs, strict=True):
+                row["source_sha256"] = sha
+                _write_new(root / row["image"], jpeg)
+            tac.write(np.ascontiguousarray(tactile, dtype=np.float32).tobytes())
+            if rows:
+                rows_out.write_table(pa.Table.from_pylist(rows, schema=schema))
+        tac.flush()
+        os.fsync(tac.fileno())
+    staged.pairs, staged.keyframes = aligner.pairs, aligner.keyframes
+    staged.rejected, staged.odometry, staged.dir = dict(aligner.rejected), aligner.odometry, str(out)
+    return staged

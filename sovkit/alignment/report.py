@@ -26,7 +26,8 @@ def stats(ds: PairedDataset) -> dict[str, Any]:
         "keyframes": keyframes,
         "rejected": dict(rejected),
         "sources": {
-            name: {k: src[k] for k in ("pairs", "odometry") if k in src} for name, src in iter_sources(ds.manifest)
+            src.get("path") or src.get("name", key): {k: src[k] for k in ("sha256", "pairs", "odometry") if k in src}
+            for key, src in iter_sources(ds.manifest)
         },
         "params": ds.manifest.get("params", {}),
     }

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sovkit.alignment.frames import iter_payloads
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.errors import LogFormatError
 from sovkit.schemas.cdr_layout import cdr_dtype, stamp_ns
@@ -43,7 +45,7 @@ class Streams:
     quality: npt.NDArray[np.int64]
     camera: str
     frame_t: I64
-    frames: TopicArrays  # image payloads (decoded per keyframe only)
+    frames: TopicArrays  # image message headers (payloads are read per keyframe: :meth:`jpegs`)
     label_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     labels: list[tuple[str, str]] = field(default_factory=list)  # (road type, lighting)
     geometry: dict[str, Any] = field(default_factory=dict)
@@ -58,11 +60,11 @@ class Streams:
         idx = np.searchsorted(self.label_t, np.atleast_1d(t_ns), side="right") - 1
         return [self.labels[i] if i >= 0 else ("", "") for i in idx.tolist()]
 
-    def jpeg(self, k: int) -> bytes:
-        """JPEG bytes of frame ``k``."""
-        fixed, blobs = self.frames.fixed, self.frames.blobs
-        message = fixed[k].tobytes() if fixed is not None else blobs[k] if blobs is not None else b""
-        return _image_data(message)
+    def jpegs(self, frames: Iterable[int]) -> Iterator[tuple[int, bytes]]:
+        """(frame number, JPEG bytes) of the given frames, read from the log chunk by chunk."""
+        topic = f"/camera/{self.camera}/image/compressed"
+        for k, message in iter_payloads(self.path, topic, frames):
+            yield k, _image_data(message)
 
 
 def _image_data(message: bytes) -> bytes:
@@ -133,7 +135,9 @@ def stream_fields(wheel: str = "") -> dict[str, list[str]]:
 def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
     """Read what alignment needs from one log (truncated logs: up to the cut)."""
     path = Path(path)
-    log = read_topics(path, STREAM_TOPICS, fields=stream_fields(wheel))  # one pass; fixed topics decoded per chunk
+    # one pass; fixed topics decoded per chunk, camera frames: headers only (JPEGs are read per keyframe)
+    payload = [t for t in STREAM_TOPICS if not t.startswith("/camera/")]
+    log = read_topics(path, STREAM_TOPICS, fields=stream_fields(wheel), payload_topics=payload)
     tires = sorted(t.split("/")[2] for t in log.topics if t.startswith("/tire/") and t.endswith("/accel"))
     cams = sorted(t.split("/")[2] for t in log.topics if t.startswith("/camera/") and t.endswith("/image/compressed"))
     if not tires:

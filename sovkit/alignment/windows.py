@@ -170,16 +170,20 @@ def cut_windows(
     quality_t_ns: I64 | None = None,
     quality: npt.NDArray[np.integer] | None = None,
     labels_at: object = None,
+    keys: npt.NDArray[np.intp] | None = None,
 ) -> WindowResult:
     """Windows for every keyframe; ``lever_m`` = x_reference - x_wheel (vehicle frame, m).
 
     ``labels_at(t_ns_array) -> list of hashable labels`` marks a label change when the label
     at t0 differs from the label at any of 16 times up to t2. The checks run for all
-    keyframes at once; only the accepted windows are resampled one by one.
+    keyframes at once; only the accepted windows are resampled one by one. ``keys`` (indices
+    into ``frame_t_ns``) restricts the work to those keyframes (a chunk of
+    :func:`select_keyframes`), so a long log is cut in pieces of bounded memory.
     """
     res = WindowResult()
     span = params.d_far - params.d_near
-    keys = select_keyframes(frame_t_ns, odo, params.keyframe_every_m)
+    if keys is None:
+        keys = select_keyframes(frame_t_ns, odo, params.keyframe_every_m)
     n_odo = len(odo.t_ns)
     if len(keys) == 0 or n_odo < 2 or len(tactile_t_ns) < 2:
         res.rejected["past_end"] += len(keys)

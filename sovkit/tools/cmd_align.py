@@ -1,4 +1,4 @@
-"""``sov align LOGS... --out DATASET [--workers N]``."""
+"""``sov align LOGS... --out DATASET [--workers N | --scheduler tcp://HOST:8786 | local:N]``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from sovkit.alignment.dataset import SplitParams
 from sovkit.alignment.labels import load_labels
-from sovkit.alignment.pipeline import align_logs
+from sovkit.alignment.runner import align_logs
 from sovkit.alignment.windows import WindowParams
 from sovkit.configtools import build
 from sovkit.errors import ConfigError
@@ -49,7 +49,14 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
     labels = load_labels(args.labels) if args.labels else None
     summary = align_logs(
-        args.logs, args.out, params, splits, workers=args.workers, progress=lambda _: bar.update(), labels=labels
+        args.logs,
+        args.out,
+        params,
+        splits,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=lambda _: bar.update(),
+        labels=labels,
     )
     bar.close()
     if not args.quiet:
@@ -75,6 +82,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("logs", nargs="+", metavar="LOG.mcap")
     p.add_argument("--out", "-o", required=True, help="dataset directory (created or extended)")
     p.add_argument("--workers", "-j", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument(
+        "--scheduler",
+        help="run one task per log on a Dask cluster: tcp://HOST:8786 (logs and --out on storage the workers "
+        "share at the same paths) or local:N (a local cluster of N worker processes); needs the 'cluster' extra",
+    )
     p.add_argument("--config", help="YAML with 'window' (alignment) and 'split' sections")
     p.add_argument("--length", type=int, help="points per window (default 1024)")
     p.add_argument("--keyframe-every", type=float, help="metres between keyframes; 0 = every frame (default 2)")

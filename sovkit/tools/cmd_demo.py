@@ -24,8 +24,8 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.acquisition.config import load_rig
     from sovkit.acquisition.recorder import Recorder
     from sovkit.alignment.dataset import PairedDataset, SplitParams
-    from sovkit.alignment.pipeline import align_logs
     from sovkit.alignment.report import format_stats, stats
+    from sovkit.alignment.runner import align_logs
     from sovkit.alignment.windows import WindowParams
     from sovkit.sim.fakes.rig import FakeRig
     from sovkit.sim.scenario import load_scenario, packaged_scenario, scenario_yaml
