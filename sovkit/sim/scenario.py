@@ -118,11 +118,17 @@ class Vehicle:
     wheel_radius: float = 0.30  # effective rolling radius R_e (m)
     liner_radius: float = 0.285  # radius of the sensor on the inner liner (m)
     patch_length: float = 0.12  # static contact patch length (m)
+    # the wheel's turning against the road (the tire as a wheel encoder; docs/simulator.md)
+    slip_per_accel: float = 0.005  # longitudinal slip per m/s² of acceleration (driven/braked wheel)
+    radius_speed: float = 1.5e-6  # R_e grows by this x v² (1/(m/s)²): +0.06 % at 20 m/s
+    radius_load: float = 0.33  # R_e shrinks by this x the dynamic tire deflection (force / tire_rate)
 
     def __post_init__(self) -> None:
-        values = dataclasses.astuple(self)
+        values = dataclasses.astuple(self)[:8]
         if any(v <= 0 for v in values):
             raise ValueError("vehicle values must be positive")
+        if not 0 <= self.slip_per_accel <= 0.02 or not 0 <= self.radius_speed <= 1e-5 or not 0 <= self.radius_load <= 1:
+            raise ValueError("slip_per_accel 0..0.02 s²/m, radius_speed 0..1e-5 s²/m², radius_load 0..1")
         if not 0.5 * self.wheel_radius < self.liner_radius <= self.wheel_radius:
             raise ValueError("liner_radius must lie between 0.5 and 1 wheel_radius")
         if not 0.02 <= self.patch_length <= 0.4:
@@ -171,6 +177,8 @@ class Tire:
     tread_noise_g: float = 0.3  # tread vibration in the sensor band, rms at 10 m/s on class A
     synth_rate: float = 10_000.0  # internal synthesis rate before filtering and sampling
     phase_deg: float = 0.0  # sensor angle from the contact point at distance 0
+    mount: Literal["liner", "knuckle"] = "liner"  # knuckle: a sensor not in the tire (it does not turn)
+    full_scale_g: float = 200.0  # ADXL375: ±200 g; smaller ranges saturate
     clock: TireClock = field(default_factory=TireClock)
     latency: Latency = field(default_factory=Latency)
 
@@ -185,6 +193,8 @@ class Tire:
             raise ValueError("need synth_rate >= 8 rate and 0 < bandwidth_hz <= rate/2")
         if self.noise_g < 0 or self.tread_noise_g < 0:
             raise ValueError("noise levels must be >= 0")
+        if not 0.1 <= self.full_scale_g <= 200.0:
+            raise ValueError(f"full_scale_g {self.full_scale_g}: expected 0.1..200 (the ADXL375 reads ±200 g)")
 
 
 @dataclass(frozen=True)

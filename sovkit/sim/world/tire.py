@@ -18,8 +18,17 @@ sensor moves around the axle, lateral):
   road height under the tire (the same height field the camera renders, averaged over the
   patch length: the tire envelops the road), plus tread vibration that grows with speed
   and roughness;
-* sensor noise, then the ADXL375's output filter and ±200 g clipping. Quantisation to
-  49 mg/LSB happens where counts are made (``sovkit.sim.fakes.tire.to_counts``).
+* sensor noise, then the ADXL375's output filter and ±200 g clipping (``full_scale_g``).
+  Quantisation to 49 mg/LSB happens where counts are made (``sovkit.sim.fakes.tire.to_counts``).
+
+The wheel turns at ω = v (1 + κ) / R_e, integrated sample by sample (so the tire is a wheel
+encoder with the faults of a real one): longitudinal slip κ = ``slip_per_accel`` · a (driven
+and braked wheel, |κ| ≤ 5 %), and a rolling radius R_e = R_e0 (1 + ``radius_speed`` · v²) −
+``radius_load`` · ΔF / k_t (centrifugal growth; the dynamic load ΔF of the quarter car
+deflects the tire), bounded to ±3 % of R_e0. The road under the patch is always at the true
+distance s: slip and radius change what the sensor's rotation says, not where the tire is.
+``mount: knuckle`` is a sensor that does not turn (on the wheel carrier): gravity, the
+quarter car's wheel acceleration, vehicle acceleration and noise, no centripetal term, no patch.
 """
 
 from __future__ import annotations
@@ -71,10 +80,38 @@ class TireSignal:
         self._raw = np.zeros((0, 3))
         self._flt = np.zeros((0, 3))
         self._flt_first = 0  # synth index of _flt[0]
+        self._theta_end: float | None = None  # wheel angle after the last synthesised sample
+        self._theta = np.zeros(0)  # wheel angle at the synth indices of _flt
+        self._theta_raw = np.zeros(0)  # wheel angle at the synth indices of _raw
+        self.full_scale = tire.full_scale_g * G0
 
     def wheel_angle(self, t: npt.ArrayLike) -> FloatArray:
-        """Sensor angle θ from the bottom of the wheel (rad, unwrapped) at scenario time t."""
-        return np.asarray(self.phase0 + self.profile.distance(t) / self.r_e, dtype=np.float64)
+        """Sensor angle θ from the bottom of the wheel (rad, unwrapped) at scenario time t.
+
+        Inside what was synthesised: the integrated angle (with slip and radius changes);
+        elsewhere the no-slip angle φ0 + s / R_e0.
+        """
+        u = np.asarray(t, dtype=np.float64) * self.fs
+        rolled = np.asarray(self.phase0 + self.profile.distance(t) / self.r_e, dtype=np.float64)
+        if not len(self._theta):
+            return rolled
+        j = u - self._flt_first
+        inside = (j >= 0) & (j <= len(self._theta) - 1)
+        out = np.where(inside, np.interp(j, np.arange(len(self._theta)), self._theta), rolled)
+        return np.asarray(out, dtype=np.float64)
+
+    def _angle(self, s: FloatArray, v: FloatArray, a: FloatArray, force: FloatArray) -> FloatArray:
+        """Integrated wheel angle of one block: ω = v (1 + κ) / R_e(v, load)."""
+        veh = self.scenario.vehicle
+        slip = np.clip(veh.slip_per_accel * a, -0.05, 0.05)
+        radius = self.r_e * (1 + veh.radius_speed * v**2) - veh.radius_load * force / veh.tire_rate
+        radius = np.clip(radius, 0.97 * self.r_e, 1.03 * self.r_e)
+        omega = v * (1 + slip) / radius
+        if self._theta_end is None:
+            self._theta_end = float(self.phase0 + s[0] / self.r_e - omega[0] / self.fs)
+        theta = self._theta_end + np.cumsum(omega) / self.fs
+        self._theta_end = float(theta[-1])
+        return np.asarray(theta, dtype=np.float64)
 
     def wheel_hz(self, speed: float) -> float:
         """Revolutions per second at ``speed`` (m/s): v / (2π R_e)."""
@@ -99,8 +136,9 @@ class TireSignal:
         v = self.profile.speed(t)
         a = self.profile.accel(t)
         x = s + self.wheel_x
-        theta = self.phase0 + s / self.r_e
         zu_acc, force = self.qc.step(self._road(x))
+        theta = self._angle(s, v, a, force)
+        self._theta_raw = np.concatenate([self._theta_raw, theta])
         length = self.patch * np.sqrt(np.clip(1.0 + force / self.qc.static_load, 0.2, 3.0))
         psi = np.angle(np.exp(1j * theta))  # wrapped to (-π, π]
         xi = psi / (length / 2 / self.r_e)
@@ -119,7 +157,13 @@ class TireSignal:
         out[:, 1] = cent * TANGENTIAL * (lead - trail) + (G0 + zu_acc) * sin - a * cos + a * self.r_s / self.r_e
         out[:, 2] = cent * LATERAL * inside
         out += tread[:, None] * wn * np.array([1.0, 0.7, 0.5]) + self.noise_scale * rng.standard_normal((self.block, 3))
-        limit = FULL_SCALE_G * G0
+        if self.tire.mount == "knuckle":  # not turning: radial = up, tangential = forward
+            out[:, 0] = G0 + zu_acc
+            out[:, 1] = a
+            out[:, 2] = 0.0
+            noise = self.noise_scale * rng.standard_normal((self.block, 3))
+            out += tread[:, None] * wn * np.array([0.5, 0.3, 0.3]) + noise
+        limit = min(FULL_SCALE_G * G0, self.full_scale)
         return np.asarray(np.clip(out, -limit, limit), dtype=np.float64)
 
     def _extend(self, b: int) -> None:
@@ -133,7 +177,9 @@ class TireSignal:
             if len(self._flt) == 0:
                 self._flt_first = first
             self._flt = np.concatenate([self._flt, flt])
+            self._theta = np.concatenate([self._theta, self._theta_raw[self.half : self.half + len(flt)]])
             self._raw = self._raw[-2 * self.half :]
+            self._theta_raw = self._theta_raw[-2 * self.half :]
 
     def accel(self, t: npt.ArrayLike) -> FloatArray:
         """Filtered acceleration [n, 3] (m/s²) at scenario times ``t`` (s); calls must not go back in time."""
@@ -145,6 +191,7 @@ class TireSignal:
             start = min(float(u.min()), 0.0) if u.min() < SETTLE_S * self.fs else u.min() - SETTLE_S * self.fs
             self._next_block = int(np.floor((start - 2 * self.half) / self.block)) - 1
             self.qc = QuarterCar(self.scenario.vehicle, self.fs)
+            self._theta_end = None
         while len(self._flt) == 0 or self._flt_first + len(self._flt) <= int(i0.max()) + 1:
             self._extend(self._next_block)
         j = i0 - self._flt_first
@@ -155,5 +202,6 @@ class TireSignal:
         keep = max(0, int(j.min()) - self.block)
         if keep > 4 * self.block:
             self._flt = self._flt[keep:]
+            self._theta = self._theta[keep:]
             self._flt_first += keep
         return out
