@@ -26,7 +26,7 @@ def evaluate(path: str | Path, params: WindowParams) -> dict[str, Any]:
 
     streams = load_streams(path, wheel=params.wheel, camera=params.camera)
     truth = read_truth(path)
-    res, _, _ = align_streams(streams, params)
+    res, _ = align_streams(streams, params)
     g = streams.geometry
     x_wheel = float(g.get("wheels", {}).get(streams.wheel, {}).get("x", 0.0))
     x_ref = lever_arm(streams, params) + x_wheel

@@ -13,6 +13,7 @@ import os
 import uuid
 from collections import Counter
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from sovkit.alignment.labels import LabelRow, labels_for
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
 from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
+from sovkit.alignment.wheel import wheel_odometry
 from sovkit.alignment.windows import WindowParams, cut_windows, select_keyframes
 from sovkit.errors import SovError
 
@@ -44,26 +46,56 @@ def lever_arm(streams: Streams, params: WindowParams) -> float:
     return x_ref - x_wheel
 
 
-def log_odometry(streams: Streams, params: WindowParams) -> tuple[Odometry, dict[str, float]]:
-    """s(t) of one drive and the speed-vs-position drift report."""
-    odo = Odometry.from_speed(streams.gnss_t, streams.speed, streams.course_deg)
-    drift: dict[str, float] = {}
+ACCEPTED_FIX = {"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}
+
+
+@dataclass
+class LogOdometry:
+    """s(t) of one drive, what gave it, where it bridges GNSS trouble, and the drift report."""
+
+    odo: Odometry
+    label: str  # rtk | fused | wheel
+    bridged: list[tuple[int, int]]
+    info: dict[str, Any]
+
+
+def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
+    """RTK s(t), replaced by wheel odometry (``params.odometry``) when the tire signal passes the check."""
+    rtk = Odometry.from_speed(streams.gnss_t, streams.speed, streams.course_deg)
+    info: dict[str, Any] = {}
     if len(streams.fix_t) > 2:
         enu = enu_from_wgs84(streams.fix_lla[:, 0], streams.fix_lla[:, 1], streams.fix_lla[:, 2])
-        drift = drift_report(odo, Odometry.from_positions(streams.fix_t, enu))
-    return odo, drift
+        info = drift_report(rtk, Odometry.from_positions(streams.fix_t, enu))
+    if params.odometry == "rtk":
+        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"})
+    has_q = len(streams.quality_t) > 0
+    wheel = wheel_odometry(
+        streams.tactile_t,
+        streams.tactile,
+        rtk,
+        streams.gnss_t,
+        quality_t=streams.quality_t if has_q else None,
+        quality_ok=np.isin(streams.quality, ACCEPTED_FIX[params.fix]) if has_q else None,
+        mode=params.odometry,
+        max_gnss_gap_s=params.max_gnss_gap_s,
+        max_bridge_s=params.max_bridge_s,
+        fit_m=params.wheel_fit_m,
+    )
+    info.update(wheel.info)
+    if wheel.odo is None:
+        return LogOdometry(rtk, "rtk", [], info)
+    return LogOdometry(wheel.odo, params.odometry, wheel.bridged, info)
 
 
 def align_streams(
-    streams: Streams, params: WindowParams, keys: npt.NDArray[np.intp] | None = None, odo: Odometry | None = None
-) -> tuple[Any, Odometry, dict[str, float]]:
-    """Windows of one drive (or of the keyframes ``keys``), its odometry and drift report."""
-    drift: dict[str, float] = {}
+    streams: Streams, params: WindowParams, keys: npt.NDArray[np.intp] | None = None, odo: LogOdometry | None = None
+) -> tuple[Any, LogOdometry]:
+    """Windows of one drive (or of the keyframes ``keys``) and its odometry."""
     if odo is None:
-        odo, drift = log_odometry(streams, params)
+        odo = log_odometry(streams, params)
     has_labels = bool(streams.labels)
     res = cut_windows(
-        odo,
+        odo.odo,
         streams.tactile_t,
         streams.tactile,
         streams.frame_t,
@@ -73,8 +105,11 @@ def align_streams(
         quality=streams.quality if len(streams.quality) else None,
         labels_at=streams.label_at if has_labels else None,
         keys=keys,
+        gnss_t_ns=streams.gnss_t,
+        bridged=odo.bridged,
+        label=odo.label,
     )
-    return res, odo, drift
+    return res, odo
 
 
 class LogAligner:
@@ -88,9 +123,9 @@ class LogAligner:
         if labels is not None and len(s.tactile_t):
             starts, values = labels_for(labels, self.path.name, int(s.tactile_t[0]))
             s.label_t, s.labels = np.asarray(starts, dtype=np.int64), values
-        self.odo, self.odometry = log_odometry(s, params)
-        self.odometry["truncated"] = float(s.truncated)
-        self.keys = select_keyframes(s.frame_t, self.odo, params.keyframe_every_m)
+        self.odo = log_odometry(s, params)
+        self.odometry: dict[str, Any] = {**self.odo.info, "truncated": float(s.truncated)}
+        self.keys = select_keyframes(s.frame_t, self.odo.odo, params.keyframe_every_m)
         self.rejected: Counter[str] = Counter()
         self.pairs = 0
 
@@ -105,7 +140,7 @@ class LogAligner:
         s, sha = self.streams, ""
         jpegs = s.jpegs(self.keys.tolist())  # one walk through the log for all chunks
         for a in range(0, len(self.keys), size):
-            res, _, _ = align_streams(s, self.params, keys=self.keys[a : a + size], odo=self.odo)
+            res, _ = align_streams(s, self.params, keys=self.keys[a : a + size], odo=self.odo)
             self.rejected.update(res.rejected)
             wanted = set(res.keyframes)
             last = int(self.keys[min(a + size, len(self.keys)) - 1])
@@ -132,7 +167,7 @@ class LogAligner:
                         "road_type": road,
                         "lighting": light,
                         "fix_quality": self._quality_at(w.t0_ns),
-                        "odometry": "rtk",
+                        "odometry": w.odometry,
                         "image": f"{images}/{w.t0_ns}.jpg",
                         "segment": 0,
                     }

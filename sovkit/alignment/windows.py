@@ -59,6 +59,9 @@ class WindowParams:
     reference: str = "camera"  # the visible range is measured from this: camera | antenna | wheel
     camera: str = ""  # camera name for the lever arm ('' = the only one)
     wheel: str = ""  # wheel name ('' = the only tactile topic's wheel)
+    odometry: Literal["rtk", "wheel", "fused"] = "fused"  # s(t): RTK speed, wheel turning, or both (wheel.py)
+    max_bridge_s: float = 30.0  # wheel odometry spans GNSS outages / float stretches up to this long
+    wheel_fit_m: float = 100.0  # the circumference is fitted to RTK over ± this distance
 
     def __post_init__(self) -> None:
         if not 0 <= self.d_near < self.d_far:
@@ -67,6 +70,10 @@ class WindowParams:
             raise ValueError(f"length {self.length}: need at least 16 points")
         if self.reference not in ("camera", "antenna", "wheel"):
             raise ValueError(f"reference {self.reference!r}: allowed camera, antenna, wheel")
+        if self.odometry not in ("rtk", "wheel", "fused"):
+            raise ValueError(f"odometry {self.odometry!r}: allowed rtk, wheel, fused")
+        if not 0 <= self.max_bridge_s <= 600 or not 10 <= self.wheel_fit_m <= 10_000:
+            raise ValueError("max_bridge_s 0..600 s, wheel_fit_m 10..10000 m")
 
 
 @dataclass
@@ -80,6 +87,7 @@ class Window:
     speed_mps: float  # mean over [t1, t2]
     samples: int  # tactile samples inside
     data: npt.NDArray[np.float32]  # [3, L]
+    odometry: str = "rtk"  # what gave s(t) here: rtk, fused, or wheel (bridging a GNSS outage)
 
 
 @dataclass
@@ -171,6 +179,9 @@ def cut_windows(
     quality: npt.NDArray[np.integer] | None = None,
     labels_at: object = None,
     keys: npt.NDArray[np.intp] | None = None,
+    gnss_t_ns: I64 | None = None,
+    bridged: list[tuple[int, int]] | None = None,
+    label: str = "rtk",
 ) -> WindowResult:
     """Windows for every keyframe; ``lever_m`` = x_reference - x_wheel (vehicle frame, m).
 
@@ -178,7 +189,10 @@ def cut_windows(
     at t0 differs from the label at any of 16 times up to t2. The checks run for all
     keyframes at once; only the accepted windows are resampled one by one. ``keys`` (indices
     into ``frame_t_ns``) restricts the work to those keyframes (a chunk of
-    :func:`select_keyframes`), so a long log is cut in pieces of bounded memory.
+    :func:`select_keyframes`), so a long log is cut in pieces of bounded memory. ``gnss_t_ns``
+    are the speed epochs (default: the odometry's samples) for the gap check; GNSS gaps and
+    unaccepted fixes inside ``bridged`` intervals (spanned by wheel odometry) are forgiven and
+    such windows are marked ``odometry: wheel``; the others get ``label``.
     """
     res = WindowResult()
     span = params.d_far - params.d_near
@@ -208,17 +222,26 @@ def cut_windows(
     vmin = _RangeQuery(odo.v_mps, np.minimum)(lo, np.maximum(hi, lo + 1))
     reject(vmin <= 0.05, "not_forward")
     reject(vmin < params.min_speed, "slow")
-    gnss_dt = np.diff(odo.t_ns).astype(np.float64)
-    gap_hi = np.minimum(i2, n_odo - 1)
-    has_gaps = gap_hi > lo
+    g_t = odo.t_ns if gnss_t_ns is None else gnss_t_ns
+    spans = sorted(bridged or [])
+    gnss_dt = np.diff(g_t).astype(np.float64)
+    if spans and len(gnss_dt):
+        gnss_dt[_within(g_t[:-1], g_t[1:], spans)] = 0.0  # gaps the wheel spans
+    g_lo = np.maximum(np.searchsorted(g_t, t0, side="left") - 1, 0)
+    g_hi = np.minimum(np.searchsorted(g_t, np.where(alive, t2, t0), side="right"), len(g_t) - 1)
+    has_gaps = g_hi > g_lo
     gmax = np.zeros(len(keys))
     if has_gaps.any():
-        gmax[has_gaps] = _RangeQuery(gnss_dt, np.maximum)(lo[has_gaps], gap_hi[has_gaps])
+        gmax[has_gaps] = _RangeQuery(gnss_dt, np.maximum)(g_lo[has_gaps], g_hi[has_gaps])
     reject(gmax > params.max_gnss_gap_s * 1e9, "gnss_gap")
     if quality_t_ns is not None and quality is not None and len(quality_t_ns):
         accepted = np.zeros(256, dtype=bool)
         accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]] = True
-        bad = np.concatenate(([0], np.cumsum(~accepted[np.clip(quality, 0, 255)])))
+        unaccepted = ~accepted[np.clip(quality, 0, 255)]
+        if spans:
+            nxt = np.append(quality_t_ns[1:], quality_t_ns[-1])
+            unaccepted &= ~_within(quality_t_ns, nxt, spans)
+        bad = np.concatenate(([0], np.cumsum(unaccepted)))
         qa = np.maximum(np.searchsorted(quality_t_ns, t0, side="right") - 1, 0)
         qb = np.searchsorted(quality_t_ns, t2, side="right")
         reject((qb <= qa) | (bad[np.maximum(qb, qa)] - bad[qa] > 0), "fix_quality")
@@ -259,6 +282,19 @@ def cut_windows(
         data = resample(u, tactile[k1[n] : k2[n]], params.length, span).astype(np.float32)
         w1, w2 = int(t1[i]), int(t2[i])
         samples = int(j2[i] - j1[i])
-        res.windows.append(Window(int(t0[i]), float(s0[i]), w1, w2, span / ((w2 - w1) / 1e9), samples, data))
+        how = "wheel" if spans and _overlaps(int(t0[i]), w2, spans) else label
+        res.windows.append(Window(int(t0[i]), float(s0[i]), w1, w2, span / ((w2 - w1) / 1e9), samples, data, how))
         res.keyframes.append(int(keys[i]))
     return res
+
+
+def _within(a: I64, b: I64, spans: list[tuple[int, int]]) -> npt.NDArray[np.bool_]:
+    """[a, b] lies inside one of the sorted ``spans``."""
+    starts = np.array([x for x, _ in spans], dtype=np.int64)
+    ends = np.array([y for _, y in spans], dtype=np.int64)
+    i = np.searchsorted(starts, a, side="right") - 1
+    return (i >= 0) & (b <= ends[np.maximum(i, 0)])
+
+
+def _overlaps(a: int, b: int, spans: list[tuple[int, int]]) -> bool:
+    return any(x < b and a < y for x, y in spans)
