@@ -10,6 +10,7 @@ and resampled onto the intended grid (Pearson correlation per axis).
 
 from __future__ import annotations
 
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -58,4 +59,14 @@ def evaluate(path: str | Path, params: WindowParams) -> dict[str, Any]:
         "corr_mean": cc.mean(axis=0).tolist() if len(cc) else [],
         "corr_min": cc.min(axis=0).tolist() if len(cc) else [],
         "mean_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
+        "odometry": dict(Counter(w.odometry for w in res.windows)),
+        "per_window": {  # for selections (inside an outage, by speed)
+            "t0_ns": [w.t0_ns for w in res.windows],
+            "scenario_t0_s": [(w.t0_ns - truth.stamp_ns[0]) / 1e9 for w in res.windows],
+            "speed_mps": speeds,
+            "start_err_m": start_err,
+            "end_err_m": end_err,
+            "corr": cc.tolist(),
+            "odometry": [w.odometry for w in res.windows],
+        },
     }

@@ -32,6 +32,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.interpolate import PchipInterpolator
 from scipy.ndimage import maximum_filter1d, uniform_filter1d
+from scipy.signal import savgol_filter
 
 from sovkit.alignment.odometry import Odometry
 
@@ -41,6 +42,7 @@ C_GUESS = 1.9  # m per revolution, only for the filter window (tires of R 0.25..
 GRID_NS = 10_000_000
 MIN_COVERAGE = 0.8  # fraction of the revolutions RTK implies (moving >= 2 m/s) that must be seen
 MAX_CLIPPED = 0.01  # fraction of tangential samples at full scale
+HARD_ACCEL = 0.5  # m/s²: above this (with good RTK) slip varies too fast for the wheel's scale
 
 
 @dataclass
@@ -172,7 +174,7 @@ def _inside(t: F64, intervals: list[tuple[int, int]]) -> npt.NDArray[np.bool_]:
 
 
 def _circumference(  # noqa: PLR0917
-    times: F64, count: I64, seg: I64, rtk: Odometry, good: npt.NDArray[np.bool_], fit_revs: int
+    times: F64, count: F64, seg: I64, rtk: Odometry, good: npt.NDArray[np.bool_], fit_revs: int
 ) -> F64:
     """Distance per revolution at every pulse: sliding line fit of RTK distance on the count."""
     c = np.full(len(times), np.nan)
@@ -193,6 +195,58 @@ def _circumference(  # noqa: PLR0917
         with np.errstate(divide="ignore", invalid="ignore"):
             c[a:b] = np.where((n >= 8) & (den > 0), (n * sky - sk * sy) / den, np.nan)
     return c
+
+
+def smooth_times(times: F64, count: I64, seg: I64, revs: int = 11) -> F64:
+    """Pulse times smoothed by a local cubic over ``revs`` revolutions (Savitzky-Golay, per segment).
+
+    A pulse is timed to ~0.1 ms (a few mm of road at speed); the wheel's rate changes slowly.
+    """
+    out = times.copy()
+    brk = np.flatnonzero(np.diff(seg) != 0) + 1
+    for a, b in zip(np.concatenate(([0], brk)).tolist(), np.concatenate((brk, [len(times)])).tolist(), strict=True):
+        grid = np.arange(count[a], count[b - 1] + 1)
+        if len(grid) < revs + 2:
+            continue
+        t_grid = np.interp(grid, count[a:b], times[a:b] - times[a])
+        smooth = savgol_filter(t_grid, revs, 3, mode="interp")
+        out[a:b] = np.interp(count[a:b], grid, smooth) + times[a]
+    return out
+
+
+def _accel(times: F64, count: I64, seg: I64, c: float) -> F64:
+    """Longitudinal acceleration at every pulse from the wheel's rate (smoothed over ~5 revolutions)."""
+    acc = np.zeros(len(times))
+    brk = np.flatnonzero(np.diff(seg) != 0) + 1
+    for a, b in zip(np.concatenate(([0], brk)).tolist(), np.concatenate((brk, [len(times)])).tolist(), strict=True):
+        if b - a < 6:
+            continue
+        t = times[a:b] / 1e9
+        mid = 0.5 * (t[1:] + t[:-1])
+        v = c * np.diff(count[a:b]) / np.diff(t)
+        acc[a:b] = np.interp(t, mid, uniform_filter1d(np.gradient(v, mid), 5, mode="nearest"))
+    return acc
+
+
+def _slip(  # noqa: PLR0917
+    times: F64, count: I64, seg: I64, acc: F64, rtk: Odometry, good: npt.NDArray[np.bool_], c: float
+) -> float:
+    """Slip per m/s²: wheel distance against RTK over ~10-revolution chunks, regressed on acceleration.
+
+    Ridge-regularised towards 0, so a drive without accelerations gives ~0 rather than noise.
+    """
+    s = rtk.at(times)
+    xs, ys = [], []
+    for i in range(0, len(times) - 10, 10):
+        j = i + 10
+        if seg[i] != seg[j] or not good[i : j + 1].all() or count[j] == count[i]:
+            continue
+        ys.append((s[j] - s[i]) / ((count[j] - count[i]) * c) - 1.0)
+        xs.append(float(np.mean(acc[i : j + 1])))
+    if len(xs) < 5:
+        return 0.0
+    x, y = np.array(xs) - np.mean(xs), np.array(ys) - np.mean(ys)
+    return float(np.clip(-np.sum(x * y) / (np.sum(x * x) + 0.05 * len(x)), 0.0, 0.02))
 
 
 def wheel_odometry(
@@ -225,7 +279,18 @@ def wheel_odometry(
     bad = _rtk_bad(gnss_t, quality_t, quality_ok, max_gnss_gap_s * 1e9)
     good = ~_inside(times, bad)
     fit_revs = max(round(fit_m / C_GUESS), 10)
-    circ = _circumference(times, count, seg, rtk, good, fit_revs)
+    c0 = float(np.median(np.diff(rtk.at(times))[np.diff(count) == 1])) if len(times) > 2 else C_GUESS
+    acc = _accel(times, count, seg, c0)
+    # where RTK is good and the wheel accelerates hard, slip changes within a window: RTK gives s(t) there
+    hard = good & (maximum_filter1d((np.abs(acc) > HARD_ACCEL).astype(np.int8), 5) > 0)  # ±2 revolutions
+    pieces = seg + np.cumsum(np.diff(hard.astype(np.int8), prepend=0) != 0)
+    times = smooth_times(times, count, pieces)
+    slip = _slip(times, count, seg, acc, rtk, good, c0)
+    # revolutions as the road sees them: a slipping wheel turns more than it rolls
+    step = np.diff(count) * (1 - slip * 0.5 * (acc[1:] + acc[:-1]))
+    turns = np.concatenate(([0.0], np.cumsum(np.where(np.diff(seg) == 0, step, 0.0))))
+    info["slip_per_accel"] = round(slip, 5)
+    circ = _circumference(times, turns, seg, rtk, good, fit_revs)
     valid = np.isfinite(circ)
     moving = np.abs(rtk.v_mps) >= 2.0
     dist = float(np.sum(np.abs(np.diff(rtk.s_m)) * moving[1:]))
@@ -253,12 +318,13 @@ def wheel_odometry(
     else:
         order = np.flatnonzero(valid)
         circ = np.interp(times, times[order], circ[order])
-    return _fuse(times, count, seg, circ, rtk, bad, max_bridge_s, tactile_t, info | {"mode": mode})
+    use = np.where(hard, -1, pieces)
+    return _fuse(times, turns, use, circ, rtk, bad, max_bridge_s, tactile_t, info | {"mode": mode})
 
 
 def _fuse(  # noqa: PLR0917
     times: F64,
-    count: I64,
+    count: F64,
     seg: I64,
     circ: F64,
     rtk: Odometry,
@@ -281,7 +347,7 @@ def _fuse(  # noqa: PLR0917
     bounds = list(zip(np.concatenate(([0], brk)).tolist(), np.concatenate((brk, [len(times)])).tolist(), strict=True))
     last_i = 0
     for a, b in bounds:
-        if b - a < 3:
+        if b - a < 10 or seg[a] < 0:  # short runs (a start from standstill, lost pulses): RTK
             continue
         tk = times[a:b]
         steps = np.diff(count[a:b]) * 0.5 * (circ[a + 1 : b] + circ[a : b - 1])

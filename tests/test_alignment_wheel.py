@@ -1,0 +1,109 @@
+"""Wheel odometry against /sim/truth: accuracy at low speed, GNSS outages bridged, fallback to RTK."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sovkit.alignment.accuracy import evaluate
+from sovkit.alignment.dataset import PairedDataset, SplitParams
+from sovkit.alignment.pipeline import LogAligner, align_log
+from sovkit.alignment.runner import align_logs
+from sovkit.alignment.wheel import revolutions
+from sovkit.alignment.windows import WindowParams
+from tests.test_alignment_sim import simulate
+
+DRIVE = """
+scenario: wheel-{name}
+seed: {seed}
+route:
+  - {{road: {road}, length: 3000, lighting: day}}
+speed:
+  - {{phase: accelerate, to: {v}, accel: 2.0}}
+  - {{phase: cruise, distance: 2500}}
+{extra}
+camera: {{width: 64, height: 36, fps: 30}}
+"""
+OUTAGE = (8.0, 28.0)  # scenario seconds without any GNSS fix (a 20 s tunnel)
+
+
+@pytest.fixture(scope="module")
+def wheel_drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    tmp = tmp_path_factory.mktemp("wheel")
+
+    def sim(name: str, seconds: float, v: float = 5.0, seed: int = 61, extra: str = "") -> Path:
+        text = DRIVE.format(name=name, seed=seed, v=v, extra=extra, road="asphalt")
+        return simulate(tmp, name, text, seconds)
+
+    a, b = OUTAGE
+    tunnel = f"gnss: {{quality: [{{start: {a}, end: {b}, fix: none}}]}}"
+    return {
+        "v5": sim("v5", 34.0),
+        "outage": sim(
+            "outage", 36.0, v=8.0, seed=62, extra=f"gnss: {{quality: [{{start: {a}, end: {b}, fix: none}}]}}"
+        ),
+        "knuckle": sim("knuckle", 12.0, v=8.0, seed=63, extra="tires: [{wheel: fr, device: tire_fr, mount: knuckle}]"),
+        "saturated": sim(
+            "saturated", 12.0, v=8.0, seed=64, extra="tires: [{wheel: fr, device: tire_fr, full_scale_g: 0.5}]"
+        ),
+    }
+
+
+def test_fused_odometry_beats_rtk_at_5_mps(wheel_drives: dict[str, Path]) -> None:
+    rtk = evaluate(wheel_drives["v5"], WindowParams(odometry="rtk"))
+    fused = evaluate(wheel_drives["v5"], WindowParams(odometry="fused"))
+    assert fused["windows"] >= rtk["windows"] > 40
+    assert fused["odometry"] == {"fused": fused["windows"]}
+    # measured: RTK 0.92/0.95/0.96, fused 0.992/0.995/0.996; the issue's target is 0.95
+    assert min(fused["corr_mean"]) > 0.97 and min(rtk["corr_mean"]) < min(fused["corr_mean"])
+    assert fused["start_mae_m"] <= rtk["start_mae_m"] and fused["end_mae_m"] <= rtk["end_mae_m"]
+    assert fused["end_max_m"] < 0.01
+
+
+def test_a_20_s_outage_is_bridged_by_the_wheel(wheel_drives: dict[str, Path]) -> None:
+    log = wheel_drives["outage"]
+    fused = evaluate(log, WindowParams(odometry="fused"))
+    rtk = evaluate(log, WindowParams(odometry="rtk"))
+    aligner = LogAligner(log, WindowParams(odometry="fused"))
+    t_start = int(aligner.streams.tactile_t[0])  # ~ scenario t = 0 (the first sample)
+    window_s = 20.55 / 8.0  # lever arm + d_far at 8 m/s
+    a, b = OUTAGE[0], OUTAGE[1] - window_s
+    frames = (aligner.streams.frame_t[aligner.keys] - t_start) / 1e9
+    inside = int(np.sum((frames >= a) & (frames < b)))
+    pw = fused["per_window"]
+    t0 = (np.array(pw["t0_ns"]) - t_start) / 1e9
+    kept = (t0 >= a) & (t0 < b)
+    assert inside > 50
+    assert kept.sum() >= 0.9 * inside  # the issue's target
+    assert all(pw["odometry"][i] == "wheel" for i in np.flatnonzero(kept))
+    assert np.abs(np.array(pw["end_err_m"])[kept]).max() < 0.05  # target 5 cm; measured < 3 mm
+    assert np.abs(np.array(pw["end_err_m"])[kept]).max() < 0.01
+    assert rtk["rejected"]["gnss_gap"] + rtk["rejected"].get("fix_quality", 0) >= inside  # RTK alone loses them
+    short = evaluate(log, WindowParams(odometry="fused", max_bridge_s=10.0))  # longer than allowed: rejected
+    t_short = (np.array(short["per_window"]["t0_ns"]) - t_start) / 1e9
+    assert not np.any((t_short >= a) & (t_short < b))
+    assert short["rejected"]["gnss_gap"] + short["rejected"].get("fix_quality", 0) >= inside
+
+
+@pytest.mark.parametrize(("drive", "why"), [("knuckle", "no wheel phase"), ("saturated", "saturated")])
+def test_a_tire_signal_without_phase_falls_back_to_rtk(
+    wheel_drives: dict[str, Path], tmp_path: Path, drive: str, why: str
+) -> None:
+    pairs = align_log(wheel_drives[drive], WindowParams())
+    assert pairs.rows and {r["odometry"] for r in pairs.rows} == {"rtk"}
+    assert pairs.odometry["mode"] == "rtk" and why in pairs.odometry["fallback"]
+    align_logs([wheel_drives[drive]], tmp_path / "ds", WindowParams(), SplitParams())
+    (source,) = PairedDataset(tmp_path / "ds").manifest["sources"].values()
+    assert why in source["odometry"]["fallback"]  # the reason is in the manifest
+
+
+def test_revolution_counting_spans_a_missed_pulse_and_breaks_on_nonsense() -> None:
+    t = np.arange(40) * 0.2e9
+    missed = np.delete(t, 17)
+    count, seg = revolutions(missed)
+    assert seg.max() == 0 and count[-1] == 39 and count[17] == 18
+    noise = np.sort(np.random.default_rng(1).uniform(0, 8e9, 40))
+    _, seg = revolutions(noise)
+    assert seg.max() > 10
