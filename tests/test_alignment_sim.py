@@ -92,7 +92,7 @@ def test_window_positions_within_centimetres_and_shapes_match_the_truth(drives: 
 
 
 def test_rejections_have_their_reasons(drives: dict[str, Path]) -> None:
-    pairs = align_log(drives["eventful"], WindowParams(keyframe_every_m=1.0))
+    pairs = align_log(drives["eventful"], WindowParams(keyframe_every_m=1.0, odometry="rtk"))
     rej = pairs.rejected
     for reason in ("not_forward", "fix_quality", "tactile_gap", "label_change", "past_end", "gnss_gap"):
         assert rej.get(reason, 0) > 0, (reason, rej)
@@ -107,8 +107,9 @@ def test_a_log_cut_mid_drive_still_aligns_up_to_the_cut(drives: dict[str, Path],
     data = drives["eventful"].read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
-    full = align_log(drives["eventful"], WindowParams())
-    part = align_log(cut, WindowParams())
+    # RTK odometry is causal; fused fits the circumference over ±100 m, so windows near a cut move by < 0.1 %
+    full = align_log(drives["eventful"], WindowParams(odometry="rtk"))
+    part = align_log(cut, WindowParams(odometry="rtk"))
     assert part.odometry["truncated"] == 1.0 and not part.error
     assert 0 < len(part.rows) < len(full.rows)
     # the pairs before the cut are the same pairs

@@ -226,3 +226,39 @@ def test_a_failing_log_is_reported_and_the_others_land(short_logs: list[Path], t
     assert "failed:" in proc.stderr and "junk.mcap" in proc.stderr and "empty.mcap" in proc.stderr
     paired = PairedDataset(ds)
     assert {r["source"] for r in paired.rows} == {a.name, b.name}
+
+
+def test_a_dask_cluster_builds_the_same_dataset_even_when_a_worker_dies(short_logs: list[Path], tmp_path: Path) -> None:
+    pytest.importorskip("distributed", reason="the 'cluster' extra")
+    psutil = pytest.importorskip("psutil")
+    logs = [str(p) for p in short_logs]
+    local = tmp_path / "local"
+    assert (
+        subprocess.run(sov_cmd("align", *logs, "--out", str(local), "--workers", "1", "-q"), timeout=180).returncode
+        == 0
+    )
+    want = snapshot(local)
+    dask = tmp_path / "dask"
+    proc = subprocess.run(
+        sov_cmd("align", *logs, "--out", str(dask), "--scheduler", "local:2", "-q"),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert snapshot(dask) == want  # same rows, tactile bytes, image bytes, manifest
+    # kill a worker process while the logs are being aligned: its log is redone, the dataset is the same
+    killed = tmp_path / "killed"
+    run = subprocess.Popen(sov_cmd("align", *logs, "--out", str(killed), "--scheduler", "local:2", "-q"))
+    victim = None
+    deadline = time.monotonic() + 60
+    while victim is None and time.monotonic() < deadline and run.poll() is None:
+        staging = killed / ".staging"
+        leaves = [c for c in psutil.Process(run.pid).children(recursive=True) if not c.children()]
+        if staging.exists() and any(staging.iterdir()) and len(leaves) >= 2:
+            victim = leaves[0]
+            victim.kill()
+        time.sleep(0.05)
+    assert run.wait(timeout=300) == 0
+    assert victim is not None, "the run ended before a worker could be killed"
+    assert snapshot(killed) == want

@@ -163,8 +163,7 @@ class TireSignal:
             out[:, 2] = 0.0
             noise = self.noise_scale * rng.standard_normal((self.block, 3))
             out += tread[:, None] * wn * np.array([0.5, 0.3, 0.3]) + noise
-        limit = min(FULL_SCALE_G * G0, self.full_scale)
-        return np.asarray(np.clip(out, -limit, limit), dtype=np.float64)
+        return out
 
     def _extend(self, b: int) -> None:
         self._raw = np.concatenate([self._raw, self._raw_block(b)])
@@ -173,6 +172,8 @@ class TireSignal:
         valid = len(self._raw) - 2 * self.half
         if valid > 0:
             flt = np.stack([np.convolve(self._raw[:, c], self.fir, mode="valid") for c in range(3)], axis=1)
+            limit = min(FULL_SCALE_G * G0, self.full_scale)  # the sensor saturates after its filter
+            flt = np.clip(flt, -limit, limit)
             first = raw_first + self.half
             if len(self._flt) == 0:
                 self._flt_first = first
