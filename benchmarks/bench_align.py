@@ -1,21 +1,25 @@
-"""Alignment throughput: a 1-hour simulated drive, beside merely reading its topics.
+"""Alignment throughput and memory: a simulated drive, beside merely reading its topics.
 
 Prints:
   1. reading the tactile stream (vectorised reader) vs mcap-ros2-support's generic decoder;
   2. reading every topic alignment needs (the same decoding alignment does) vs the whole
      alignment of the log (one core), ratio;
-  3. `sov align --workers 2` vs 1 on several logs (hard links to the same drive; speedup).
+  3. logs/s and MB/s of `--workers 1`, `--workers 2` and `--scheduler local:2` (a Dask
+     LocalCluster) on the same logs, in one run;
+  4. peak RSS of `sov align` over 1 log and over 8 logs of the same length (flat: each log's
+     result is committed when it is done, and a log holds one chunk of keyframes at a time).
 
-The drives are simulated once into benchmarks/out/ (64x36 camera frames: alignment copies
-JPEG bytes and never decodes them, so the image size does not change its cost).
+Logs are identified by content, so the copies of the drive are made distinct by 8 bytes after
+the MCAP footer (alignment reads up to the footer). The drive is simulated once into
+benchmarks/out/ (64x36 camera frames: alignment copies JPEG bytes and never decodes them).
 
-Run: python benchmarks/bench_align.py [--hours 1] [--logs 4]
+Run: python benchmarks/bench_align.py [--hours 1] [--logs 4] [--rss-logs 8]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import json
 import shutil
 import subprocess
 import sys
@@ -28,7 +32,8 @@ from mcap_ros2.decoder import DecoderFactory
 
 from sovkit.alignment.dataset import SplitParams
 from sovkit.alignment.mcap_fast import read_topics
-from sovkit.alignment.pipeline import align_log, align_logs
+from sovkit.alignment.pipeline import align_log
+from sovkit.alignment.runner import align_logs
 from sovkit.alignment.streams import STREAM_TOPICS, stream_fields
 from sovkit.alignment.windows import WindowParams
 
@@ -74,7 +79,8 @@ def cpu(fn):  # type: ignore[no-untyped-def]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--logs", type=int, default=4, help="logs for the --workers comparison")
+    ap.add_argument("--logs", type=int, default=4, help="logs for the --workers / --scheduler comparison")
+    ap.add_argument("--rss-logs", type=int, default=8, help="logs for the peak-memory comparison with 1")
     args = ap.parse_args()
     big = simulated(f"drive-{args.hours:g}h", args.hours * 3600)
     params = WindowParams()
@@ -106,22 +112,52 @@ def main() -> None:
         f"({len(pairs.rows):,} pairs, {sum(pairs.rejected.values()):,} rejected keyframes)"
     )
 
-    logs = []
-    for i in range(args.logs):  # same content, different files: the workers' throughput on big logs
-        link = OUT / f"drive-{args.hours:g}h-copy{i}.mcap"
-        if not link.exists():
-            os.link(big, link)
-        logs.append(link)
-    times = {}
-    for workers in (1, 2):
+    copies = [distinct(big, i) for i in range(max(args.logs, args.rss_logs))]
+    logs = copies[: args.logs]
+    mb = sum(p.stat().st_size for p in logs) / 1e6
+    for label, kw in (
+        ("--workers 1", {"workers": 1}),
+        ("--workers 2", {"workers": 2}),
+        ("--scheduler local:2", {"scheduler": "local:2"}),
+    ):
         with tempfile.TemporaryDirectory() as d:
             t = time.perf_counter()
-            align_logs(logs, Path(d) / "ds", params, SplitParams(), workers=workers)
-            times[workers] = time.perf_counter() - t
-    print(
-        f"{args.logs} logs of {args.hours:g} h: --workers 1 {times[1]:.1f} s, --workers 2 {times[2]:.1f} s, "
-        f"speedup {times[1] / times[2]:.2f}x (wall clock, 2 cores)"
+            align_logs(logs, Path(d) / "ds", params, SplitParams(), **kw)  # type: ignore[arg-type]
+            wall = time.perf_counter() - t
+        print(
+            f"{args.logs} logs of {args.hours:g} h, {label:<20} {wall:7.1f} s  {args.logs / wall:6.3f} logs/s  "
+            f"{mb / wall:6.1f} MB/s (wall clock, 2 shared cores)"
+        )
+    for n in (1, args.rss_logs):
+        print(f"peak RSS of `sov align --workers 1` over {n} log(s): {peak_rss(copies[:n]):7.0f} MB")
+
+
+def distinct(log: Path, i: int) -> Path:
+    """A copy of ``log`` with other content (8 bytes after the footer), made once."""
+    out = OUT / f"{log.stem}-copy{i}.mcap"
+    if not out.exists():
+        shutil.copyfile(log, out)
+        with out.open("ab") as f:
+            f.write(i.to_bytes(8, "little"))
+    return out
+
+
+def peak_rss(logs: list[Path]) -> float:
+    """Peak RSS (MB) of a fresh process aligning ``logs`` into a new dataset."""
+    code = (
+        "import json, resource, sys, tempfile\n"
+        "from sovkit.alignment.runner import align_logs\n"
+        "from sovkit.alignment.dataset import SplitParams\n"
+        "from sovkit.alignment.windows import WindowParams\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        "    align_logs(json.loads(sys.argv[1]), d + '/ds', WindowParams(), SplitParams())\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
     )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, json.dumps([str(p) for p in logs])], capture_output=True, text=True, check=True
+    )
+    return int(proc.stdout.split()[-1]) / 1024
+
     if "--clean" in sys.argv:
         shutil.rmtree(OUT)
 
