@@ -44,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
             "d_near": args.d_near,
             "d_far": args.d_far,
             "fix": args.fix,
+            "odometry": args.odometry,
         },
     )
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
@@ -75,7 +76,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "align",
         help="turn logs into a paired visual-tactile dataset",
         description="For each keyframe, cut the tactile samples of the road segment the camera saw "
-        "(d_near..d_far ahead, default 0.6-20 m) using RTK speed integration and the rig's lever arms, "
+        "(d_near..d_far ahead, default 0.6-20 m) using s(t) (RTK speed integration fused with the wheel's "
+        "turning read from the tire signal, with a per-log fallback to RTK) and the rig's lever arms, "
         "resample them onto a uniform distance grid and add image + window to DATASET. Logs already "
         "in the dataset with the same content and parameters are skipped.",
     )
@@ -94,6 +96,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--d-far", type=float, help="visible range end, m (default 20)")
     p.add_argument(
         "--fix", choices=["rtk-fixed", "rtk-float", "any"], help="least GNSS fix accepted (default rtk-fixed)"
+    )
+    p.add_argument(
+        "--odometry",
+        choices=["rtk", "wheel", "fused"],
+        help="s(t) from RTK speed, the wheel, or both (default fused; falls back to RTK per log, reason in manifest)",
     )
     p.add_argument("--labels", help="CSV/YAML of road type and lighting by time (replaces the logs' /sov/labels)")
     p.add_argument("--quiet", "-q", action="store_true")
