@@ -81,8 +81,9 @@ class LogPairs:
     jpegs: list[bytes]
     rejected: dict[str, int] = field(default_factory=dict)
     keyframes: int = 0
-    odometry: dict[str, float] = field(default_factory=dict)
+    odometry: dict[str, Any] = field(default_factory=dict)
     error: str = ""
+    road: npt.NDArray[np.float32] | None = None  # [n, 3, L] with channels: both
 
 
 @dataclass(frozen=True)
@@ -139,7 +140,12 @@ def assign_splits(pairs: LogPairs, sp: SplitParams, window_m: float) -> list[str
 
 
 class PairedDataset:
-    """Read a dataset: ``ds[i]`` -> dict(image=JPEG bytes, tactile=[3, L] float32, **row)."""
+    """Read a dataset: ``ds[i]`` -> dict(image=JPEG bytes, tactile=[3, L] float32, **row).
+
+    Datasets aligned with ``channels: both`` also give ``road`` [3, L] (``road.npy``: the
+    tactile signal minus its wheel-synchronous average); with ``channels: road`` the tactile
+    array itself holds the road residual (``manifest.params.channels``).
+    """
 
     def __init__(self, root: str | Path, split: str | None = None) -> None:
         import pyarrow.parquet as pq
@@ -153,6 +159,7 @@ class PairedDataset:
         table = pq.read_table(gen / "index.parquet")
         self.rows: list[dict[str, Any]] = table.to_pylist()
         self.tactile = np.load(gen / "tactile.npy", mmap_mode="r")
+        self.road = np.load(gen / "road.npy", mmap_mode="r") if (gen / "road.npy").exists() else None
         if len(self.rows) != len(self.tactile):
             raise DatasetError(f"{self.root}: index has {len(self.rows)} rows, tactile.npy {len(self.tactile)}")
         self.indices = [i for i, r in enumerate(self.rows) if split is None or r["split"] == split]
@@ -163,7 +170,10 @@ class PairedDataset:
     def __getitem__(self, i: int) -> dict[str, Any]:
         j = self.indices[i]
         row = self.rows[j]
-        return {**row, "image": (self.root / row["image"]).read_bytes(), "tactile": np.asarray(self.tactile[j])}
+        item = {**row, "image": (self.root / row["image"]).read_bytes(), "tactile": np.asarray(self.tactile[j])}
+        if self.road is not None:
+            item["road"] = np.asarray(self.road[j])
+        return item
 
     def table_one(self) -> dict[str, dict[str, int]]:
         """Pairs per road type x lighting (the paper's Table I)."""

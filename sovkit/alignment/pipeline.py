@@ -23,14 +23,15 @@ import numpy.typing as npt
 from sovkit.alignment.dataset import LogPairs, row_schema, sha256_file
 from sovkit.alignment.labels import LabelRow, labels_for
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
+from sovkit.alignment.road import road_channel
 from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
-from sovkit.alignment.wheel import wheel_odometry
+from sovkit.alignment.wheel import WheelResult, wheel_odometry
 from sovkit.alignment.windows import WindowParams, cut_windows, select_keyframes
 from sovkit.errors import SovError
 
 CHUNK_FRAMES = 256  # keyframes cut (and JPEGs held) at a time
-Chunk = tuple[list[dict[str, Any]], npt.NDArray[np.float32], list[bytes]]
+Chunk = tuple[list[dict[str, Any]], npt.NDArray[np.float32], npt.NDArray[np.float32] | None, list[bytes]]
 
 
 def lever_arm(streams: Streams, params: WindowParams) -> float:
@@ -57,6 +58,7 @@ class LogOdometry:
     label: str  # rtk | fused | wheel
     bridged: list[tuple[int, int]]
     info: dict[str, Any]
+    wheel: WheelResult | None = None  # pulses and revolutions (also when the check fell back)
 
 
 def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
@@ -66,7 +68,7 @@ def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
     if len(streams.fix_t) > 2:
         enu = enu_from_wgs84(streams.fix_lla[:, 0], streams.fix_lla[:, 1], streams.fix_lla[:, 2])
         info = drift_report(rtk, Odometry.from_positions(streams.fix_t, enu))
-    if params.odometry == "rtk":
+    if params.odometry == "rtk" and params.channels == "raw":
         return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"})
     has_q = len(streams.quality_t) > 0
     wheel = wheel_odometry(
@@ -76,15 +78,17 @@ def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
         streams.gnss_t,
         quality_t=streams.quality_t if has_q else None,
         quality_ok=np.isin(streams.quality, ACCEPTED_FIX[params.fix]) if has_q else None,
-        mode=params.odometry,
+        mode="fused" if params.odometry == "rtk" else params.odometry,
         max_gnss_gap_s=params.max_gnss_gap_s,
         max_bridge_s=params.max_bridge_s,
         fit_m=params.wheel_fit_m,
     )
     info.update(wheel.info)
+    if params.odometry == "rtk":  # the wheel only for the road channel's phase
+        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"}, wheel)
     if wheel.odo is None:
-        return LogOdometry(rtk, "rtk", [], info)
-    return LogOdometry(wheel.odo, params.odometry, wheel.bridged, info)
+        return LogOdometry(rtk, "rtk", [], info, wheel)
+    return LogOdometry(wheel.odo, params.odometry, wheel.bridged, info, wheel)
 
 
 def align_streams(
@@ -126,6 +130,15 @@ class LogAligner:
         self.odo = log_odometry(s, params)
         self.odometry: dict[str, Any] = {**self.odo.info, "truncated": float(s.truncated)}
         self.keys = select_keyframes(s.frame_t, self.odo.odo, params.keyframe_every_m)
+        if params.channels != "raw":  # cut the road residual with the raw signal: [n, 6] (both) or [n, 3]
+            w = self.odo.wheel
+            if w is not None and len(w.pulses):
+                road = road_channel(s.tactile_t, s.tactile, w.pulses, w.count, w.seg)
+                self.odometry["road"] = "wheel-synchronous average removed"
+            else:
+                road = road_channel(s.tactile_t, s.tactile, np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
+                self.odometry["road"] = "no wheel phase: moving mean over 0.2 s removed"
+            s.tactile = np.hstack([s.tactile, road]) if params.channels == "both" else road
         self.rejected: Counter[str] = Counter()
         self.pairs = 0
 
@@ -136,7 +149,7 @@ class LogAligner:
         return int(s.quality[max(int(np.searchsorted(s.quality_t, t, side="right")) - 1, 0)])
 
     def chunks(self, images: str = "", size: int = CHUNK_FRAMES) -> Iterator[Chunk]:
-        """(rows, tactile [n, 3, L], JPEGs) per chunk of keyframes; rows name ``images``/<t0>.jpg."""
+        """(rows, tactile [n, 3, L], road [n, 3, L] or None, JPEGs) per chunk; rows name ``images``/<t0>.jpg."""
         s, sha = self.streams, ""
         jpegs = s.jpegs(self.keys.tolist())  # one walk through the log for all chunks
         for a in range(0, len(self.keys), size):
@@ -153,7 +166,7 @@ class LogAligner:
                         break
             rows = []
             for w in res.windows:
-                road, light = s.label_at([w.t0_ns])[0]
+                road_type, light = s.label_at([w.t0_ns])[0]
                 rows.append(
                     {
                         "source": self.path.name,
@@ -164,7 +177,7 @@ class LogAligner:
                         "s0_m": w.s0_m,
                         "speed_mps": w.speed_mps,
                         "samples": w.samples,
-                        "road_type": road,
+                        "road_type": road_type,
                         "lighting": light,
                         "fix_quality": self._quality_at(w.t0_ns),
                         "odometry": w.odometry,
@@ -172,12 +185,11 @@ class LogAligner:
                         "segment": 0,
                     }
                 )
-            if res.windows:
-                tactile = np.stack([w.data for w in res.windows])
-            else:
-                tactile = np.zeros((0, 3, self.params.length), np.float32)
+            c = 6 if self.params.channels == "both" else 3
+            data = np.stack([w.data for w in res.windows]) if res.windows else np.zeros((0, c, self.params.length))
+            tactile, road = data[:, :3].astype(np.float32), data[:, 3:].astype(np.float32) if c == 6 else None
             self.pairs += len(rows)
-            yield rows, tactile, [picked[k] for k in res.keyframes]
+            yield rows, tactile, road, [picked[k] for k in res.keyframes]
 
     @property
     def keyframes(self) -> int:
@@ -194,15 +206,18 @@ def align_log(path: str | Path, params: WindowParams, labels: list[LabelRow] | N
     except SovError as exc:
         return LogPairs(path.name, sha, [], np.zeros((0, 3, params.length), np.float32), [], error=str(exc))
     rows: list[dict[str, Any]] = []
-    tactile, jpegs = [], []
-    for r, t, j in aligner.chunks(image_dir(path.name, sha)):
+    tactile, road, jpegs = [], [], []
+    for r, t, g, j in aligner.chunks(image_dir(path.name, sha)):
         for row in r:
             row["source_sha256"] = sha
         rows += r
         tactile.append(t)
+        road += [g] if g is not None else []
         jpegs += j
     data = np.concatenate(tactile) if tactile else np.zeros((0, 3, params.length), np.float32)
-    return LogPairs(path.name, sha, rows, data, jpegs, dict(aligner.rejected), aligner.keyframes, aligner.odometry)
+    pairs = LogPairs(path.name, sha, rows, data, jpegs, dict(aligner.rejected), aligner.keyframes, aligner.odometry)
+    pairs.road = np.concatenate(road) if road else None
+    return pairs
 
 
 def _write_new(path: Path, data: bytes) -> None:
@@ -240,16 +255,23 @@ def stage_log(
     out.mkdir(parents=True)
     (root / images).mkdir(parents=True, exist_ok=True)
     schema = row_schema()
+    road_out = (out / "road.f32").open("wb") if params.channels == "both" else None
     with (out / "tactile.f32").open("wb") as tac, pq.ParquetWriter(out / "rows.parquet", schema) as rows_out:
-        for rows, tactile, jpegs in aligner.chunks(images):
+        for rows, tactile, road, jpegs in aligner.chunks(images):
             for row, jpeg in zip(rows, jpegs, strict=True):
                 row["source_sha256"] = sha
                 _write_new(root / row["image"], jpeg)
             tac.write(np.ascontiguousarray(tactile, dtype=np.float32).tobytes())
+            if road_out is not None and road is not None:
+                road_out.write(np.ascontiguousarray(road, dtype=np.float32).tobytes())
             if rows:
                 rows_out.write_table(pa.Table.from_pylist(rows, schema=schema))
-        tac.flush()
-        os.fsync(tac.fileno())
+        for f in (tac, road_out):
+            if f is not None:
+                f.flush()
+                os.fsync(f.fileno())
+    if road_out is not None:
+        road_out.close()
     staged.pairs, staged.keyframes = aligner.pairs, aligner.keyframes
     staged.rejected, staged.odometry, staged.dir = dict(aligner.rejected), aligner.odometry, str(out)
     return staged

@@ -5,6 +5,7 @@ DATASET/
   manifest.json -> current/manifest.json     fixed relative symlinks: readers open these
   index.parquet -> current/index.parquet
   tactile.npy   -> current/tactile.npy
+  road.npy      -> current/road.npy           with ``channels: both`` (the road residual)
   current -> .gen/000007                     the one thing a commit changes (atomic rename)
   .gen/000007/  manifest.json, index.parquet, tactile.npy of this generation
   images/<name>-<sha12>/<t0_ns>.jpg          immutable files (same log, same frame: same bytes)
@@ -51,7 +52,17 @@ from sovkit.alignment.dataset import (
 )
 
 TOP = ("manifest.json", "index.parquet", "tactile.npy")
-OWN = {*TOP, *(f"{n}.link-tmp" for n in TOP), "current", "current.tmp", ".gen", ".staging", ".lock", "images"}
+OWN = {
+    *TOP,
+    "road.npy",
+    *(f"{n}.link-tmp" for n in TOP),
+    "current",
+    "current.tmp",
+    ".gen",
+    ".staging",
+    ".lock",
+    "images",
+}
 COPY_BLOCK = 8 << 20
 
 
@@ -223,6 +234,10 @@ class DatasetWriter:
 
     # writing --------------------------------------------------------------------------
 
+    def arrays(self) -> list[str]:
+        """The window arrays of this dataset: tactile, and road with ``channels: both``."""
+        return ["tactile", "road"] if self.params.get("channels") == "both" else ["tactile"]
+
     def up_to_date(self, sha: str) -> bool:
         """True if the log with this content is in the dataset, aligned with these parameters."""
         src = self.manifest["sources"].get(sha)
@@ -263,34 +278,45 @@ class DatasetWriter:
         tmp = self.root / ".gen" / f"tmp-{uuid.uuid4().hex[:8]}"
         tmp.mkdir(parents=True)
         total = sum(new[k].pairs if k in new else old_at.get(k, (0, 0))[1] for k in order)
-        arr = np.lib.format.open_memmap(tmp / "tactile.npy", mode="w+", dtype=np.float32, shape=(total, 3, self.length))
-        del arr  # header written, file sized
-        header = int(np.load(tmp / "tactile.npy", mmap_mode="r").offset)
-        old_header = int(np.load(gen / "tactile.npy", mmap_mode="r").offset) if gen is not None else 0
+        arrays = self.arrays()
+        fds, header, old_header = {}, {}, {}
+        for name in arrays:
+            arr = np.lib.format.open_memmap(
+                tmp / f"{name}.npy", mode="w+", dtype=np.float32, shape=(total, 3, self.length)
+            )
+            del arr  # header written, file sized
+            header[name] = int(np.load(tmp / f"{name}.npy", mmap_mode="r").offset)
+            if gen is not None and (gen / f"{name}.npy").exists():
+                old_header[name] = int(np.load(gen / f"{name}.npy", mmap_mode="r").offset)
+            fds[name] = os.open(tmp / f"{name}.npy", os.O_WRONLY)
         parts = []
         pos = 0
-        fd = os.open(tmp / "tactile.npy", os.O_WRONLY)
         try:
             for k in order:
                 if k in new:
                     s = new[k]
                     part = pq.read_table(Path(s.dir) / "rows.parquet")
-                    src, offset = Path(s.dir) / "tactile.f32", 0
                     n = s.pairs
+                    srcs = {a: (Path(s.dir) / f"{a}.f32", 0) for a in arrays}
                 else:
                     at, n = old_at.get(k, (0, 0))
                     if old_table is None or gen is None or not n:
                         continue
                     part = old_table.slice(at, n)
-                    src, offset = gen / "tactile.npy", old_header + at * row_bytes
+                    if any(a not in old_header for a in arrays):
+                        raise DatasetError(f"{self.root}: built without {arrays[-1]}.npy; align into a new dataset")
+                    srcs = {a: (gen / f"{a}.npy", old_header[a] + at * row_bytes) for a in arrays}
                 if part.num_rows != n:
                     raise DatasetError(f"{self.root}: source {k[:12]} has {part.num_rows} rows, {n} windows")
-                _copy_range(src, offset, n * row_bytes, fd, header + pos * row_bytes)
+                for a, (src, offset) in srcs.items():
+                    _copy_range(src, offset, n * row_bytes, fds[a], header[a] + pos * row_bytes)
                 parts.append(part.drop_columns([c for c in ("id", "split") if c in part.column_names]))
                 pos += n
-            os.fsync(fd)
+            for fd in fds.values():
+                os.fsync(fd)
         finally:
-            os.close(fd)
+            for fd in fds.values():
+                os.close(fd)
         table = pa.concat_tables(parts, promote_options="default") if parts else _empty_table()
         window_m = float(self.params.get("d_far", 20.0)) - float(self.params.get("d_near", 0.6))
         split, segment = split_column(
@@ -326,13 +352,14 @@ class DatasetWriter:
 
     def _publish(self, tmp: Path, seq: int) -> None:
         """Make a fully written generation directory the current one (the commit point)."""
-        for name in TOP:
-            _fsync(tmp / name)
+        for name in [*TOP, "road.npy"]:
+            if (tmp / name).exists():
+                _fsync(tmp / name)
         final = self.root / ".gen" / f"{seq:06d}"
         os.replace(tmp, final)
         _fsync(final.parent)
-        for name in TOP:  # before the first `current` these dangle: no dataset yet
-            top = self.root / name
+        for name in [*TOP, *(["road.npy"] if (final / "road.npy").exists() else [])]:
+            top = self.root / name  # before the first `current` these dangle: no dataset yet
             if not top.is_symlink() and not top.exists():
                 top.symlink_to(f"current/{name}")
         link = self.root / "current.tmp"

@@ -52,6 +52,9 @@ class WheelResult:
     odo: Odometry | None  # None: fall back to RTK
     bridged: list[tuple[int, int]] = field(default_factory=list)  # (start, end) ns of bridged RTK trouble
     info: dict[str, Any] = field(default_factory=dict)
+    pulses: F64 = field(default_factory=lambda: np.zeros(0))  # patch centre times (ns), smoothed
+    count: I64 = field(default_factory=lambda: np.zeros(0, np.int64))  # revolution of each pulse
+    seg: I64 = field(default_factory=lambda: np.zeros(0, np.int64))  # counting segment of each pulse
 
 
 def speed_hint(t_ns: I64, radial: F64, rtk: Odometry) -> F64:
@@ -319,7 +322,9 @@ def wheel_odometry(
         order = np.flatnonzero(valid)
         circ = np.interp(times, times[order], circ[order])
     use = np.where(hard, -1, pieces)
-    return _fuse(times, turns, use, circ, rtk, bad, max_bridge_s, tactile_t, info | {"mode": mode})
+    res = _fuse(times, turns, use, circ, rtk, bad, max_bridge_s, tactile_t, info | {"mode": mode})
+    res.pulses, res.count, res.seg = times, count, seg
+    return res
 
 
 def _fuse(  # noqa: PLR0917

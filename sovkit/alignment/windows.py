@@ -62,6 +62,7 @@ class WindowParams:
     odometry: Literal["rtk", "wheel", "fused"] = "fused"  # s(t): RTK speed, wheel turning, or both (wheel.py)
     max_bridge_s: float = 30.0  # wheel odometry spans GNSS outages / float stretches up to this long
     wheel_fit_m: float = 100.0  # the circumference is fitted to RTK over ± this distance
+    channels: Literal["raw", "road", "both"] = "raw"  # road: minus the wheel-synchronous average (road.py)
 
     def __post_init__(self) -> None:
         if not 0 <= self.d_near < self.d_far:
@@ -70,6 +71,8 @@ class WindowParams:
             raise ValueError(f"length {self.length}: need at least 16 points")
         if self.reference not in ("camera", "antenna", "wheel"):
             raise ValueError(f"reference {self.reference!r}: allowed camera, antenna, wheel")
+        if self.channels not in ("raw", "road", "both"):
+            raise ValueError(f"channels {self.channels!r}: allowed raw, road, both")
         if self.odometry not in ("rtk", "wheel", "fused"):
             raise ValueError(f"odometry {self.odometry!r}: allowed rtk, wheel, fused")
         if not 0 <= self.max_bridge_s <= 600 or not 10 <= self.wheel_fit_m <= 10_000:

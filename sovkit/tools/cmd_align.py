@@ -45,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
             "d_far": args.d_far,
             "fix": args.fix,
             "odometry": args.odometry,
+            "channels": args.channels,
         },
     )
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
@@ -101,6 +102,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--odometry",
         choices=["rtk", "wheel", "fused"],
         help="s(t) from RTK speed, the wheel, or both (default fused; falls back to RTK per log, reason in manifest)",
+    )
+    p.add_argument(
+        "--channels",
+        choices=["raw", "road", "both"],
+        help="raw tactile (default), road = minus the wheel-synchronous average, both (road.npy beside tactile.npy)",
     )
     p.add_argument("--labels", help="CSV/YAML of road type and lighting by time (replaces the logs' /sov/labels)")
     p.add_argument("--quiet", "-q", action="store_true")
