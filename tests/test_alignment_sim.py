@@ -83,12 +83,10 @@ def test_window_positions_within_centimetres_and_shapes_match_the_truth(drives: 
     assert r["start_mae_m"] < 0.05 and r["end_mae_m"] < 0.05  # the target; measured: mm
     assert r["start_mae_m"] < 0.005 and r["end_mae_m"] < 0.012
     corr = r["corr_mean"]  # radial, tangential, lateral
-    if speed >= 10:
-        assert min(corr) > 0.95
-    else:
-        # below target: at 5 m/s the 3.9 s window integrates ~7 mm (rms) of RTK speed noise, and the
-        # contact-patch pulse edges span about 1 cm of road; measured 0.93-0.97 per axis (README)
-        assert np.mean(corr) > 0.93 and min(corr) > 0.9
+    # fused (wheel + RTK) odometry, the default: measured 0.996-0.999 per axis at every speed (README);
+    # RTK alone stays below 0.95 at 5 m/s (its integrated speed noise random-walks ~7 mm per window)
+    assert min(corr) > 0.95
+    assert r["odometry"] == {"fused": r["windows"]}
 
 
 def test_rejections_have_their_reasons(drives: dict[str, Path]) -> None:
