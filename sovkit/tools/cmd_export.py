@@ -13,10 +13,8 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.tools.export import topic_table, write_table  # pyarrow: only when run
 
     fmt = args.format or (Path(args.out).suffix.lstrip(".") if args.out else "csv")
-    out = (
-        Path(args.out)
-        if args.out
-        else Path(args.log).with_suffix("").with_name(Path(args.log).stem + args.topic.replace("/", "_") + f".{fmt}")
+    out = Path(args.out) if args.out else Path(args.log).with_suffix("").with_name(
+        Path(args.log).stem + args.topic.replace("/", "_") + f".{fmt}"
     )
     if out.exists() and not args.force:
         raise LogExistsError(f"{out} exists already, not overwriting (--force to replace).")
