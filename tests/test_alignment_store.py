@@ -262,3 +262,42 @@ def test_a_dask_cluster_builds_the_same_dataset_even_when_a_worker_dies(short_lo
     assert run.wait(timeout=300) == 0
     assert victim is not None, "the run ended before a worker could be killed"
     assert snapshot(killed) == want
+
+
+def test_a_schema_1_dataset_is_converted_and_keeps_its_pairs(short_logs: list[Path], tmp_path: Path) -> None:
+    """A dataset of the earlier layout (real files, sources keyed by file name) gains a log."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq_
+
+    a, b, _ = short_logs
+    new = tmp_path / "new"
+    align_logs([a], new, WindowParams(), SplitParams())
+    paired = PairedDataset(new)
+    old = tmp_path / "old"  # rebuild it the way the schema-1 writer left it
+    (old / "images" / a.stem).mkdir(parents=True)
+    table = pq_.read_table(new / "index.parquet").drop_columns(["source_sha256", "odometry"])
+    images = [f"images/{a.stem}/{Path(i).name}" for i in table.column("image").to_pylist()]
+    for src, dst in zip(table.column("image").to_pylist(), images, strict=True):
+        shutil.copy(new / src, old / dst)
+    table = table.set_column(table.column_names.index("image"), "image", pa.array(images))
+    pq_.write_table(table, old / "index.parquet")
+    np.save(old / "tactile.npy", np.asarray(paired.tactile))
+    manifest = dict(paired.manifest)
+    src = next(iter(manifest["sources"].values()))
+    keep = ("sha256", "params_hash", "pairs", "keyframes", "rejected", "odometry")
+    manifest["sources"] = {a.name: {k: src[k] for k in keep}}
+    manifest["schema_version"] = 1
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    before = PairedDataset(old)
+    rows_before = [{k: v for k, v in r.items() if k not in ("id", "split")} for r in before.rows]
+    tactile_before = np.asarray(before.tactile).copy()
+    summary = align_logs([a, b], old, WindowParams(), SplitParams())
+    assert summary["skipped"] == [str(a)]  # recognised by content: not aligned again
+    after = PairedDataset(old)
+    assert (old / "current").is_symlink() and (old / "tactile.npy").is_symlink()
+    kept = [i for i, r in enumerate(after.rows) if r["source"] == a.name]
+    new_cols = ("id", "split", "source_sha256", "odometry")
+    got = [{k: v for k, v in after.rows[i].items() if k not in new_cols} for i in kept]
+    assert got == rows_before and np.array_equal(np.asarray(after.tactile)[kept], tactile_before)
+    assert all((old / after.rows[i]["image"]).read_bytes()[:2] == b"\xff\xd8" for i in kept)
+    assert {r["source"] for r in after.rows} == {a.name, b.name}
