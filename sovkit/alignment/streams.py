@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.acquisition.session import resolve_parts
+from sovkit.alignment.frames import iter_payloads
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.errors import LogFormatError
 from sovkit.schemas.cdr_layout import cdr_dtype, stamp_ns
@@ -44,13 +46,15 @@ class Streams:
     quality: npt.NDArray[np.int64]
     camera: str
     frame_t: I64
-    frames: TopicArrays  # image payloads (decoded per keyframe only)
+    frames: TopicArrays  # image message headers (payloads are read per keyframe: :meth:`jpegs`)
     label_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     labels: list[tuple[str, str]] = field(default_factory=list)  # (road type, lighting)
     geometry: dict[str, Any] = field(default_factory=dict)
     truncated: bool = False
     fix_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     fix_lla: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    parts: list[Path] = field(default_factory=list)  # a split session's files, in order (else empty)
+    part_frames: list[int] = field(default_factory=list)  # camera frames in each part
 
     def label_at(self, t_ns: npt.ArrayLike) -> list[tuple[str, str]]:
         """(road type, lighting) in force at each time ('', '' before the first label)."""
@@ -59,11 +63,18 @@ class Streams:
         idx = np.searchsorted(self.label_t, np.atleast_1d(t_ns), side="right") - 1
         return [self.labels[i] if i >= 0 else ("", "") for i in idx.tolist()]
 
-    def jpeg(self, k: int) -> bytes:
-        """JPEG bytes of frame ``k``."""
-        fixed, blobs = self.frames.fixed, self.frames.blobs
-        message = fixed[k].tobytes() if fixed is not None else blobs[k] if blobs is not None else b""
-        return _image_data(message)
+    def jpegs(self, frames: Iterable[int]) -> Iterator[tuple[int, bytes]]:
+        """(frame number, JPEG bytes) of the given frames, read from the log (or its parts) chunk by chunk."""
+        topic = f"/camera/{self.camera}/image/compressed"
+        wanted = np.unique(np.fromiter(frames, dtype=np.int64))
+        parts = self.parts or [self.path]
+        counts = self.part_frames or [len(self.frame_t)]
+        first = 0
+        for part, n in zip(parts, counts, strict=True):
+            mine = wanted[(wanted >= first) & (wanted < first + n)] - first
+            for k, message in iter_payloads(part, topic, mine.tolist()):
+                yield first + k, _image_data(message)
+            first += n
 
 
 def _image_data(message: bytes) -> bytes:
@@ -153,21 +164,24 @@ def _concat(arrs: list[TopicArrays]) -> TopicArrays:
     )
 
 
-def _read_session(parts: list[Path], wheel: str) -> FastLog:
+def _read_session(parts: list[Path], wheel: str) -> tuple[FastLog, list[FastLog]]:
     """Every part of a session read and joined, topic by topic (a drive cut into files is one drive)."""
-    logs = [read_topics(p, STREAM_TOPICS, fields=stream_fields(wheel)) for p in parts]
+    # fixed topics decoded per chunk, camera frames: headers only (JPEGs are read per keyframe)
+    payload = [t for t in STREAM_TOPICS if not t.startswith("/camera/")]
+    logs = [read_topics(p, STREAM_TOPICS, fields=stream_fields(wheel), payload_topics=payload) for p in parts]
     if len(logs) == 1:
-        return logs[0]
+        return logs[0], logs
     names = dict.fromkeys(t for log in logs for t in log.topics)
     topics = {t: _concat([log.topics[t] for log in logs if t in log.topics]) for t in names}
     first = logs[0]
-    return FastLog(topics, first.schemas, first.channels, first.metadata, logs[-1].truncated)
+    return FastLog(topics, first.schemas, first.channels, first.metadata, logs[-1].truncated), logs
 
 
 def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
     """Read what alignment needs from one log or one session (truncated logs: up to the cut)."""
     path = Path(path)
-    log = _read_session(resolve_parts(path), wheel)  # one pass per part; fixed topics decoded per chunk
+    parts = resolve_parts(path)
+    log, part_logs = _read_session(parts, wheel)  # one pass per part
     tires = sorted(t.split("/")[2] for t in log.topics if t.startswith("/tire/") and t.endswith("/accel"))
     cams = sorted(t.split("/")[2] for t in log.topics if t.startswith("/camera/") and t.endswith("/image/compressed"))
     if not tires:
@@ -220,6 +234,10 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
         truncated=log.truncated,
         fix_t=fix_t,
         fix_lla=fix_lla,
+        parts=parts if len(parts) > 1 else [],
+        part_frames=[len(p.topics[frames.topic].log_time) if frames.topic in p.topics else 0 for p in part_logs]
+        if len(parts) > 1
+        else [],
     )
 
 

@@ -1,4 +1,4 @@
-"""``sov align LOGS... --out DATASET [--workers N]``."""
+"""``sov align LOGS... --out DATASET [--workers N | --scheduler tcp://HOST:8786 | local:N]``."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from sovkit.alignment.dataset import SplitParams
 from sovkit.alignment.labels import load_labels
-from sovkit.alignment.pipeline import align_logs
+from sovkit.alignment.runner import align_logs
 from sovkit.alignment.windows import WindowParams
 from sovkit.configtools import build
 from sovkit.errors import ConfigError
@@ -44,12 +44,21 @@ def run(args: argparse.Namespace) -> int:
             "d_near": args.d_near,
             "d_far": args.d_far,
             "fix": args.fix,
+            "odometry": args.odometry,
+            "channels": args.channels,
         },
     )
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
     labels = load_labels(args.labels) if args.labels else None
     summary = align_logs(
-        args.logs, args.out, params, splits, workers=args.workers, progress=lambda _: bar.update(), labels=labels
+        args.logs,
+        args.out,
+        params,
+        splits,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=lambda _: bar.update(),
+        labels=labels,
     )
     bar.close()
     if not args.quiet:
@@ -68,13 +77,19 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "align",
         help="turn logs into a paired visual-tactile dataset",
         description="For each keyframe, cut the tactile samples of the road segment the camera saw "
-        "(d_near..d_far ahead, default 0.6-20 m) using RTK speed integration and the rig's lever arms, "
+        "(d_near..d_far ahead, default 0.6-20 m) using s(t) (RTK speed integration fused with the wheel's "
+        "turning read from the tire signal, with a per-log fallback to RTK) and the rig's lever arms, "
         "resample them onto a uniform distance grid and add image + window to DATASET. Logs already "
         "in the dataset with the same content and parameters are skipped.",
     )
     p.add_argument("logs", nargs="+", metavar="LOG.mcap")
     p.add_argument("--out", "-o", required=True, help="dataset directory (created or extended)")
     p.add_argument("--workers", "-j", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument(
+        "--scheduler",
+        help="run one task per log on a Dask cluster: tcp://HOST:8786 (logs and --out on storage the workers "
+        "share at the same paths) or local:N (a local cluster of N worker processes); needs the 'cluster' extra",
+    )
     p.add_argument("--config", help="YAML with 'window' (alignment) and 'split' sections")
     p.add_argument("--length", type=int, help="points per window (default 1024)")
     p.add_argument("--keyframe-every", type=float, help="metres between keyframes; 0 = every frame (default 2)")
@@ -82,6 +97,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--d-far", type=float, help="visible range end, m (default 20)")
     p.add_argument(
         "--fix", choices=["rtk-fixed", "rtk-float", "any"], help="least GNSS fix accepted (default rtk-fixed)"
+    )
+    p.add_argument(
+        "--odometry",
+        choices=["rtk", "wheel", "fused"],
+        help="s(t) from RTK speed, the wheel, or both (default fused; falls back to RTK per log, reason in manifest)",
+    )
+    p.add_argument(
+        "--channels",
+        choices=["raw", "road", "both"],
+        help="raw tactile (default), road = minus the wheel-synchronous average, both (road.npy beside tactile.npy)",
     )
     p.add_argument("--labels", help="CSV/YAML of road type and lighting by time (replaces the logs' /sov/labels)")
     p.add_argument("--quiet", "-q", action="store_true")
