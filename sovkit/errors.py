@@ -6,7 +6,11 @@ class SovError(Exception):
 
 
 class ConfigError(SovError):
-    """A rig or scenario file is invalid; the message names the field path."""
+    """A rig, scenario or model config (or a command's options) is invalid; the message names the field."""
+
+
+class DependencyError(SovError):
+    """An optional extra that a command needs is not installed; the message says which."""
 
 
 class DeviceError(SovError):

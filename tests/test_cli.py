@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -156,7 +157,7 @@ def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
         "64",
         "--height",
         "36",
-        timeout=180,
+        timeout=600,
     )
     assert proc.returncode == 0, proc.stderr
     assert (
@@ -166,5 +167,29 @@ def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
     )
     assert "road type" in proc.stdout and "asphalt" in proc.stdout
     assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
+    # step 5: the baselines beside vtSyn, scored by sov evaluate: report.md and every figure it links.
+    # Road segments go to splits by a hash of the (fresh) log, so a 40 s drive may have no test
+    # segment: then the demo must say so (tests/test_eval_e2e.py checks every output regardless).
+    if "[5/5] skipped" in proc.stdout:
+        assert "train and test splits" in proc.stdout and not (out / "evaluation").exists()
+        return
+    report = (out / "evaluation" / "report.md").read_text()
+    assert "Table II" in report and "Table III" in report
+    for model in ("vtsyn", "cgan", "cvae", "diffwave"):
+        assert model in report.lower(), model
+    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(linked) >= 4
+    for name in linked:
+        png = out / "evaluation" / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000, name
+    results = json.loads((out / "evaluation" / "results.json").read_text())
+    assert len(results["models"]) == 4 and all("table2" in m and "table3" in m for m in results["models"].values())
+
+
+def test_demo_refuses_a_directory_that_is_not_empty(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    out.mkdir()
+    (out / "old.txt").write_text("yesterday")
     again = run_sov("demo", "--out", str(out))
     assert again.returncode == 1 and "not overwriting" in again.stderr
+    assert (out / "old.txt").read_text() == "yesterday"

@@ -82,7 +82,7 @@ def test_segment_and_fit_are_consistent_for_a_reader_thread() -> None:
     reader = threading.Thread(target=read)
     reader.start()
     try:
-        for i in range(1, 30_000):  # every observation a reset
+        for i in range(1, 8_000):  # every observation a reset (the old code failed within ~1 500)
             model.observe((i % 2) * 4_000_000_000, HOST0 + i * MS)
     finally:
         done.set()

@@ -22,6 +22,8 @@ from pathlib import Path
 
 from sovkit.errors import LogExistsError
 
+MIN_EVAL_PAIRS = 8  # train and test pairs the demo's evaluation needs
+
 
 def run(args: argparse.Namespace) -> int:
     """Record, simulate, align; print what each step produced."""
@@ -148,11 +150,19 @@ def train_demo(out: Path) -> bool:
 
 def evaluate_demo(out: Path) -> None:
     """Step 5: the paper's baselines (tiny) beside vtSyn, scored by one harness: Tables II-III, report.md."""
+    from sovkit.alignment.dataset import PairedDataset
     from sovkit.vtsyn.baselines.train import train_model
     from sovkit.vtsyn.eval.evaluate import evaluate_runs
     from sovkit.vtsyn.eval.tables import as_text
 
     dataset, runs = out / "dataset", [out / "vtsyn-run"]
+    n_test, n_train = len(PairedDataset(dataset, "test")), len(PairedDataset(dataset, "train"))
+    if n_test < MIN_EVAL_PAIRS or n_train < MIN_EVAL_PAIRS:
+        print(
+            f"\n[5/5] skipped: the evaluation needs {MIN_EVAL_PAIRS}+ pairs in the train and test splits "
+            f"(have {n_train} / {n_test}: 200 m road segments are split at random; a longer --sim-seconds gives more)"
+        )
+        return
     print("\n[5/5] baselines (CGAN, CVAE, DiffWave; tiny, vtSyn's condition encoder) and evaluation", flush=True)
     for kind in ("cgan", "cvae", "diffwave"):
         run = out / f"{kind}-run"

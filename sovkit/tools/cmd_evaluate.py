@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from sovkit.errors import SovError
+from sovkit.errors import ConfigError, LogExistsError
 from sovkit.tools.cmd_train import require_torch
 
 
@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.vtsyn.eval.tables import as_text
 
     if args.out and (Path(args.out) / "results.json").exists():
-        raise SovError(f"{args.out}/results.json exists already, not overwriting; give a new --out")
+        raise LogExistsError(f"{args.out}/results.json exists already, not overwriting; give a new --out")
     torch.set_num_threads(args.threads)
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     results = evaluate_runs(args.runs, args.dataset, split=args.split, out=args.out, classifier=args.classifier,
@@ -63,6 +63,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 def _split_paths(args: argparse.Namespace) -> int:
     if len(args.paths) < 2:
-        raise SovError("give at least one RUN and then the DATASET")
+        raise ConfigError("give at least one RUN and then the DATASET")
     args.runs, args.dataset = args.paths[:-1], args.paths[-1]
     return run(args)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sovkit.errors import SovError
+from sovkit.errors import ConfigError
 from sovkit.tools.cmd_train import require_torch
 
 
@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.vtsyn.samples import plot_samples, write_samples
 
     if bool(args.images) == bool(args.dataset):
-        raise SovError("give either --images or --dataset")
+        raise ConfigError("give either --images or --dataset")
     syn = Synthesizer.from_run(args.run, "cuda" if torch.cuda.is_available() else "cpu")
     sc = syn.cfg.sample
     sampler = args.sampler or sc.sampler
@@ -30,7 +30,9 @@ def run(args: argparse.Namespace) -> int:
     real = None
     if args.images:
         if (syn.cfg.condition.speed or syn.wheel_radius is not None) and args.speed is None:
-            raise SovError("this model uses the keyframe speed (condition.speed / data.speed_norm): give --speed M/S")
+            raise ConfigError(
+                "this model uses the keyframe speed (condition.speed / data.speed_norm): give --speed M/S"
+            )
         paths = [Path(p) for p in args.images]
         rows = [{"image": str(p), "speed_mps": args.speed or 0.0} for p in paths]
     else:
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
         paths = [Path(args.dataset) / str(r["image"]) for r in rows]
         real = np.asarray(ds.tactile[np.asarray(js, dtype=np.int64)], dtype=np.float32)
     if not rows:
-        raise SovError("nothing to sample: no images / no pairs in that split")
+        raise ConfigError("nothing to sample: no images / no pairs in that split")
     feats = syn.features(paths)
     speed = torch.tensor([float(r["speed_mps"]) for r in rows])
     windows = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=guidance, eta=eta, seed=args.seed)

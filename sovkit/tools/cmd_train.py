@@ -7,7 +7,7 @@ import os
 import subprocess
 import sys
 
-from sovkit.errors import SovError
+from sovkit.errors import DependencyError
 from sovkit.vtsyn.baselines.config import KINDS  # classifier, cgan, cvae, diffwave (no torch)
 
 STAGES = ("vae", "condition", "diffusion", "all")
@@ -19,7 +19,7 @@ def require_torch() -> None:
         import torch  # noqa: F401
         import torchvision  # noqa: F401
     except ImportError as exc:
-        raise SovError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
+        raise DependencyError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,3 +9,7 @@ class TrainingError(SovError):
 
 class CheckpointError(SovError):
     """A checkpoint or run directory is missing, damaged or belongs to another dataset/config."""
+
+
+class EvaluationError(SovError):
+    """Samples or runs cannot be scored: a missing or mismatched samples folder, no pairs to score."""

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from sovkit.alignment.dataset import PairedDataset
-from sovkit.errors import SovError
+from sovkit.errors import ConfigError
+from sovkit.vtsyn.errors import EvaluationError
 from sovkit.vtsyn.eval.compute import ALL, table_three, table_two
 from sovkit.vtsyn.eval.samples_io import Samples, read_samples, run_kind, synthesize
 
@@ -25,7 +26,7 @@ from sovkit.vtsyn.eval.samples_io import Samples, read_samples, run_kind, synthe
 def _real(dataset: Path, split: str) -> Samples:
     ds = PairedDataset(dataset, split)
     if not len(ds):
-        raise SovError(f"{dataset}: no pairs in split {split!r}")
+        raise EvaluationError(f"{dataset}: no pairs in split {split!r}")
     return Samples(
         np.asarray(ds.tactile[np.asarray(ds.indices, np.int64)], np.float32), [ds.rows[j] for j in ds.indices]
     )
@@ -36,7 +37,7 @@ def _join(real: Samples, syn: Samples, name: str) -> Samples:
     pos = {r["id"]: i for i, r in enumerate(syn.rows)}
     missing = [r["id"] for r in real.rows if r["id"] not in pos]
     if missing:
-        raise SovError(f"{name}: no synthetic window for {len(missing)} pairs (e.g. id {missing[0]})")
+        raise EvaluationError(f"{name}: no synthetic window for {len(missing)} pairs (e.g. id {missing[0]})")
     idx = [pos[r["id"]] for r in real.rows]
     return Samples(syn.windows[idx], [syn.rows[i] for i in idx])
 
@@ -71,7 +72,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
         clf, classes = load_classifier(Path(classifier))
     else:
         if outdir is None:
-            raise SovError("give --classifier CLF or --out DIR (where the real-window classifier is trained)")
+            raise ConfigError("give --classifier CLF or --out DIR (where the real-window classifier is trained)")
         real_train = _real(root, train_split)
         clf, classes = train_on(real_train, cfg, root, out=outdir / "classifiers" / "real", source="real", quiet=quiet)
     cls_index = {c: i for i, c in enumerate(classes)}

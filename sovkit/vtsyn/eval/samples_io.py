@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.alignment.dataset import PairedDataset
-from sovkit.errors import SovError
 from sovkit.vtsyn.baselines.config import KINDS
+from sovkit.vtsyn.errors import EvaluationError
 
 
 @dataclass
@@ -38,11 +38,11 @@ def read_samples(folder: str | Path) -> Samples:
 
     root = Path(folder)
     if not (root / "samples.npy").is_file() or not (root / "samples.parquet").is_file():
-        raise SovError(f"{root}: no samples.npy + samples.parquet")
+        raise EvaluationError(f"{root}: no samples.npy + samples.parquet")
     windows = np.load(root / "samples.npy").astype(np.float32)
     rows = pq.read_table(root / "samples.parquet").to_pylist()
     if windows.ndim != 3 or len(windows) != len(rows):
-        raise SovError(f"{root}: samples.npy {windows.shape} does not match {len(rows)} rows of samples.parquet")
+        raise EvaluationError(f"{root}: samples.npy {windows.shape} does not match {len(rows)} rows of samples.parquet")
     return Samples(windows, rows)
 
 
@@ -52,12 +52,12 @@ def run_kind(run: Path) -> str:
         return "samples"
     info = json.loads((run / "run.json").read_text()) if (run / "run.json").exists() else None
     if info is None:
-        raise SovError(f"{run}: neither a run directory (run.json) nor a samples folder (samples.npy)")
+        raise EvaluationError(f"{run}: neither a run directory (run.json) nor a samples folder (samples.npy)")
     kind = str(info.get("model", "vtsyn"))
     if kind == "classifier":
-        raise SovError(f"{run} is a classifier run, not a generator")
+        raise EvaluationError(f"{run} is a classifier run, not a generator")
     if kind not in (*KINDS, "vtsyn"):
-        raise SovError(f"{run}: unknown model {kind!r} in run.json")
+        raise EvaluationError(f"{run}: unknown model {kind!r} in run.json")
     return kind
 
 
