@@ -152,7 +152,7 @@ def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
         "--record-seconds",
         "4",
         "--sim-seconds",
-        "40",
+        "60",  # about 12 road segments of 50 m: a test split in ~93 % of runs (the splits are hashed)
         "--width",
         "64",
         "--height",
@@ -168,7 +168,7 @@ def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
     assert "road type" in proc.stdout and "asphalt" in proc.stdout
     assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
     # step 5: the baselines beside vtSyn, scored by sov evaluate: report.md and every figure it links.
-    # Road segments go to splits by a hash of the (fresh) log, so a 40 s drive may have no test
+    # Road segments go to splits by a hash of the (fresh) log, so a 60 s drive may have no test
     # segment: then the demo must say so (tests/test_eval_e2e.py checks every output regardless).
     if "[5/5] skipped" in proc.stdout:
         assert "train and test splits" in proc.stdout and not (out / "evaluation").exists()

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     )
 
     print(f"\n[3/5] aligning both logs -> {out / 'dataset'}", flush=True)
-    summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment"))
+    summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment", segment_m=50.0, test=0.2))
     for name, err in summary["failed"].items():
         print(f"      {name}: {err}", file=sys.stderr)
     print(format_stats(stats(PairedDataset(out / "dataset"))))
@@ -160,7 +160,7 @@ def evaluate_demo(out: Path) -> None:
     if n_test < MIN_EVAL_PAIRS or n_train < MIN_EVAL_PAIRS:
         print(
             f"\n[5/5] skipped: the evaluation needs {MIN_EVAL_PAIRS}+ pairs in the train and test splits "
-            f"(have {n_train} / {n_test}: 200 m road segments are split at random; a longer --sim-seconds gives more)"
+            f"(have {n_train} / {n_test}: 50 m road segments are split at random; a longer --sim-seconds gives more)"
         )
         return
     print("\n[5/5] baselines (CGAN, CVAE, DiffWave; tiny, vtSyn's condition encoder) and evaluation", flush=True)
