@@ -9,14 +9,17 @@ from pathlib import Path
 
 import pytest
 
+from sovkit.acquisition.config import parse_rig
 from sovkit.acquisition.guard import DiskGuard
 from sovkit.acquisition.queue import RECORD_OVERHEAD, RecordQueue
 from sovkit.acquisition.reader import LogReader
+from sovkit.acquisition.recorder import Recorder
 from sovkit.acquisition.recover import recover, unfinished_logs
 from sovkit.acquisition.session import SessionWriter, manifest_path, resolve_parts
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
+from sovkit.tools.keys import KeyLabels
 
 CAM, IMU, RAW = "/camera/front/image/compressed", "/tire/fr/accel", "/tire/fr/raw"
 
@@ -152,3 +155,16 @@ def test_file_size_limit_leaves_a_readable_prefix_and_one_line(tmp_path: Path) -
     assert out.stat().st_size <= 200_000
     report = recover([out], tmp_path / "fixed.mcap")
     assert report.bytes_lost == 0 and report.messages["/tire/fr/raw"] == n  # cut back to the last whole chunk
+
+
+def test_a_label_after_the_end_of_the_drive_is_refused_not_silently_lost(tmp_path: Path) -> None:
+    rig = parse_rig({"rig": "t", "devices": {"g": {"kind": "nmea-serial", "port": "loop://"}}})
+    notes: list[str] = []
+    recorder = Recorder(rig, tmp_path / "a.mcap", drivers=[])
+    keys = KeyLabels(recorder, rig.labels.road_types, notes.append)
+    recorder.run(0.05)
+    keys.handle("3")  # a key pressed while `sov record` prints its summary
+    assert recorder.set_label(text="late") is None
+    assert notes == ["label: road brick not recorded: the drive has ended"]
+    labels = [m for ch, m in LogReader(tmp_path / "a.mcap").messages() if ch.topic == "/sov/labels"]
+    assert len(labels) == 1  # the start label only

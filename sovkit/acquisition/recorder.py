@@ -118,6 +118,13 @@ class _Sink:
 
         return emit
 
+    def put_if_open(self, records: Sequence[Record]) -> bool:
+        """Queue records of the recorder itself (labels) unless the log is closing; False then."""
+        with self._lock:
+            if self._open:
+                self._queue.put(records)
+            return self._open
+
     def close(self) -> None:
         """From now on records are counted, not queued (called before the final drain)."""
         with self._lock:
@@ -168,6 +175,7 @@ class Recorder:
         self.start_ns = 0
         self.label = {"road_type": rig.labels.road_type, "lighting": rig.labels.lighting, "text": ""}
         self._label_seq = 0
+        self._label_lock = threading.Lock()  # keys arrive on their own thread
 
     # control ----------------------------------------------------------------------------
 
@@ -186,18 +194,26 @@ class Recorder:
         """Call ``listener(batch)`` with every written batch, from the writer thread; it must not block."""
         self.listeners.append(listener)
 
-    def set_label(self, *, road_type: str | None = None, lighting: str | None = None, text: str = "") -> Record:
-        """Change the road type / lighting (or mark an event with ``text``) from now on; written to /sov/labels."""
-        t = now_ns()
-        if road_type is not None:
-            self.label["road_type"] = road_type
-        if lighting is not None:
-            self.label["lighting"] = lighting
-        self.label["text"] = text
-        rec = label_record(t, self.label["road_type"], self.label["lighting"], text, self._label_seq)
-        self._label_seq += 1
-        self.queue.put((rec,))
-        return rec
+    def set_label(self, *, road_type: str | None = None, lighting: str | None = None, text: str = "") -> Record | None:
+        """Change the road type / lighting (or mark an event with ``text``) from now on; written to /sov/labels.
+
+        Thread-safe. Returns the record, or None once the drive has ended (the log is being
+        closed: the label would not be in it, so nothing changes).
+        """
+        with self._label_lock:
+            t = now_ns()
+            label = dict(self.label)
+            if road_type is not None:
+                label["road_type"] = road_type
+            if lighting is not None:
+                label["lighting"] = lighting
+            label["text"] = text
+            rec = label_record(t, label["road_type"], label["lighting"], text, self._label_seq)
+            if not self._sink.put_if_open((rec,)):
+                return None
+            self.label = label
+            self._label_seq += 1
+            return rec
 
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.request_stop(signal.Signals(signum).name)
