@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import resource
 import signal
 import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -168,3 +171,89 @@ def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
     assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
     again = run_sov("demo", "--out", str(out))
     assert again.returncode == 1 and "not overwriting" in again.stderr
+
+
+def _limit_file_size(limit: int) -> None:
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+@pytest.mark.realtime
+def test_file_size_limit_mid_drive_is_one_line_exit_4_and_a_readable_log(tmp_path: Path, fake_tire: Any) -> None:
+    """`sov record` in a child with RLIMIT_FSIZE: writes fail with EFBIG (Python ignores SIGXFSZ)."""
+    fake = fake_tire("--rate", "3200")
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(tire_rig(fake.link, 3200)))
+    out, limit = tmp_path / "drive.mcap", 400_000
+    proc = subprocess.run(
+        sov_cmd("record", str(rig), "--out", str(out), "--duration", "60", "-q"),
+        capture_output=True,
+        text=True,
+        timeout=90,
+        check=False,
+        preexec_fn=lambda: _limit_file_size(limit),
+    )
+    assert proc.returncode == 4, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sov record: ") and "File too large" in lines[0], proc.stderr
+    assert "LOST DATA" in proc.stdout and "stopped by write error" in proc.stdout
+    reader = LogReader(out)
+    n = sum(1 for ch, _ in reader.messages() if ch.topic == "/tire/fr/raw")
+    assert n > 10 and not reader.contents.has_footer and out.stat().st_size <= limit
+    fixed = tmp_path / "fixed.mcap"
+    res = run_sov("recover", str(out), "--out", str(fixed))
+    assert res.returncode == 0, res.stderr
+    assert sum(1 for ch, _ in LogReader(fixed).messages() if ch.topic == "/tire/fr/raw") == n
+
+
+@pytest.fixture
+def small_fs(tmp_path: Path) -> Iterator[Path]:
+    """A real 8 MiB tmpfs (needs CAP_SYS_ADMIN, e.g. root in a container); skipped otherwise."""
+    mnt = tmp_path / "fs"
+    mnt.mkdir()
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(mnt)], capture_output=True, check=False)
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({p.stderr.decode().strip() or p.returncode}); EFBIG covers it")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.mark.realtime
+def test_disk_full_on_a_real_file_system_is_one_line_exit_4_and_a_readable_log(
+    tmp_path: Path, fake_tire: Any, small_fs: Path
+) -> None:
+    """Another writer fills the small disk at once, between two guard checks: the next chunk gets ENOSPC."""
+    fake = fake_tire("--rate", "3200")
+    rig = tmp_path / "rig.yaml"
+    data = tire_rig(fake.link, 3200)
+    data["output"]["min_free_bytes"] = 0
+    rig.write_text(yaml.safe_dump(data))
+    out = small_fs / "drive.mcap"
+    proc = subprocess.Popen(
+        sov_cmd("record", str(rig), "--out", str(out), "--duration", "60", "-q"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 30
+    while not (out.exists() and out.stat().st_size > 50_000) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    with (small_fs / "filler").open("wb") as f, contextlib.suppress(OSError):
+        while True:
+            f.write(b"\0" * 65536)
+            f.flush()
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 4, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sov record: ") and "No space left" in lines[0], stderr
+    # the guard may see the full disk at its 1 s check before the writer's next chunk fails
+    assert "LOST DATA" in stdout and ("stopped by write error" in stdout or "stopped by disk guard" in stdout), stdout
+    reader = LogReader(out)
+    n = sum(1 for ch, _ in reader.messages() if ch.topic == "/tire/fr/raw")
+    assert n > 10 and not reader.contents.has_footer
+    (small_fs / "filler").unlink()
+    fixed = tmp_path / "fixed.mcap"
+    res = run_sov("recover", str(out), "--out", str(fixed))
+    assert res.returncode == 0, res.stderr
+    assert sum(1 for ch, _ in LogReader(fixed).messages() if ch.topic == "/tire/fr/raw") == n

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -19,7 +22,10 @@ from sovkit.acquisition.session import SessionWriter, manifest_path, resolve_par
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
+from sovkit.schemas.registry import decoder
 from sovkit.tools.keys import KeyLabels
+from sovkit.tools.status import StatusView
+from tests.conftest import tire_rig
 
 CAM, IMU, RAW = "/camera/front/image/compressed", "/tire/fr/accel", "/tire/fr/raw"
 
@@ -168,3 +174,48 @@ def test_a_label_after_the_end_of_the_drive_is_refused_not_silently_lost(tmp_pat
     assert notes == ["label: road brick not recorded: the drive has ended"]
     labels = [m for ch, m in LogReader(tmp_path / "a.mcap").messages() if ch.topic == "/sov/labels"]
     assert len(labels) == 1  # the start label only
+
+
+def test_disk_guard_through_the_recorder_warns_then_finishes_above_the_floor(fake_tire: Any, tmp_path: Path) -> None:
+    """A fake disk 16 MB above the floor that another writer fills at 3 MB/s besides the log.
+
+    The guard must take the disk's rate (not only the log's ~50 kB/s) to keep 3 s of
+    writing in reserve: checked once a second, it stops with at least 2 s (6 MB) left, and
+    finishing the log takes well under that (measured ~0.2 s on the busy 2-core machine).
+    """
+    fake_tire("--rate", "500")
+    out = tmp_path / "a.mcap"
+    floor, other_bps = 100_000_000, 3_000_000
+    t_first: list[float] = []
+
+    def free() -> int:
+        now = time.monotonic()
+        t_first[:] = t_first or [now]
+        used = out.stat().st_size if out.exists() else 0
+        return floor + 16_000_000 - used - int(other_bps * (now - t_first[0]))
+
+    rig = tire_rig(tmp_path / "tire_fr", 500)
+    rig["output"].update(min_free_bytes=floor, warn_minutes=10.0)
+    terminal = io.StringIO()
+    view = StatusView(parse_rig(rig), stream=terminal, live=False)
+    recorder = Recorder(parse_rig(rig), out, free_space=free)
+    result = recorder.run(30.0, on_tick=view.update)
+    left = free() - floor
+    assert result.stopped_by == "disk guard" and result.exit_code == 3 and result.seconds < 10
+    assert result.summary is not None and "ended early by the disk guard" in result.summary.reasons
+    assert left > 0, f"crossed the floor by {-left} bytes"
+    reader = LogReader(out)
+    rows = []
+    for ch, m in reader.messages():
+        if ch.topic == "/diagnostics":
+            st = next(
+                s for s in decoder("diagnostic_msgs/msg/DiagnosticArray")(m.data).status if s.name == "sov: recorder"
+            )
+            rows.append((st.level, st.message, int({v.key: v.value for v in st.values}["disk_free_bytes"])))
+    assert reader.contents.has_footer and "sov_session_summary" in reader.contents.metadata
+    warned = [r for r in rows if r[0] == 1 and "floor in" in r[1]]
+    assert warned and all(f > floor for *_, f in rows)
+    stop_free = next(f for level, msg, f in rows if level == 1 and "reached: finishing" in msg)
+    print(f"MARGIN disk_guard stop_headroom_mb={(stop_free - floor) / 1e6:.1f}/6 end_headroom_mb={left / 1e6:.1f}/0")
+    assert stop_free - floor >= 2 * other_bps, (stop_free - floor, left)
+    assert "WARNING disk:" in terminal.getvalue() and "floor in" in terminal.getvalue()

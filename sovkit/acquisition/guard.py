@@ -1,7 +1,8 @@
 """The disk guard: keep the output file system above a free-space floor.
 
-Checked once a second with the write rate of the last seconds: it warns when the floor is
-less than ``warn_minutes`` away, and asks the recorder to finish before the floor is
+Checked once a second with the rate at which the free space went down in the last seconds
+(the log's own write rate, or faster when another writer fills the same disk): it warns
+when the floor is less than ``warn_minutes`` away, and asks the recorder to finish before the floor is
 crossed, keeping room for what the final drain still writes (the queue, the drivers'
 held samples, the open chunk, the summary).
 
@@ -62,21 +63,27 @@ class DiskGuard:
         self.warn_minutes = warn_minutes
         self.chunk_size = chunk_size
         self.window_ns = int(window_s * 1e9)
-        self._history: deque[tuple[int, int]] = deque()
+        self._history: deque[tuple[int, int, int]] = deque()  # (time, bytes written, free bytes)
         self.state = DiskState()
 
     def check(self, now_ns: int, bytes_written: int, pending_bytes: int) -> DiskState:
         """Read the free space, update the rate, decide warning and stop."""
-        h = self._history
-        h.append((now_ns, bytes_written))
-        while len(h) > 2 and now_ns - h[0][0] > self.window_ns:
-            h.popleft()
-        (t0, b0), (t1, b1) = h[0], h[-1]
-        rate = (b1 - b0) / ((t1 - t0) / 1e9) if t1 > t0 else 0.0
+        h, err = self._history, ""
         try:
             free = int(self.free_space())
         except OSError as exc:
-            self.state = DiskState(-1, rate, None, f"free space unknown ({exc.strerror or exc})")
+            free = -1
+            err = f"free space unknown ({exc.strerror or exc})"
+        h.append((now_ns, bytes_written, free))
+        while len(h) > 2 and now_ns - h[0][0] > self.window_ns:
+            h.popleft()
+        (t0, b0, f0), (t1, b1, f1) = h[0], h[-1]
+        span = (t1 - t0) / 1e9
+        rate = (b1 - b0) / span if span > 0 else 0.0
+        if span > 0 and f0 >= 0 and f1 >= 0:  # another writer on the same disk uses the same floor
+            rate = max(rate, (f0 - f1) / span)
+        if free < 0:
+            self.state = DiskState(-1, rate, None, err)
             return self.state
         headroom = free - self.floor
         minutes = headroom / rate / 60 if rate > 0 else None
