@@ -5,7 +5,9 @@ GNSS, 30 fps 1280x720 camera) recorded by `sov record` in a child process for --
 (default 60):
 
 * CPU share of the recorder process (user+sys / wall, from the child's rusage; 100 % = one
-  core) and its peak RSS;
+  core; its start-up and finish included) and its peak RSS (VmHWM); with the simulated
+  camera (``backend: fake, device: sim:...``) the road renderer runs inside the recorder
+  process and is part of both;
 * latency from receive to a durable file, per raw record (``*/raw``, ``*/nmea``): from its
   ``log_time`` (host time the driver read the bytes; the fakes' pty adds ~0.1 ms before that)
   to the first moment the log file's size covered the end of the chunk holding it, seen by
@@ -42,7 +44,8 @@ from typing import Any
 
 import numpy as np
 import yaml
-from mcap.stream_reader import Chunk, ChunkIndex, MessageIndex, StreamReader
+from mcap.records import Channel, Chunk, ChunkIndex, MessageIndex
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from PIL import Image
@@ -90,6 +93,31 @@ class SizeWatch:
         self._t.join()
 
 
+class PeakRss:
+    """The child's VmHWM (KiB), read every 0.1 s from /proc until it exits."""
+
+    def __init__(self, pid: int) -> None:
+        self.path, self.kib = Path(f"/proc/{pid}/status"), 0
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                for line in self.path.read_text().splitlines():
+                    if line.startswith("VmHWM:"):
+                        self.kib = max(self.kib, int(line.split()[1]))
+            except (OSError, ValueError):
+                return
+            time.sleep(0.1)
+
+    def stop(self) -> int:
+        self._stop.set()
+        self._t.join()
+        return self.kib
+
+
 def raw_latencies(path: Path, events: list[tuple[int, int]], real0: int, mono0: int) -> np.ndarray:
     """Per raw record: ns from log_time to the first size poll covering its chunk's end."""
     chunks: list[dict[int, list[int]]] = []  # per chunk: channel -> log times
@@ -103,8 +131,8 @@ def raw_latencies(path: Path, events: list[tuple[int, int]], real0: int, mono0: 
                 chunks[-1][rec.channel_id] = [t for t, _ in rec.records]
             elif isinstance(rec, ChunkIndex):
                 indexes.append(rec)
-            elif type(rec).__name__ == "Channel" and (rec.topic.endswith("/raw") or rec.topic.endswith("/nmea")):  # type: ignore[attr-defined]
-                raw_channels.add(rec.id)  # type: ignore[attr-defined]
+            elif isinstance(rec, Channel) and (rec.topic.endswith("/raw") or rec.topic.endswith("/nmea")):
+                raw_channels.add(rec.id)
     ev_t = np.array([t for t, _ in events], dtype=np.int64)
     ev_size = np.array([s for _, s in events], dtype=np.int64)
     out = []
@@ -153,7 +181,8 @@ def record(
     watch = SizeWatch(out)
     t0 = time.monotonic()
     proc = subprocess.Popen(sov("record", str(rig), "--out", str(out), "--duration", str(seconds), "-q"))
-    _, status, ru = os.wait4(proc.pid, 0)  # this child's own rusage
+    hwm = PeakRss(proc.pid)
+    _, status, ru = os.wait4(proc.pid, 0)  # this child's own CPU time
     proc.returncode = os.waitstatus_to_exitcode(status)
     wall = time.monotonic() - t0
     watch.stop()
@@ -184,7 +213,7 @@ def record(
         "exit": proc.returncode,
         "wall_s": wall,
         "cpu": (ru.ru_utime + ru.ru_stime) / wall,  # includes its start-up (imports) and finish
-        "rss_mb": ru.ru_maxrss / 1024,  # KiB on Linux
+        "rss_mb": hwm.stop() / 1024,  # VmHWM (ru_maxrss would include this process's pages copied at fork)
         "counts": counts,
         "drops": drops,
         "lost": lost,
@@ -211,7 +240,7 @@ def bare_mcap(path: Path) -> tuple[float, float, int]:
             sid = w.register_schema(topic, "ros2msg", b"")
             cid = chans[topic] = w.register_channel(topic, "cdr", sid)
         w.add_message(cid, lt, data, pt, seq)
-    w.finish()
+    w.finish()  # type: ignore[no-untyped-call]
     dt = time.process_time() - t
     return len(msgs) / dt, sum(len(m[4]) for m in msgs) / dt / 1e6, len(msgs)
 

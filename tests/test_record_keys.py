@@ -167,4 +167,6 @@ def test_keys_typed_on_the_terminal_are_labels_in_the_log_and_the_dataset(tmp_pa
         ("", "day") if t0 < t_gravel else ("gravel", "day") if t0 < t_night else ("gravel", "night") for t0, *_ in rows
     ]
     assert [(r, light) for _, r, light in rows] == expected
-    assert set(expected) >= {("gravel", "day"), ("gravel", "night")}, rows
+    day, night = expected.count(("gravel", "day")), expected.count(("gravel", "night"))
+    print(f"MARGIN keys pairs gravel_day={day}/1 gravel_night={night}/1")
+    assert day >= 1 and night >= 1, rows
