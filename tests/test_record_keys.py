@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import pyarrow.parquet as pq
+import pytest
 import yaml
 
 from sovkit.acquisition.config import ROAD_TYPES
@@ -78,6 +79,7 @@ def wait_cbreak(fd: int, timeout: float = 30.0) -> None:
         time.sleep(0.01)
 
 
+@pytest.mark.realtime
 def test_keys_typed_on_the_terminal_are_labels_in_the_log_and_the_dataset(tmp_path: Path) -> None:
     scenario = tmp_path / "s.yaml"
     scenario.write_text(yaml.safe_dump(SCENARIO))

@@ -176,6 +176,7 @@ def test_a_label_after_the_end_of_the_drive_is_refused_not_silently_lost(tmp_pat
     assert len(labels) == 1  # the start label only
 
 
+@pytest.mark.realtime
 def test_disk_guard_through_the_recorder_warns_then_finishes_above_the_floor(fake_tire: Any, tmp_path: Path) -> None:
     """A fake disk 16 MB above the floor that another writer fills at 3 MB/s besides the log.
 
