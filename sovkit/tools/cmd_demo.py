@@ -80,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
     )
 
     print(f"\n[3/5] aligning both logs -> {out / 'dataset'}", flush=True)
-    summary = align_logs([recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment", segment_m=50.0, test=0.2))
+    summary = align_logs(
+        [recorded, simulated], out / "dataset", WindowParams(), SplitParams(by="segment", segment_m=50.0, test=0.2)
+    )
     for name, err in summary["failed"].items():
         print(f"      {name}: {err}", file=sys.stderr)
     print(format_stats(stats(PairedDataset(out / "dataset"))))
