@@ -16,13 +16,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from sovkit.errors import LogExistsError
-
-MIN_EVAL_PAIRS = 8  # train and test pairs the demo's evaluation needs
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,93 +83,13 @@ def run(args: argparse.Namespace) -> int:
     for name, err in summary["failed"].items():
         print(f"      {name}: {err}", file=sys.stderr)
     print(format_stats(stats(PairedDataset(out / "dataset"))))
-    trained = not args.no_train and train_demo(out)
-    if trained and not args.no_eval:
-        evaluate_demo(out)
+    if not args.no_train:
+        from sovkit.vtsyn.demo import evaluate_demo, train_demo  # torch is imported only in sovkit.vtsyn
+
+        if train_demo(out) and not args.no_eval:
+            evaluate_demo(out)
     print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0
-
-
-def train_demo(out: Path) -> bool:
-    """Step 4: train tiny (epochs cut for the demo) and sample the test split; print a short report."""
-    try:
-        import torchvision  # noqa: F401
-    except ImportError:
-        print("\n[4/5] skipped: the vtSyn trainer needs torch (pip install -e '.[demo]')")
-        return False
-    import numpy as np
-    import torch
-    import yaml
-
-    from sovkit.alignment.dataset import PairedDataset
-    from sovkit.vtsyn.api import train
-    from sovkit.vtsyn.config import packaged_config
-    from sovkit.vtsyn.sample import Synthesizer
-    from sovkit.vtsyn.samples import plot_samples, write_samples
-
-    cfg = yaml.safe_load(packaged_config("tiny").read_text())
-    cfg["name"] = "tiny-demo"
-    for stage, epochs in (("vae", 3), ("condition", 1), ("diffusion", 12)):
-        cfg[stage]["train"]["epochs"] = epochs
-    (out / "vtsyn-tiny-demo.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-    run = out / "vtsyn-run"
-    print(f"\n[4/5] training vtSyn (tiny config, demo epochs) on the dataset -> {run}", flush=True)
-    results = train("all", out / "dataset", str(out / "vtsyn-tiny-demo.yaml"), run, quiet=True)
-    for stage, r in results.items():
-        print(
-            f"      {stage:9s} {r['steps']:4d} steps  loss {r['first_loss']:.4g} -> {r['last_loss']:.4g}  "
-            f"{r['samples_per_s']:.0f} samples/s"
-        )
-    info = json.loads((run / "run.json").read_text())
-    print(f"      condition weights: {info['condition_weights']}")
-    ds = PairedDataset(out / "dataset", "test")
-    if not len(ds):
-        ds = PairedDataset(out / "dataset")
-    rows = [ds.rows[j] for j in ds.indices[:16]]
-    syn = Synthesizer.from_run(run)
-    feats = syn.features([out / "dataset" / r["image"] for r in rows])
-    windows = syn.generate(feats, torch.tensor([float(r["speed_mps"]) for r in rows]))
-    samples = out / "samples"
-    write_samples(
-        samples,
-        windows,
-        rows,
-        model="vtsyn:tiny-demo",
-        sampler=syn.cfg.sample.sampler,
-        steps=syn.cfg.sample.steps,
-        guidance=syn.cfg.sample.guidance,
-    )
-    plot_samples(samples, windows, rows, np.asarray(ds.tactile[ds.indices[:16]]), 4)
-    print(
-        f"      {len(windows)} synthetic windows {windows.shape[1:]} -> {samples / 'samples.npy'} (+ samples.parquet, "
-        f"plots/)\n      more: sov sample {run} --dataset {out / 'dataset'} --split test --out {out / 'samples'}"
-    )
-    return True
-
-
-def evaluate_demo(out: Path) -> None:
-    """Step 5: the paper's baselines (tiny) beside vtSyn, scored by one harness: Tables II-III, report.md."""
-    from sovkit.alignment.dataset import PairedDataset
-    from sovkit.vtsyn.baselines.train import train_model
-    from sovkit.vtsyn.eval.evaluate import evaluate_runs
-    from sovkit.vtsyn.eval.tables import as_text
-
-    dataset, runs = out / "dataset", [out / "vtsyn-run"]
-    n_test, n_train = len(PairedDataset(dataset, "test")), len(PairedDataset(dataset, "train"))
-    if n_test < MIN_EVAL_PAIRS or n_train < MIN_EVAL_PAIRS:
-        print(
-            f"\n[5/5] skipped: the evaluation needs {MIN_EVAL_PAIRS}+ pairs in the train and test splits "
-            f"(have {n_train} / {n_test}: 50 m road segments are split at random; a longer --sim-seconds gives more)"
-        )
-        return
-    print("\n[5/5] baselines (CGAN, CVAE, DiffWave; tiny, vtSyn's condition encoder) and evaluation", flush=True)
-    for kind in ("cgan", "cvae", "diffwave"):
-        run = out / f"{kind}-run"
-        train_model(kind, dataset, "tiny", run, condition_from=str(out / "vtsyn-run"), quiet=True)
-        runs.append(run)
-    results = evaluate_runs(runs, dataset, split="test", out=out / "evaluation", resamples=100, quiet=True)
-    print(as_text(results))
-    print(f"      report: {out / 'evaluation' / 'report.md'} (tables, figures; a demo-sized model, not a result)")
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

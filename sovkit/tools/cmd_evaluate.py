@@ -7,21 +7,20 @@ import json
 from pathlib import Path
 
 from sovkit.errors import ConfigError, LogExistsError
-from sovkit.tools.cmd_train import require_torch
+from sovkit.vtsyn.runtime import pick_device, require_torch, set_threads
 
 
 def run(args: argparse.Namespace) -> int:
     """Score every RUN on DATASET's split; print the tables (or JSON); write files into --out."""
     require_torch()
-    import torch
 
     from sovkit.vtsyn.eval.evaluate import evaluate_runs
     from sovkit.vtsyn.eval.tables import as_text
 
     if args.out and (Path(args.out) / "results.json").exists():
         raise LogExistsError(f"{args.out}/results.json exists already, not overwriting; give a new --out")
-    torch.set_num_threads(args.threads)
-    device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+    set_threads(args.threads)
+    device = pick_device(args.device)
     results = evaluate_runs(args.runs, args.dataset, split=args.split, out=args.out, classifier=args.classifier,
                             config=args.config, resamples=args.bootstrap, seed=args.seed, device=device,
                             figures=not args.no_figures, quiet=args.quiet)  # fmt: skip

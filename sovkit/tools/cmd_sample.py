@@ -6,14 +6,13 @@ import argparse
 from pathlib import Path
 
 from sovkit.errors import ConfigError
-from sovkit.tools.cmd_train import require_torch
+from sovkit.vtsyn.runtime import pick_device, require_torch, speed_tensor
 
 
 def run(args: argparse.Namespace) -> int:
     """Synthesise tactile windows for images (with a speed) or a dataset split."""
     require_torch()
     import numpy as np
-    import torch
 
     from sovkit.alignment.dataset import PairedDataset
     from sovkit.vtsyn.sample import Synthesizer
@@ -21,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
 
     if bool(args.images) == bool(args.dataset):
         raise ConfigError("give either --images or --dataset")
-    syn = Synthesizer.from_run(args.run, "cuda" if torch.cuda.is_available() else "cpu")
+    syn = Synthesizer.from_run(args.run, pick_device())
     sc = syn.cfg.sample
     sampler = args.sampler or sc.sampler
     steps = syn.diffusion.steps if sampler == "ddpm" else args.steps or sc.steps
@@ -44,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     if not rows:
         raise ConfigError("nothing to sample: no images / no pairs in that split")
     feats = syn.features(paths)
-    speed = torch.tensor([float(r["speed_mps"]) for r in rows])
+    speed = speed_tensor(rows)
     windows = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=guidance, eta=eta, seed=args.seed)
     out = Path(args.out)
     write_samples(out, windows, rows, model=f"vtsyn:{syn.cfg.name}", sampler=sampler, steps=steps, guidance=guidance)

@@ -7,19 +7,10 @@ import os
 import subprocess
 import sys
 
-from sovkit.errors import DependencyError
 from sovkit.vtsyn.baselines.config import KINDS  # classifier, cgan, cvae, diffwave (no torch)
+from sovkit.vtsyn.runtime import require_torch
 
 STAGES = ("vae", "condition", "diffusion", "all")
-
-
-def require_torch() -> None:
-    """One clear line when the train extra is missing."""
-    try:
-        import torch  # noqa: F401
-        import torchvision  # noqa: F401
-    except ImportError as exc:
-        raise DependencyError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,0 +1,52 @@
+"""The torch runtime of the trainer's commands: a clear error without torch, device and threads.
+
+The ``sov`` command modules call these instead of importing torch themselves, so torch is
+imported only inside ``sovkit.vtsyn``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from sovkit.errors import DependencyError
+
+
+def has_torch() -> bool:
+    """torch and torchvision import."""
+    try:
+        import torch  # noqa: F401
+        import torchvision  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def require_torch() -> None:
+    """Raise a one-line DependencyError when torch or torchvision is missing."""
+    try:
+        import torch  # noqa: F401
+        import torchvision  # noqa: F401
+    except ImportError as exc:
+        raise DependencyError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
+
+
+def pick_device(requested: str | None = None) -> str:
+    """``requested``, else CUDA when present, else the CPU."""
+    import torch
+
+    return requested or ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def set_threads(n: int) -> None:
+    """torch's CPU threads."""
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def speed_tensor(rows: Sequence[dict[str, Any]]) -> Any:
+    """The keyframe speeds (m/s) of dataset rows as a float tensor [N]."""
+    import torch
+
+    return torch.tensor([float(r["speed_mps"]) for r in rows])
