@@ -8,12 +8,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 from sovkit.configtools import build, read_yaml, to_dict
 from sovkit.errors import ConfigError
 
 PACKAGED = ("tiny", "paper")
+C = TypeVar("C")
 
 
 @dataclass(frozen=True)
@@ -147,16 +148,24 @@ def packaged_config(name: str) -> Path:
     return Path(str(resources.files("sovkit.vtsyn") / "configs" / f"{name}.yaml"))
 
 
-def load_config(name_or_path: str) -> tuple[TrainerConfig, str]:
-    """A packaged config by name or a YAML file; returns the validated config and its text."""
-    path = packaged_config(name_or_path) if name_or_path in PACKAGED else Path(name_or_path)
+def load_yaml_config(cls: type[C], name_or_path: str, packaged_dir: Path, what: str) -> tuple[C, str]:
+    """A packaged config (tiny, paper: ``packaged_dir/<name>.yaml``) or a YAML file, validated as ``cls``.
+
+    Returns the config and its text; a bad field is one ConfigError naming the file and the field.
+    """
+    path = packaged_dir / f"{name_or_path}.yaml" if name_or_path in PACKAGED else Path(name_or_path)
     if name_or_path not in PACKAGED and not path.exists():
         raise ConfigError(f"{name_or_path}: no such config file; packaged configs: {', '.join(PACKAGED)}")
-    data, text = read_yaml(path, "trainer config")
+    data, text = read_yaml(path, what)
     try:
-        return build(TrainerConfig, data), text
+        return build(cls, data), text
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
+
+
+def load_config(name_or_path: str) -> tuple[TrainerConfig, str]:
+    """A packaged config by name or a YAML file; returns the validated config and its text."""
+    return load_yaml_config(TrainerConfig, name_or_path, packaged_config("tiny").parent, "trainer config")
 
 
 def parse_config(text: str) -> TrainerConfig:

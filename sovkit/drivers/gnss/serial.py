@@ -81,13 +81,7 @@ class NmeaSerialDriver(ThreadedDriver):
         """Protocol, link and NTRIP counters."""
         with self._lock:
             out = self.protocol.stats()
-        out.update(
-            disconnects=self.link.disconnects,
-            reconnects=self.link.reconnects,
-            bytes=self.link.bytes_read,
-            offline_s=round(self.link.offline_ns / 1e9, 3),
-            commands_sent=self.commands_sent,
-        )
+        out.update(self.link.link_stats(bytes=self.link.bytes_read), commands_sent=self.commands_sent)
         if self.ntrip is not None:
             out.update(self.ntrip.stats())
         out.update(self.supervision_stats())

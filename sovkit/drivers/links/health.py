@@ -23,6 +23,15 @@ class LinkHealth:
         self.offline_ns = 0  # time spent unplugged
         self.events: list[tuple[int, str]] = []  # (host ns, what happened)
 
+    def link_stats(self, **extra: int) -> dict[str, float | int | str]:
+        """The connection counters for a driver's ``stats()`` (``extra``: the link's own, before offline_s)."""
+        return {
+            "disconnects": self.disconnects,
+            "reconnects": self.reconnects,
+            **extra,
+            "offline_s": round(self.offline_ns / 1e9, 3),
+        }
+
     def _event(self, text: str) -> None:
         self.events.append((now_ns(), text))
         log.warning("%s: %s", self.name, text)

@@ -145,13 +145,6 @@ class TireCanDriver(ThreadedDriver):
         """Protocol counters plus link counters."""
         with self._lock:
             out = self.protocol.stats()
-        link = self.link
-        out.update(
-            disconnects=link.disconnects,
-            reconnects=link.reconnects,
-            recoveries=link.recoveries,
-            recv_errors=link.recv_errors,
-            offline_s=round(link.offline_ns / 1e9, 3),
-        )
+        out.update(self.link.link_stats(recoveries=self.link.recoveries, recv_errors=self.link.recv_errors))
         out.update(self.supervision_stats())
         return out

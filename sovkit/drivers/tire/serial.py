@@ -136,11 +136,6 @@ class TireSerialDriver(ThreadedDriver):
         """Protocol counters plus link counters."""
         with self._lock:
             out = self.protocol.stats()
-        out.update(
-            disconnects=self.link.disconnects,
-            reconnects=self.link.reconnects,
-            bytes=self.link.bytes_read,
-            offline_s=round(self.link.offline_ns / 1e9, 3),
-        )
+        out.update(self.link.link_stats(bytes=self.link.bytes_read))
         out.update(self.supervision_stats())
         return out

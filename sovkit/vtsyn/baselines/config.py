@@ -12,11 +12,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from sovkit.configtools import build, read_yaml, to_dict
-from sovkit.errors import ConfigError
-from sovkit.vtsyn.config import ConditionConfig, DataConfig, OptimConfig, TrainerConfig
+from sovkit.configtools import to_dict
+from sovkit.vtsyn.config import ConditionConfig, DataConfig, OptimConfig, TrainerConfig, load_yaml_config
 
-PACKAGED = ("tiny", "paper")
 KINDS = ("classifier", "cgan", "cvae", "diffwave")
 
 
@@ -112,17 +110,8 @@ class ModelsConfig:
 
 def load_models_config(name_or_path: str) -> tuple[ModelsConfig, str]:
     """A packaged config (tiny, paper) or a YAML file; returns the validated config and its text."""
-    if name_or_path in PACKAGED:
-        path = Path(str(resources.files("sovkit.vtsyn.baselines") / "configs" / f"{name_or_path}.yaml"))
-    else:
-        path = Path(name_or_path)
-        if not path.exists():
-            raise ConfigError(f"{name_or_path}: no such config file; packaged configs: {', '.join(PACKAGED)}")
-    data, text = read_yaml(path, "models config")
-    try:
-        return build(ModelsConfig, data), text
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    configs = Path(str(resources.files("sovkit.vtsyn.baselines") / "configs"))
+    return load_yaml_config(ModelsConfig, name_or_path, configs, "models config")
 
 
 def models_yaml(cfg: ModelsConfig) -> str:
