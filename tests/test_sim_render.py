@@ -14,7 +14,7 @@ from PIL import Image
 from scipy.ndimage import uniform_filter
 
 from sovkit.sim.devices import CAMERA_PHASE
-from sovkit.sim.fakes.camera import SimFrameSource
+from sovkit.sim.fakes.camera import BUFFERS, SimFrameSource
 from sovkit.sim.scenario import ROAD_TYPES, parse_scenario
 from sovkit.sim.world.render import FrameRenderer
 from sovkit.sim.world.road import RoadSurface
@@ -143,8 +143,29 @@ def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
     assert np.allclose(k, np.round(k), atol=1e-6)  # on the grid of `sov simulate`'s camera
     assert k[0] >= 2.0 * 20 - 1  # starts now, not at scenario t = 0
     assert np.all(np.diff(np.round(k)) >= 1)
-    time.sleep(0.3)  # a consumer that falls behind: the source skips to the latest exposure
+    time.sleep(0.5)  # a consumer 10 periods behind: the queue of BUFFERS frames keeps the latest
     before = src.skipped
     _, late = next(src)
-    assert src.skipped > before and now_ns() - late < period
+    assert src.skipped > before and (BUFFERS - 1) * period <= now_ns() - late < BUFFERS * period
+    queued = [next(src)[1] for _ in range(BUFFERS - 1)]  # the rest of the queue, none lost
+    assert np.allclose(np.diff([late, *queued]), period, atol=1)
     src.close()
+
+
+def test_sim_frame_source_loses_nothing_to_a_stall_shorter_than_its_queue(tmp_path: Path) -> None:
+    data = {
+        "scenario": "cam",
+        "seed": 3,
+        "route": [{"road": "gravel", "length": 500}],
+        "speed": [{"phase": "accelerate", "to": 8.0, "accel": 2.0}, {"phase": "cruise", "duration": 60}],
+    }
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data))
+    src = SimFrameSource(str(path), 160, 90, 10.0, None)
+    period = 1e9 / 10.0
+    stamps = [next(src)[1]]
+    time.sleep(max(0.0, (stamps[0] - now_ns()) / 1e9) + (BUFFERS - 1.5) * period / 1e9)  # a 2.5-frame stall
+    stamps += [next(src)[1] for _ in range(BUFFERS)]
+    src.close()
+    assert src.skipped == 0  # skipping to the latest exposure would have lost 2
+    assert np.allclose(np.diff(stamps), period, atol=1)

@@ -5,9 +5,13 @@ the road ahead rendered for exposures on the grid ``T0 + (k + 0.41) / fps``, the
 grid ``sov simulate`` uses. ``T0`` is the host time of scenario t = 0: the scenario's own
 ``t0_ns`` when it pins one (``sov fake rig`` writes such a scenario, so the camera agrees
 with the other fakes), else ``t0_ns``, else now. Frames start at the later of ``t0_ns``
-and now; when rendering falls behind real time the source skips to the latest exposure,
-as a camera drops frames (the consumer sees a long interval). A background thread builds
-the road textures about a second ahead, so new road tiles do not stall the frames.
+and now. Like a V4L2 capture queue of ``BUFFERS`` buffers, a consumer up to
+``BUFFERS - 1`` frames behind real time still gets every frame, late but stamped at its
+exposure; further behind, the oldest are lost and the source goes on from the oldest frame
+the queue still holds, as a camera drops frames (the consumer sees a long interval).
+The road textures of the first ``AHEAD_S`` are built before real time counts, and a
+background thread keeps every tile up to ``AHEAD_S`` ahead built (a tile takes ~0.1 s to
+build: one built on demand by the frame loop stalled it by 130-200 ms and cost frames).
 """
 
 from __future__ import annotations
@@ -23,8 +27,12 @@ from sovkit.sim.devices import CAMERA_PHASE
 from sovkit.sim.scenario import load_scenario
 from sovkit.sim.world.render import FrameRenderer
 from sovkit.sim.world.road import RoadSurface
+from sovkit.sim.world.route import TILE_LEN
 from sovkit.sim.world.vehicle import SpeedProfile
 from sovkit.timebase import now_ns
+
+BUFFERS = 4  # frames a late consumer gets without loss (V4L2 drivers queue 2-4)
+AHEAD_S = 1.2  # seconds of road textures kept built ahead of now
 
 
 class SimFrameSource:
@@ -48,7 +56,10 @@ class SimFrameSource:
         self.route = surface.route
         self.renderer = FrameRenderer(self.scenario, surface, width, height)
         self._next = self._slot(self.start, up=True)
-        self._render(self.exposure_ns(self._next))  # builds the first tiles before real time counts
+        first_ns = self.exposure_ns(self._next)
+        self._prefetched = self._distance(first_ns)
+        self._render(first_ns)
+        self._prefetch_to(self._distance(first_ns + int(AHEAD_S * 1e9)))  # before real time counts
         self._next = max(self._next, self._slot(now_ns(), up=True))
         self.skipped = 0
         self._stop = threading.Event()
@@ -76,24 +87,37 @@ class SimFrameSource:
         return self
 
     def __next__(self) -> tuple[bytes, int]:
-        latest = self._slot(now_ns(), up=False)
-        k = max(self._next, latest)
+        oldest_queued = self._slot(now_ns(), up=False) - (BUFFERS - 1)
+        k = max(self._next, oldest_queued)
         self.skipped += k - self._next
         self._next = k + 1
         true_ns = self.exposure_ns(k)
         return self._render(true_ns), true_ns
 
+    def _distance(self, host_ns: int) -> float:
+        return float(self.profile.distance((host_ns - self.t0) / 1e9))
+
     def _render(self, true_ns: int) -> bytes:
-        s = float(self.profile.distance((true_ns - self.t0) / 1e9))
+        s = self._distance(true_ns)
         return self.renderer.jpeg(self.renderer.render(s, self.lighting(s)))
 
+    def prefetch(self) -> None:
+        """Build every texture from the last one built to ``AHEAD_S`` from now."""
+        self._prefetch_to(self._distance(now_ns() + int(AHEAD_S * 1e9)))
 
-def _prefetch(ref: weakref.ref[SimFrameSource], stop: threading.Event, ahead_s: float = 1.2) -> None:
-    """Keep the textures of the frames ``ahead_s`` from now built."""
+    def _prefetch_to(self, s_end: float) -> None:
+        s = self._prefetched
+        while s < s_end:  # half a tile a step, each with the lighting of its own segment
+            s = min(s + TILE_LEN / 2, s_end)
+            self.renderer.prefetch(s, self.lighting(s))
+        self._prefetched = max(self._prefetched, s_end)
+
+
+def _prefetch(ref: weakref.ref[SimFrameSource], stop: threading.Event) -> None:
+    """Keep the textures of the frames up to ``AHEAD_S`` from now built."""
     while not stop.wait(0.25):
         src = ref()
         if src is None:
             return
-        s = float(src.profile.distance((now_ns() - src.t0) / 1e9 + ahead_s))
-        src.renderer.prefetch(s, src.lighting(s))
+        src.prefetch()
         del src
