@@ -20,6 +20,7 @@ import yaml
 from PIL import Image
 
 from sovkit.acquisition.reader import LogReader
+from sovkit.acquisition.summary import PROBLEMS
 from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.registry import decoder
 from sovkit.sim.scenario import load_scenario
@@ -60,6 +61,24 @@ def smooth(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(x, np.ones(n) / n, mode="same")
 
 
+def _only_camera_frames_dropped(log: Path) -> None:
+    """Every device but the camera complete; the camera's losses counted as dropped frames.
+
+    The fake camera renders its frames inside the recorder's process: a stall of the process
+    longer than its queue of BUFFERS frames (seen: 280 ms on a loaded 2-core machine) loses
+    frames, counted as a real camera's would be. The tires and the receiver, whose fakes run
+    in another process behind ptys and an slcan adapter, must have lost nothing.
+    """
+    devices = log_info(log).devices
+    for name, stats in devices.items():
+        problems = {k: stats[k] for k in PROBLEMS if int(stats.get(k, 0) or 0)}
+        if name == "front":
+            assert set(problems) == {"frames_dropped"} and stats["rejected"] == 0, problems
+            assert stats["frames"] >= 4 * stats["frames_dropped"], stats  # a stall, not a dead camera
+        elif name != "recorder":
+            assert not problems and not stats.get("failure"), (name, problems)
+
+
 @pytest.fixture(scope="module")
 def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     tmp = tmp_path_factory.mktemp("rig")
@@ -80,7 +99,9 @@ def both(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             timeout=90,
             check=False,
         )
-        assert rec.returncode == 0, rec.stderr.decode()
+        assert rec.returncode in (0, 3), rec.stderr.decode()
+        if rec.returncode == 3:  # degraded: only the fake camera may have been starved of CPU
+            _only_camera_frames_dropped(recorded)
     finally:
         fake.send_signal(signal.SIGTERM)
         _, err = fake.communicate(timeout=30)
