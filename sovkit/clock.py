@@ -112,6 +112,7 @@ class ClockModel:
         self._elevated_since: int | None = None
         self._buckets: deque[tuple[int, int, int]] = deque()  # (index, dev_rel, offset)
         self._fit_floor = 0.0  # the fit's offset at the newest point
+        self.last_latency_ns = 0  # receive time minus stamp of the newest in-order observation
 
     @property
     def fit(self) -> ClockFit:
@@ -171,7 +172,17 @@ class ClockModel:
             self._step = ticks - self._last_ticks
         self._last_raw, self._last_ticks, self._last_host = raw_ticks, ticks, host_ns
         self._add_point(dev, host_ns)
+        self.last_latency_ns = host_ns - int(self.fit.to_host(dev))
         return Observation(dev, self.segment, False)
+
+    def counters(self) -> dict[str, float]:
+        """Drift of the current fit (ppm) and the newest observation's receive-minus-stamp (ms)."""
+        if self.segment < 0:
+            return {"clock_drift_ppm": 0.0, "clock_offset_ms": 0.0}
+        return {
+            "clock_drift_ppm": round(self.fit.drift * 1e6, 3),
+            "clock_offset_ms": round(self.last_latency_ns / 1e6, 3),
+        }
 
     def to_host(self, device_ns: npt.ArrayLike, segment: int | None = None) -> npt.NDArray[np.int64]:
         """Map unwrapped device ns of ``segment`` (default: current) to host ns."""

@@ -95,3 +95,16 @@ def test_slow_drift_change_is_followed_by_the_sliding_window() -> None:
         errors.append(int(model.to_host(o.device_ns)) - h)
     assert model.fit.drift == pytest.approx(50e-6, abs=10e-6)  # host = dev*(1-drift)
     assert max(abs(e) for e in errors[-1000:]) < 300_000
+
+
+def test_counters_report_drift_and_how_late_the_newest_frame_came() -> None:
+    model = ClockModel()
+    assert model.counters() == {"clock_drift_ppm": 0.0, "clock_offset_ms": 0.0}  # nothing seen yet
+    rng = np.random.default_rng(4)
+    for k in range(1000):  # 100 Hz for 10 s, 40 ppm fast, receive 2 ms + up to 1 ms of jitter
+        dev_us = round(k * 10_000 * (1 + 40e-6))
+        model.observe(dev_us, HOST0 + k * 10_000_000 + 2_000_000 + int(rng.uniform(0, 1e6)))
+    assert model.counters()["clock_drift_ppm"] == pytest.approx(-40.0, abs=5.0)  # device fast: host/dev < 1
+    assert 0.0 <= model.counters()["clock_offset_ms"] <= 1.1  # at most the jitter above the floor
+    model.observe(1000 * 10_000 + 400, HOST0 + 1000 * 10_000_000 + 2_000_000 + 7_000_000)  # 7 ms late
+    assert model.counters()["clock_offset_ms"] == pytest.approx(7.0, abs=0.6)

@@ -1,7 +1,8 @@
 """``sov record``'s live status: a rich table refreshed once a second, or plain lines.
 
 Per topic: rate against the rig's expected rate, messages, drops; per device: CRC/checksum
-errors, gaps, reconnects, clock drift (and offset when the driver reports one); GNSS fix
+errors, gaps, reconnects, clock drift and offset (receive time minus stamp of the newest frame:
+how far above the clock model's floor the link delivers now); GNSS fix
 quality, satellites and age of corrections (from the last ``*/quality`` record, taken by a
 recorder listener); disk free and minutes left; file size and part; the current labels.
 When stderr is not a terminal (journald, CI) one plain line per second instead.

@@ -255,7 +255,7 @@ class NmeaProtocol:
             "resets": self.clock.resets,
             "midnight_rollovers": self.utc.midnight_rollovers,
             "week_rollovers_fixed": self.utc.week_rollovers_fixed,
-            "clock_drift_ppm": round(self.clock.fit.drift * 1e6, 3) if self.clock.segment >= 0 else 0.0,
+            **self.clock.counters(),
         }
         if last is not None:
             out.update(

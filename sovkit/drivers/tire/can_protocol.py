@@ -405,6 +405,6 @@ class TireCanProtocol:
             "bus_off": self.bus_off,
             "truncated_raw": self.truncated_raw,
             "resets": s.resets,
-            "clock_drift_ppm": round(s.clock.fit.drift * 1e6, 3) if s.clock.segment >= 0 else 0.0,
+            **s.clock.counters(),
             "period_us": round(self.period.value(self.nominal_period_ns) / 1000, 4),
         }

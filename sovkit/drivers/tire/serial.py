@@ -97,7 +97,7 @@ class TireSerialProtocol:
             "late_frames": s.late_frames,
             "garbage_bytes": p.garbage_bytes,
             "resets": s.resets,
-            "clock_drift_ppm": round(s.clock.fit.drift * 1e6, 3) if s.clock.segment >= 0 else 0.0,
+            **s.clock.counters(),
         }
 
 
