@@ -64,17 +64,19 @@ def smooth(x: np.ndarray, n: int) -> np.ndarray:
 def _only_camera_frames_dropped(log: Path) -> None:
     """Every device but the camera complete; the camera's losses counted as dropped frames.
 
-    The fake camera renders its frames inside the recorder's process: a stall of the process
-    longer than its queue of BUFFERS frames (seen: 280 ms on a loaded 2-core machine) loses
-    frames, counted as a real camera's would be. The tires and the receiver, whose fakes run
-    in another process behind ptys and an slcan adapter, must have lost nothing.
+    The fake camera renders its frames inside the recorder's process, on the recorder's CPU: a
+    stall of the process longer than its queue of BUFFERS frames (seen: 280 ms on a loaded
+    2-core machine) or a CPU too busy to render 30 fps (19 frames kept, 17 dropped in 4 s with
+    a CPU-bound process and another real-time test beside it) loses frames, counted as a real
+    camera's would be. The tires and the receiver, whose fakes run in another process behind
+    ptys and an slcan adapter, must have lost nothing.
     """
     devices = log_info(log).devices
     for name, stats in devices.items():
         problems = {k: stats[k] for k in PROBLEMS if int(stats.get(k, 0) or 0)}
         if name == "front":
             assert set(problems) == {"frames_dropped"} and stats["rejected"] == 0, problems
-            assert stats["frames"] >= 4 * stats["frames_dropped"], stats  # a stall, not a dead camera
+            assert stats["frames"] >= 8, stats  # enough to compare images; a dead camera fails
         elif name != "recorder":
             assert not problems and not stats.get("failure"), (name, problems)
 
