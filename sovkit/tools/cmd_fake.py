@@ -7,15 +7,14 @@
 from __future__ import annotations
 
 import argparse
-import signal
 from pathlib import Path
-from types import FrameType
 
 import yaml
 
 from sovkit.errors import ConfigError
 from sovkit.sim.fakes.tire import FakeTire, TireFaults
 from sovkit.tools.cli import iter_modules
+from sovkit.tools.signals import on_stop_signal
 
 FAKE_DEVICES = [
     "sovkit.tools.cmd_fake_gnss",
@@ -50,11 +49,7 @@ def run_tire(args: argparse.Namespace) -> int:
         link, rate=args.rate, frame_samples=args.frame_samples, fmt=args.format, faults=faults, seed=args.seed
     )
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        fake.stop()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(fake.stop)
     print(f"fake tire on {link} -> {fake.pty.slave_name or 'pty'} at {args.rate} Hz", flush=True)
     report = fake.run(args.seconds)
     if args.report:
@@ -124,11 +119,7 @@ def run_can_tire(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        fake.stop()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(fake.stop)
     print(f"fake tire ({layout.message.name} 0x{layout.frame_id:X}) on {where} at {args.rate} Hz", flush=True)
     try:
         report = fake.run(args.seconds)

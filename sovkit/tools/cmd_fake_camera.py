@@ -10,18 +10,17 @@ simulator scenario once, so later recordings replay it at full rate.
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 import time
 from fractions import Fraction
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from sovkit.configtools import build
 from sovkit.drivers.camera.config import CameraConfig
 from sovkit.drivers.camera.source import CapturedFrame, source_class
 from sovkit.errors import ConfigError, LogExistsError
+from sovkit.tools.signals import on_stop_signal
 
 VIDEO_SUFFIXES = (".mkv", ".avi")
 
@@ -94,11 +93,7 @@ def run(args: argparse.Namespace) -> int:
     sink = FrameSink(Path(args.out), config.width, config.height, config.fps) if args.out else None
     stop = threading.Event()
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(stop.set)
     timer = threading.Timer(args.seconds or 0.0, stop.set)
     timer.daemon = True
     if args.seconds is not None:

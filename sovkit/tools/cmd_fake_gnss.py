@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 from pathlib import Path
-from types import FrameType
 
 from sovkit.errors import ConfigError
+from sovkit.tools.signals import on_stop_signal
 
 
 def run_gnss(args: argparse.Namespace) -> int:
@@ -53,11 +52,7 @@ def run_gnss(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        fake.stop()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(fake.stop)
     source = args.nmea_file or args.trajectory or "built-in trajectory"
     print(f"fake gnss on {link}: {source} at {args.rate:g} Hz", flush=True)
     report = fake.run(args.seconds)

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import threading
 from pathlib import Path
-from types import FrameType
 
 from sovkit.sim.scenario import packaged_scenario
+from sovkit.tools.signals import on_stop_signal
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,11 +19,7 @@ def run(args: argparse.Namespace) -> int:
     rig = FakeRig(scenario, args.rig_out, link_dir=args.link_dir, t0_ns=args.t0_ns, lead_s=args.lead)
     done = threading.Event()
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        done.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(done.set)
     rig.start()
     names = ", ".join(rig.fakes)
     print(

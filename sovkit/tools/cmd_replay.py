@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 from pathlib import Path
-from types import FrameType
+
+from sovkit.tools.signals import on_stop_signal
 
 
 def run(args: argparse.Namespace) -> int:
@@ -18,11 +18,7 @@ def run(args: argparse.Namespace) -> int:
     replay = Replay(args.log, link_dir, speed=args.speed, can=args.can, tail_s=args.tail)
     done = threading.Event()
 
-    def on_signal(_sig: int, _frame: FrameType | None) -> None:
-        done.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signal(done.set)
     replay.start()
     replay.write_rig(rig_out)
     print(

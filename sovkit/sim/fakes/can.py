@@ -11,14 +11,11 @@ bus: ``virtual`` in-process, ``udp_multicast`` or socketcan/vcan across processe
 
 from __future__ import annotations
 
-import json
 import math
 import random
 import threading
 import time
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
-from typing import Any
 
 import can
 import numpy as np
@@ -26,7 +23,7 @@ import numpy as np
 from sovkit.drivers.tire.can_protocol import CAN_ERR_BUSOFF, CanTireLayout
 from sovkit.sim.fakes.can_sinks import BusSink, CanSink, SlcanAdapter, lawicel_line
 from sovkit.sim.fakes.timing import sleep_until
-from sovkit.sim.fakes.tire import SignalFn, to_counts, wheel_signal
+from sovkit.sim.fakes.tire import SignalFn, TireReport, to_counts, wheel_signal
 from sovkit.timebase import HOST, now_ns
 
 __all__ = ["BusSink", "CanFaults", "CanSink", "FakeCanReport", "FakeCanTire", "SlcanAdapter", "lawicel_line"]
@@ -54,35 +51,16 @@ class CanFaults:
     unplug_for: float = 1.0
 
 
-@dataclass
-class FakeCanReport:
-    """What the fake sent; written as JSON by ``--report``."""
+@dataclass(kw_only=True)
+class FakeCanReport(TireReport):
+    """A CAN tire's report: its message and the CAN faults."""
 
-    rate: float
-    frame_samples: int
     message: str
     frame_id: int
-    faults: dict[str, Any]
-    timebase_anchor_realtime_ns: int
-    timebase_anchor_monotonic_ns: int
-    frames: int = 0
-    frames_delivered: int = 0
-    frames_dropped: list[int] = field(default_factory=list)
     frames_bad_dlc: list[int] = field(default_factory=list)  # sent short, and they got out
-    frames_undelivered: list[int] = field(default_factory=list)  # no reader / adapter closed
     unknown_frames: int = 0
     error_frames: int = 0
-    resets: list[int] = field(default_factory=list)
-    unplugs: list[list[int]] = field(default_factory=list)
-    true_ns: list[int] = field(default_factory=list)  # per sample
-    counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
-    delivered: list[bool] = field(default_factory=list)  # per sample
-    written_ns: list[int] = field(default_factory=list)  # per frame: when send() returned
     host_commands: list[str] = field(default_factory=list)  # what the host told an slcan adapter
-
-    def save(self, path: str | Path) -> None:
-        """Write JSON."""
-        Path(path).write_text(json.dumps(asdict(self)))
 
 
 class FakeCanTire:
@@ -116,13 +94,13 @@ class FakeCanTire:
         self.started = threading.Event()
         self.start_ns: int | None = None  # host ns of run()'s start: signal times are relative to it
         self.report = FakeCanReport(
-            rate,
-            self.n,
-            layout.message.name,
-            layout.frame_id,
-            asdict(self.faults),
-            HOST.anchor_realtime_ns,
-            HOST.anchor_monotonic_ns,
+            rate=rate,
+            frame_samples=self.n,
+            message=layout.message.name,
+            frame_id=layout.frame_id,
+            faults=asdict(self.faults),
+            timebase_anchor_realtime_ns=HOST.anchor_realtime_ns,
+            timebase_anchor_monotonic_ns=HOST.anchor_monotonic_ns,
         )
 
     def _message(self, data: bytes, arbitration_id: int | None = None) -> can.Message:

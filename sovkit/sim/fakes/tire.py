@@ -69,34 +69,40 @@ def to_counts(accel: npt.NDArray[np.float64]) -> npt.NDArray[np.int16]:
     return np.clip(counts, -COUNT_MAX, COUNT_MAX).astype(np.int16)
 
 
-@dataclass
-class FakeTireReport:
-    """What the fake sent; written as JSON by ``--report``."""
+@dataclass(kw_only=True)
+class TireReport:
+    """What a fake tire MCU sent, on any link; written as JSON by ``--report``."""
 
     rate: float
     frame_samples: int
-    format: str
     faults: dict[str, Any]
     timebase_anchor_realtime_ns: int
     timebase_anchor_monotonic_ns: int
     frames: int = 0
     frames_delivered: int = 0
     frames_dropped: list[int] = field(default_factory=list)  # frame indices
-    frames_corrupted: list[int] = field(default_factory=list)
-    frames_undelivered: list[int] = field(default_factory=list)  # no reader / unplugged
-    garbage_bytes: int = 0
-    frames_time_corrupted: list[int] = field(default_factory=list)  # ascii counter corrupted, delivered
+    frames_undelivered: list[int] = field(default_factory=list)  # no reader / unplugged / adapter closed
     resets: list[int] = field(default_factory=list)  # true ns of each reset
     unplugs: list[list[int]] = field(default_factory=list)  # [unplug ns, replug ns]
     true_ns: list[int] = field(default_factory=list)  # per sample
     counts: list[list[int]] = field(default_factory=list)  # per sample [x, y, z]
     delivered: list[bool] = field(default_factory=list)  # per sample
-    send_ns: list[int] = field(default_factory=list)  # per frame: when write() was called (bytes left after it)
-    written_ns: list[int] = field(default_factory=list)  # per frame: when write() returned (bytes left before it)
+    written_ns: list[int] = field(default_factory=list)  # per frame: when the write/send returned
 
     def save(self, path: str | Path) -> None:
         """Write JSON."""
         Path(path).write_text(json.dumps(asdict(self)))
+
+
+@dataclass(kw_only=True)
+class FakeTireReport(TireReport):
+    """A serial tire's report: its line format and the serial faults."""
+
+    format: str
+    frames_corrupted: list[int] = field(default_factory=list)
+    garbage_bytes: int = 0
+    frames_time_corrupted: list[int] = field(default_factory=list)  # ascii counter corrupted, delivered
+    send_ns: list[int] = field(default_factory=list)  # per frame: when write() was called (bytes left after it)
 
 
 class FakeTire:
@@ -125,7 +131,12 @@ class FakeTire:
         self.stop_event = threading.Event()
         self.start_ns: int | None = None  # host ns of run()'s start: signal times are relative to it
         self.report = FakeTireReport(
-            rate, self.n, fmt, asdict(self.faults), HOST.anchor_realtime_ns, HOST.anchor_monotonic_ns
+            rate=rate,
+            frame_samples=self.n,
+            format=fmt,
+            faults=asdict(self.faults),
+            timebase_anchor_realtime_ns=HOST.anchor_realtime_ns,
+            timebase_anchor_monotonic_ns=HOST.anchor_monotonic_ns,
         )
 
     def run(self, seconds: float | None = None) -> FakeTireReport:
