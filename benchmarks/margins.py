@@ -1,4 +1,8 @@
-"""Summarise `MARGIN name key=value/bound ...` lines printed by real-time tests (worst per key)."""
+"""Summarise `MARGIN name key=value/bound ...` lines printed by real-time tests.
+
+One line per (test, key): the lowest, median and highest value over the runs beside the bound
+(an upper bound for errors and latencies, a lower bound for counts and headrooms).
+"""
 
 from __future__ import annotations
 
@@ -8,12 +12,14 @@ from pathlib import Path
 
 
 def summarise(lines: list[str]) -> list[str]:
-    """One line per (test, key): runs, median and worst value against the bound."""
+    """One line per (test, key): runs, lowest, median and highest value, and the bound."""
     values: dict[tuple[str, str], list[float]] = defaultdict(list)
     bounds: dict[tuple[str, str], str] = {}
     for line in lines:
         _, name, *fields = line.split()
         for f in fields:
+            if "=" not in f:
+                continue
             key, _, value = f.partition("=")
             measured, _, bound = value.partition("/")
             values[name, key].append(float(measured))
@@ -22,8 +28,10 @@ def summarise(lines: list[str]) -> list[str]:
     for (name, key), v in sorted(values.items()):
         v.sort()
         bound = bounds[name, key]
-        median, worst = v[len(v) // 2], v[-1]
-        out.append(f"{name:32s} {key:24s} runs {len(v):3d}  median {median:8.1f}  worst {worst:8.1f}  bound {bound}")
+        out.append(
+            f"{name:20s} {key:24s} runs {len(v):3d}  lowest {v[0]:8.1f}  median {v[len(v) // 2]:8.1f}  "
+            f"highest {v[-1]:8.1f}  bound {bound}"
+        )
     return out
 
 

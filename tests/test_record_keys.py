@@ -170,5 +170,5 @@ def test_keys_typed_on_the_terminal_are_labels_in_the_log_and_the_dataset(tmp_pa
     ]
     assert [(r, light) for _, r, light in rows] == expected
     day, night = expected.count(("gravel", "day")), expected.count(("gravel", "night"))
-    print(f"MARGIN keys pairs gravel_day={day}/1 gravel_night={night}/1")
+    print(f"MARGIN keys_pairs gravel_day={day}/1 gravel_night={night}/1")  # at least 1 each
     assert day >= 1 and night >= 1, rows
