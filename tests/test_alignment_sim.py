@@ -15,7 +15,7 @@ from sovkit.acquisition.reader import LogReader
 from sovkit.alignment.accuracy import evaluate
 from sovkit.alignment.dataset import PairedDataset, sha256_file
 from sovkit.alignment.pipeline import align_log
-from sovkit.alignment.streams import _image_data
+from sovkit.alignment.streams import image_data
 from sovkit.alignment.windows import WindowParams
 from tests.conftest import sov_cmd
 
@@ -141,7 +141,7 @@ def test_sov_align_builds_a_dataset_others_can_open(drives: dict[str, Path], tmp
     assert manifest["params"]["d_near"] == 0.6 and manifest["params"]["d_far"] == 20.0 and manifest["length"] == 1024
     # images are the camera's JPEG bytes, copied not re-encoded
     frames = {
-        m.publish_time: _image_data(m.data)
+        m.publish_time: image_data(m.data)
         for _, m in LogReader(drives["v10"]).messages(["/camera/front/image/compressed"])
     }
     all_rows = table.to_pylist()

@@ -44,26 +44,51 @@ def enu_from_wgs84(lat_deg: F64, lon_deg: F64, alt: F64, origin: tuple[float, fl
     return np.stack([east, north, up], axis=1)
 
 
+class SpeedSign:
+    """The direction of travel, sample by sample (a stateful walk, so a live stream continues it).
+
+    After a standstill, a course that turned by more than ``reverse_angle_deg`` means the car
+    now backs up; a direction change can only happen through a stop.
+    """
+
+    def __init__(self, *, moving: float = 0.3, reverse_angle_deg: float = 120.0) -> None:
+        self.moving, self.reverse_angle_deg = moving, reverse_angle_deg
+        self.heading: float | None = None  # course while moving forward
+        self.reversing = False
+        self.stopped = True
+
+    def signs(self, speed: F64, course_deg: F64) -> F64:
+        """+1 / -1 for each of the next samples."""
+        sign = np.ones_like(speed)
+        for i, (v, c) in enumerate(zip(speed.tolist(), course_deg.tolist(), strict=True)):
+            if v < self.moving or not np.isfinite(c):
+                self.stopped = True
+                sign[i] = -1.0 if self.reversing else 1.0
+                continue
+            if self.heading is None:
+                self.heading = c
+            diff = abs((c - (self.heading + (180.0 if self.reversing else 0.0)) + 180.0) % 360.0 - 180.0)
+            if self.stopped and diff > self.reverse_angle_deg:
+                self.reversing = not self.reversing
+            self.stopped = False
+            self.heading = (c + 180.0) % 360.0 if self.reversing else c
+            sign[i] = -1.0 if self.reversing else 1.0
+        return sign
+
+
 def signed_speed(speed: F64, course_deg: F64, *, moving: float = 0.3, reverse_angle_deg: float = 120.0) -> F64:
     """Speed with a sign: negative while the car reverses (course flipped after a stop)."""
-    sign = np.ones_like(speed)
-    heading: float | None = None  # course while moving forward
-    reversing = False
-    stopped = True
-    for i, (v, c) in enumerate(zip(speed.tolist(), course_deg.tolist(), strict=True)):
-        if v < moving or not np.isfinite(c):
-            stopped = True
-            sign[i] = -1.0 if reversing else 1.0
-            continue
-        if heading is None:
-            heading = c
-        diff = abs((c - (heading + (180.0 if reversing else 0.0)) + 180.0) % 360.0 - 180.0)
-        if stopped and diff > reverse_angle_deg:
-            reversing = not reversing  # direction change can only happen through a stop
-        stopped = False
-        heading = (c + 180.0) % 360.0 if reversing else c
-        sign[i] = -1.0 if reversing else 1.0
-    return speed * sign
+    return speed * SpeedSign(moving=moving, reverse_angle_deg=reverse_angle_deg).signs(speed, course_deg)
+
+
+def trapezoid(t_ns: I64, v: F64, s_start: float = 0.0) -> F64:
+    """Distances at ``t_ns`` by trapezoidal integration of ``v`` from ``s_start`` at ``t_ns[0]``.
+
+    A running sum from ``s_start``: continuing a stream from its last sample (prepended) gives
+    bit for bit what integrating the whole stream at once gives.
+    """
+    dt = np.diff(t_ns) / 1e9
+    return np.cumsum(np.concatenate(([s_start], 0.5 * (v[1:] + v[:-1]) * dt)))
 
 
 @dataclass
@@ -88,9 +113,7 @@ class Odometry:
         t, v = t_ns[order], speed[order]
         if course_deg is not None:
             v = signed_speed(v, course_deg[order])
-        dt = np.diff(t) / 1e9
-        s = np.concatenate(([0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)))
-        return cls(t, s, v)
+        return cls(t, trapezoid(t, v), v)
 
     @classmethod
     def from_positions(cls, t_ns: I64, enu: F64) -> Odometry:

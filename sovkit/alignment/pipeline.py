@@ -27,7 +27,7 @@ from sovkit.alignment.road import road_channel
 from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
 from sovkit.alignment.wheel import WheelResult, wheel_odometry
-from sovkit.alignment.windows import WindowParams, cut_windows, select_keyframes
+from sovkit.alignment.windows import WindowParams, cut_windows, lever_arm_of, select_keyframes
 from sovkit.errors import SovError
 
 CHUNK_FRAMES = 256  # keyframes cut (and JPEGs held) at a time
@@ -36,15 +36,7 @@ Chunk = tuple[list[dict[str, Any]], npt.NDArray[np.float32], npt.NDArray[np.floa
 
 def lever_arm(streams: Streams, params: WindowParams) -> float:
     """x_reference - x_wheel from the log's geometry (0 for unknown positions)."""
-    g = streams.geometry
-    x_wheel = float(g.get("wheels", {}).get(streams.wheel, {}).get("x", 0.0))
-    if params.reference == "camera":
-        x_ref = float(g.get("cameras", {}).get(streams.camera, {}).get("x", 0.0))
-    elif params.reference == "antenna":
-        x_ref = float(g.get("gnss_antenna", {}).get("x", 0.0))
-    else:
-        x_ref = x_wheel
-    return x_ref - x_wheel
+    return lever_arm_of(streams.geometry, streams.wheel, streams.camera, params.reference)
 
 
 ACCEPTED_FIX = {"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}

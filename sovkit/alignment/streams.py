@@ -58,10 +58,7 @@ class Streams:
 
     def label_at(self, t_ns: npt.ArrayLike) -> list[tuple[str, str]]:
         """(road type, lighting) in force at each time ('', '' before the first label)."""
-        if not self.labels:
-            return [("", "")] * len(np.atleast_1d(t_ns))
-        idx = np.searchsorted(self.label_t, np.atleast_1d(t_ns), side="right") - 1
-        return [self.labels[i] if i >= 0 else ("", "") for i in idx.tolist()]
+        return labels_at(self.label_t, self.labels, t_ns)
 
     def jpegs(self, frames: Iterable[int]) -> Iterator[tuple[int, bytes]]:
         """(frame number, JPEG bytes) of the given frames, read from the log (or its parts) chunk by chunk."""
@@ -73,11 +70,25 @@ class Streams:
         for part, n in zip(parts, counts, strict=True):
             mine = wanted[(wanted >= first) & (wanted < first + n)] - first
             for k, message in iter_payloads(part, topic, mine.tolist()):
-                yield first + k, _image_data(message)
+                yield first + k, image_data(message)
             first += n
 
 
-def _image_data(message: bytes) -> bytes:
+def labels_at(label_t: I64, labels: list[tuple[str, str]], t_ns: npt.ArrayLike) -> list[tuple[str, str]]:
+    """(road type, lighting) in force at each time ('', '' before the first label)."""
+    if not labels:
+        return [("", "")] * len(np.atleast_1d(t_ns))
+    idx = np.searchsorted(label_t, np.atleast_1d(t_ns), side="right") - 1
+    return [labels[i] if i >= 0 else ("", "") for i in idx.tolist()]
+
+
+def quality_of(message: bytes) -> int:
+    """The fix quality of a ``sov_msgs/msg/GnssQuality`` message (header and quality come first)."""
+    (fid_len,) = struct.unpack_from("<I", message, 12)  # after encapsulation + stamp
+    return int(message[16 + fid_len])  # uint8 quality right after frame_id
+
+
+def image_data(message: bytes) -> bytes:
     """The ``data`` field of a CompressedImage (after header, frame_id, format)."""
     pos = 4 + 8
     for _ in range(2):  # frame_id, format
@@ -105,11 +116,7 @@ def _quality(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
     q = log.topics.get("/gnss/quality")
     if q is not None and len(q):
         # header + quality come first: decode just that prefix of each message
-        out = []
-        for b in q.payloads():
-            (fid_len,) = struct.unpack_from("<I", b, 12)  # after encapsulation + stamp
-            out.append(b[16 + fid_len])  # uint8 quality right after frame_id
-        return q.publish_time, np.asarray(out, dtype=np.int64)
+        return q.publish_time, np.asarray([quality_of(b) for b in q.payloads()], dtype=np.int64)
     fix = log.topics.get("/gnss/fix")
     if fix is not None and len(fix):
         arr = _fixed(fix)

@@ -21,7 +21,7 @@ import functools
 import math
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -100,20 +100,47 @@ class WindowResult:
     windows: list[Window] = field(default_factory=list)
     keyframes: list[int] = field(default_factory=list)  # index of the keyframe of each window
     rejected: Counter[str] = field(default_factory=Counter)
+    reasons: dict[int, str] = field(default_factory=dict)  # keyframe index -> why it was rejected
+
+
+def lever_arm_of(g: dict[str, Any], wheel: str, camera: str, reference: str) -> float:
+    """x_reference - x_wheel from a rig's ``geometry`` (as a dict; 0 for unknown positions)."""
+    x_wheel = float(g.get("wheels", {}).get(wheel, {}).get("x", 0.0))
+    if reference == "camera":
+        x_ref = float(g.get("cameras", {}).get(camera, {}).get("x", 0.0))
+    elif reference == "antenna":
+        x_ref = float(g.get("gnss_antenna", {}).get("x", 0.0))
+    else:
+        x_ref = x_wheel
+    return x_ref - x_wheel
+
+
+class KeyframePicker:
+    """The first frame, then the first frame after each ``every_m`` of travel (0: every frame).
+
+    Stateful, so frames can come in pieces (a live stream) and pick exactly what one call
+    over all of them picks.
+    """
+
+    def __init__(self, every_m: float) -> None:
+        self.every_m = every_m
+        self.last: float | None = None
+
+    def pick(self, s: F64) -> npt.NDArray[np.bool_]:
+        """Which of the next frames (at antenna distances ``s``) are keyframes."""
+        out = np.zeros(len(s), dtype=bool)
+        for i, si in enumerate(s.tolist()):
+            if self.every_m <= 0 or self.last is None or si - self.last >= self.every_m:
+                out[i] = True
+                self.last = si
+        return out
 
 
 def select_keyframes(frame_t_ns: I64, odo: Odometry, every_m: float) -> npt.NDArray[np.intp]:
     """Indices of keyframes: every frame, or the first frame after each ``every_m`` of travel."""
     if every_m <= 0 or len(frame_t_ns) == 0:
         return np.arange(len(frame_t_ns))
-    s = odo.at(frame_t_ns)
-    picked = [0]
-    last = s[0]
-    for i in range(1, len(s)):
-        if s[i] - last >= every_m:
-            picked.append(i)
-            last = s[i]
-    return np.array(picked, dtype=np.intp)
+    return np.flatnonzero(KeyframePicker(every_m).pick(odo.at(frame_t_ns))).astype(np.intp)
 
 
 def resample(u: F64, values: F64, length: int, span: float) -> F64:
@@ -204,6 +231,7 @@ def cut_windows(
     n_odo = len(odo.t_ns)
     if len(keys) == 0 or n_odo < 2 or len(tactile_t_ns) < 2:
         res.rejected["past_end"] += len(keys)
+        res.reasons = dict.fromkeys(keys.tolist(), "past_end")
         return res
     t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1]))
     t0 = frame_t_ns[keys].astype(np.int64)
@@ -267,8 +295,9 @@ def cut_windows(
     gap_at = np.flatnonzero(np.diff(tactile_t_ns) > max_gap)  # gap between sample g and g + 1
     gaps_inside = np.searchsorted(gap_at, thi - 1, side="left") - np.searchsorted(gap_at, tlo, side="left")
     reject((thi - tlo < 4) | (gaps_inside > 0), "tactile_gap")
-    for why in reason[reason != ""].tolist():
-        res.rejected[why] += 1
+    for i in np.flatnonzero(reason != "").tolist():
+        res.rejected[reason[i]] += 1
+        res.reasons[int(keys[i])] = str(reason[i])
     ok = np.flatnonzero(reason == "")
     if not len(ok):
         return res
