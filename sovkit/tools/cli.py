@@ -30,6 +30,7 @@ COMMANDS = [
     "sovkit.tools.cmd_train",
     "sovkit.tools.cmd_sample",
     "sovkit.tools.cmd_evaluate",
+    "sovkit.tools.cmd_predict",
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -47,8 +47,8 @@ def tactile_scale(
     return np.asarray(np.maximum(scale, 1e-6), dtype=np.float32)
 
 
-def decode_image(path: str | Path, crop_top: float, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
-    """JPEG -> [H, W, 3] uint8: decoded at reduced size (draft), top ``crop_top`` cut, resized to ``size``."""
+def decode_image(path: str | Path | IO[bytes], crop_top: float, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
+    """JPEG (file or stream) -> [H, W, 3] uint8: decoded at reduced size (draft), top ``crop_top`` cut, resized."""
     from PIL import Image
 
     h, w = size

@@ -33,6 +33,16 @@ class Denoiser(nn.Module):
         """x [B, Cz, Lz], t [B], feature [B, dim], speed [B] -> eps [B, Cz, Lz]."""
         return self.unet(x, t, self.cond(feature, speed, keep))  # type: ignore[no-any-return]
 
+    def condition(self, feature: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+        """The U-Net's condition embedding [B, E] of (feature, speed): constant over the sampling steps."""
+        out: torch.Tensor = self.unet.cond_mlp(self.cond(feature, speed))
+        return out
+
+    def cached(self, x: torch.Tensor, t: torch.Tensor, cond_emb: torch.Tensor) -> torch.Tensor:
+        """eps with the condition embedded once (:meth:`condition`); equals ``forward`` without dropout."""
+        out: torch.Tensor = self.unet.forward_embedded(x, t, cond_emb)
+        return out
+
     def guided(
         self, x: torch.Tensor, t: torch.Tensor, feature: torch.Tensor, speed: torch.Tensor, guidance: float
     ) -> torch.Tensor:

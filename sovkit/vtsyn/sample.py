@@ -105,7 +105,12 @@ class Synthesizer:
             f = features[i : i + batch].to(self.device)
             v = speed[i : i + batch].to(self.device, torch.float32)
 
-            def eps(x: torch.Tensor, t: torch.Tensor, f: torch.Tensor = f, v: torch.Tensor = v) -> torch.Tensor:
+            cond = self.denoiser.condition(f, v) if guidance == 1.0 else None  # cached over the steps
+
+            def eps(x: torch.Tensor, t: torch.Tensor, f: torch.Tensor = f, v: torch.Tensor = v,
+                    cond: torch.Tensor | None = cond) -> torch.Tensor:  # fmt: skip
+                if cond is not None:
+                    return self.denoiser.cached(x, t, cond)
                 return self.denoiser.guided(x, t, f, v, guidance)
 
             z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta=eta, generator=gen, device=self.device)

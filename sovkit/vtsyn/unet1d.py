@@ -93,7 +93,11 @@ class UNet1D(nn.Module):
         self.levels, self.blocks = len(ch), cfg.blocks
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        emb = self.time_mlp(sinusoidal_embedding(t, self.time_dim)) + self.cond_mlp(cond)  # [B, E]
+        return self.forward_embedded(x, t, self.cond_mlp(cond))
+
+    def forward_embedded(self, x: torch.Tensor, t: torch.Tensor, cond_emb: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with ``cond_mlp(cond)`` [B, E] given: computed once per sample, not once per step."""
+        emb = self.time_mlp(sinusoidal_embedding(t, self.time_dim)) + cond_emb  # [B, E]
         h = self.inp(x)  # [B, ch0, Lz]
         hs = [h]
         blocks = iter(self.down)
