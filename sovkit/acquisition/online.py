@@ -46,6 +46,7 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 F32 = npt.NDArray[np.float32]
 POLL_NS = 100_000_000  # realised windows are looked for every 0.1 s
+PROBE_AFTER = 5  # keyframes skipped as late in a row before one is tried anyway
 
 
 class OnlineModel(Protocol):
@@ -109,6 +110,7 @@ class OnlinePredictor:
         self._latencies: deque[int] = deque(maxlen=50)
         self._threads: list[threading.Thread] = []
         self._seq = {"predicted": 0, "score": 0}
+        self._late_run = 0
 
     def specs(self) -> list[TopicSpec]:
         """The topics this adds to the log."""
@@ -237,16 +239,23 @@ class OnlinePredictor:
                     self._scoring.clear()
                 return
 
+    def seed_latency(self, compute_ms: Sequence[float]) -> None:
+        """Start the latency estimate from measured compute times (the warm-up)."""
+        self._latencies.extend(int(ms * 1e6) for ms in compute_ms)
+
     def expected_latency_ns(self) -> int:
-        """p90 of the model's recent compute times (0 before the first)."""
-        return int(np.percentile(self._latencies, 90)) if self._latencies else 0
+        """Median of the model's last 10 compute times (0 before the first): one slow call does not block."""
+        return int(np.median(list(self._latencies)[-10:])) if self._latencies else 0
 
     def _predict(self, kf: Keyframe) -> None:
-        if self.realtime and self.clock() + self.expected_latency_ns() > kf.deadline_ns:
+        late = self.clock() + self.expected_latency_ns() > kf.deadline_ns
+        if self.realtime and late and self._late_run < PROBE_AFTER:
             self.stats.skipped_late += 1  # by the recent latencies it would come too late
+            self._late_run += 1
             with self._cond:
                 self._predicted.pop(kf.key, None)
             return
+        self._late_run = 0  # (after PROBE_AFTER skips in a row one is tried, so the estimate can recover)
         started = self.clock()
         window = self.model.predict(kf.jpeg, kf.speed_mps, seed=kf.key)
         ready = self.clock()

@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sovkit.acquisition.config import RigConfig
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
@@ -43,6 +43,9 @@ from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError
 from sovkit.record import Record
 from sovkit.timebase import now_ns
+
+if TYPE_CHECKING:
+    from sovkit.acquisition.online import OnlinePredictor
 
 __all__ = [
     "SESSION_METADATA",
@@ -93,13 +96,15 @@ class Status:
     file: str
     queue_bytes: int
     label: dict[str, str]
+    online: str = ""  # the online predictor's line (``--predict``)
 
 
 class _Sink:
     """The drivers' way into the queue; once closed, what arrives is counted as lost, per device."""
 
-    def __init__(self, q: RecordQueue) -> None:
+    def __init__(self, q: RecordQueue, tap: Callable[[Sequence[Record]], None] | None = None) -> None:
         self._queue = q
+        self._tap = tap  # also gets every batch (the online predictor: a put_nowait)
         self._lock = threading.Lock()
         self._open = True
         self.lost: dict[str, int] = {}
@@ -111,6 +116,8 @@ class _Sink:
             with self._lock:
                 if self._open:
                     self._queue.put(records)
+                    if self._tap is not None:
+                        self._tap(records)
                     return
                 if name not in self.lost:
                     log.warning("%s: records after the end of the log are counted as lost", name)
@@ -123,6 +130,8 @@ class _Sink:
         with self._lock:
             if self._open:
                 self._queue.put(records)
+                if self._tap is not None:
+                    self._tap(records)
             return self._open
 
     def close(self) -> None:
@@ -149,8 +158,10 @@ class Recorder:
         diagnostics_period: float = 1.0,
         free_space: FreeSpace | None = None,
         listener: RecordListener | None = None,
+        online: OnlinePredictor | None = None,
     ) -> None:
         self.rig = rig
+        self.online = online  # live prediction and scoring (``--predict``): gets every batch, publishes its own
         self.out = Path(out)
         self.rig_text = rig_text
         self.drivers = list(drivers) if drivers is not None else build_drivers(rig)
@@ -167,7 +178,7 @@ class Recorder:
         self.listener = listener  # live view: gets the topics, then each written batch; must not block
         if listener is not None:
             self.listeners.append(listener.on_records)
-        self._sink = _Sink(self.queue)
+        self._sink = _Sink(self.queue, online.tap if online is not None else None)
         self._stop = threading.Event()
         self.stopped_by = ""
         self.error = ""
@@ -264,6 +275,8 @@ class Recorder:
                     session.register(spec)
             session.register(DIAG_SPEC)
             session.register(LABEL_SPEC)
+            for spec in self._online_specs():
+                session.register(spec)
         except Exception:
             for d in self.drivers:
                 d.stop()
@@ -274,10 +287,13 @@ class Recorder:
             self.set_label(text="start")
         if self.listener is not None:
             try:
-                self.listener.on_specs([*(sp for d in self.drivers for sp in d.describe()), DIAG_SPEC, LABEL_SPEC])
+                specs = [*(sp for d in self.drivers for sp in d.describe()), DIAG_SPEC, LABEL_SPEC]
+                self.listener.on_specs([*specs, *self._online_specs()])
             except Exception:  # a listener must never stop the recording
                 log.exception("live listener failed; recording continues without it")
                 self.listeners.remove(self.listener.on_records)
+        if self.online is not None:
+            self.online.start(self._sink.put_if_open)
         for d in self.drivers:
             d.start(self._sink.emitter(d.name))
         end_at = None if duration is None else start + int(duration * 1e9)
@@ -301,6 +317,8 @@ class Recorder:
         finally:
             for d in self.drivers:
                 d.stop()
+            if self.online is not None:
+                self.online.stop()  # the last realised windows scored while the log is open
             self._sink.close()  # a driver still running after stop: its later records are counted
             t = now_ns()
             self.queue.put((diagnostics_record(t, self._stats(t), previous, diag_seq),))
@@ -328,6 +346,9 @@ class Recorder:
             session.paths,
             summary,
         )
+
+    def _online_specs(self) -> list[Any]:
+        return self.online.specs() if self.online is not None else []
 
     def _hold_seconds(self) -> float:
         return max((float(getattr(c, "hold_seconds", 0.0)) for c in self.rig.devices.values()), default=0.0)
@@ -404,6 +425,8 @@ class Recorder:
         if self.error:
             rec["failure"] = self.error
         out["recorder"] = rec
+        if self.online is not None:
+            out["vtsyn"] = self.online.stats.as_dict()
         return out
 
     def status(self, t: int | None = None) -> Status:
@@ -421,6 +444,7 @@ class Recorder:
             file=str(s.current.writer.path) if s is not None else str(self.out),
             queue_bytes=self.queue.bytes,
             label=dict(self.label),
+            online=self.online.stats.line() if self.online is not None else "",
         )
 
     def _write_session(self, writer: LogWriter, start: int) -> None:

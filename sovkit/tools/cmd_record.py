@@ -6,15 +6,20 @@ import argparse
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from sovkit.acquisition.config import load_rig
+from sovkit.acquisition.config import RigConfig, load_rig
 from sovkit.acquisition.recorder import Recorder
 from sovkit.acquisition.recover import unfinished_logs
 from sovkit.acquisition.session import manifest_path
 from sovkit.acquisition.summary import topic_problems
+from sovkit.errors import ConfigError
 from sovkit.tools.info import format_info, log_info
 from sovkit.tools.keys import KeyLabels
 from sovkit.tools.status import StatusView
+
+if TYPE_CHECKING:
+    from sovkit.acquisition.online import OnlinePredictor
 
 EPILOG = """\
 exit codes:
@@ -46,6 +51,33 @@ def offer_recovery(directory: Path) -> None:
         )
 
 
+def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredictor | None:
+    """``--predict RUN``: the run loaded (torch only now) and warmed up, for the rig's first tire and camera."""
+    if not args.predict:
+        return None
+    from sovkit.configtools import to_dict
+    from sovkit.vtsyn.runtime import require_torch, set_threads
+
+    require_torch()
+    from sovkit.vtsyn.online import LiveModel, build_predictor
+
+    wheels = sorted(str(c.wheel) for c in rig.devices.values() if c.kind.startswith("tire"))
+    cameras = sorted(n for n, c in rig.devices.items() if c.kind == "camera")
+    if not wheels or not cameras:
+        raise ConfigError(f"--predict needs a tire and a camera in the rig (have {sorted(rig.devices)})")
+    set_threads(args.threads)
+    model = LiveModel(args.predict, device=args.device, sampler=args.sampler, steps=args.steps,
+                      classifier=args.classifier)  # fmt: skip
+    warm = model.warm_up()
+    predictor = build_predictor(model, to_dict(rig.geometry), wheels[0], cameras[0], every_m=args.every_m)
+    predictor.seed_latency(warm)
+    if not args.quiet:
+        print(f"--predict {model.model_id}: {model.sampler} {model.steps} steps, {warm[-1]:.0f} ms per keyframe "
+              f"(warm-up); wheel {wheels[0]}, camera {cameras[0]}, lever arm {predictor.lever_m:.2f} m",
+              file=sys.stderr)  # fmt: skip
+    return predictor
+
+
 def run(args: argparse.Namespace) -> int:
     """Record until the duration passes, Ctrl-C / SIGTERM, the disk guard or a write error."""
     rig, text = load_rig(args.rig)
@@ -58,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         live = FoxgloveLive(host=args.live_host, port=args.live_port)
         live.start()
         print(f"live view: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
-    recorder = Recorder(rig, out, rig_text=text, listener=live)
+    recorder = Recorder(rig, out, rig_text=text, listener=live, online=online_predictor(args, rig))
     view = StatusView(rig, live=False if args.quiet else None) if not args.quiet else None
     keys = None
     if view is not None:
@@ -124,4 +156,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("--live-port", type=int, default=8765, help="live view port (default 8765; 0: any free port)")
     p.add_argument("--live-host", default="127.0.0.1", help="live view address (0.0.0.0: reachable from a laptop)")
+    g = p.add_argument_group("online synesthesia (needs sovkit[train])")
+    g.add_argument("--predict", metavar="RUN", help="a `sov train all` run: predict each keyframe's tactile window "
+                   "before the wheel gets there (/vtsyn/predicted), score it once crossed (/vtsyn/score)")  # fmt: skip
+    g.add_argument("--every-m", type=float, default=2.0, help="keyframe spacing in metres (default 2)")
+    g.add_argument("--steps", type=int, help="DDIM steps (default: the run's sample.steps)")
+    g.add_argument("--sampler", choices=["ddim", "ddpm"], help="default: the run's sample.sampler")
+    g.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run: its verdict in each score")
+    g.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where the model runs (default cpu)")
+    g.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.set_defaults(func=run)

@@ -111,7 +111,9 @@ class StatusView:
         drops = sum(s.drops.values())
         return (
             f"[{s.elapsed_s:7.1f} s] {sum(s.topics.values())} msgs {rates} drops={drops} "
-            f"{self.gnss.text()}; {self._disk(s)}" + (f" WARNING {s.disk.warning}" if s.disk.warning else "")
+            f"{self.gnss.text()}; {self._disk(s)}"
+            + (f" WARNING {s.disk.warning}" if s.disk.warning else "")
+            + (f"; {s.online}" if s.online else "")
         )
 
     def table(self, s: Status) -> Any:
@@ -153,6 +155,7 @@ class StatusView:
             Text(self.gnss.text()),
             Text(self._disk(s), style="bold red" if s.disk.warning else ""),
             Text(f"labels: road {lab.get('road_type') or '?'}, {lab.get('lighting') or '?'}  (? for keys)"),
+            *([Text(s.online)] if s.online else []),
         ]
         if s.disk.warning:
             foot.append(Text("WARNING " + s.disk.warning, style="bold red"))
