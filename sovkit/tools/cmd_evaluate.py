@@ -10,6 +10,17 @@ from sovkit.errors import ConfigError, LogExistsError
 from sovkit.vtsyn.runtime import pick_device, require_torch, set_threads
 
 
+def run_log(args: argparse.Namespace) -> int:
+    """``--log LOG``: the online scores of a drive as Table II (no torch needed)."""
+    from sovkit.vtsyn.eval.log_report import log_report, log_report_text
+
+    if args.paths:
+        raise ConfigError("--log LOG takes no RUN or DATASET")
+    results = log_report(args.log, resamples=args.bootstrap, seed=args.seed)
+    print(json.dumps(results, indent=2) if args.json else log_report_text(results))
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Score every RUN on DATASET's split; print the tables (or JSON); write files into --out."""
     require_torch()
@@ -43,8 +54,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "table3.md, PNG figures, report.md, the samples and the classifiers' runs.",
     )
     p.add_argument(
-        "paths", nargs="+", metavar="PATH", help="RUN [RUN ...] DATASET: runs or samples folders, then the dataset"
+        "paths", nargs="*", metavar="PATH", help="RUN [RUN ...] DATASET: runs or samples folders, then the dataset"
     )
+    p.add_argument("--log", metavar="LOG", help="instead: the online scores (/vtsyn/score) of a drive recorded with "
+                   "`sov record --predict` or written by `sov predict`, per road type like Table II")  # fmt: skip
     p.add_argument("--split", default="test", help="split to evaluate on (default test)")
     p.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run for FID features "
                    "(default: train one on the real train windows into --out)")  # fmt: skip
@@ -61,6 +74,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def _split_paths(args: argparse.Namespace) -> int:
+    if args.log:
+        return run_log(args)
     if len(args.paths) < 2:
         raise ConfigError("give at least one RUN and then the DATASET")
     args.runs, args.dataset = args.paths[:-1], args.paths[-1]
