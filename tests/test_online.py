@@ -1,0 +1,217 @@
+"""Online synesthesia: `sov record --predict` on the fake rig, `sov predict` on a log, `sov evaluate --log`.
+
+One tiny run (and a road-type classifier) is trained once for the module on a simulated
+drive at 10 m/s over three roads, with the smallest settings that train (a few epochs).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from sovkit.acquisition.reader import LogReader
+from sovkit.alignment.pipeline import align_log
+from sovkit.alignment.windows import WindowParams
+from sovkit.schemas.registry import decoder
+from sovkit.tools.cli import main
+from tests.conftest import sov_cmd, wait_for
+from tests.eval_data import shortened
+from tests.vtsyn_data import ALIGN, _run
+
+pytest.importorskip("torch")
+
+DRIVE = """
+scenario: online-test
+seed: 21
+route:
+  - {road: asphalt, length: 120, lighting: day}
+  - {road: gravel, length: 120, lighting: day}
+  - {road: muddy, length: 120, lighting: day}
+speed:
+  - {phase: accelerate, to: 10.0, accel: 5.0}
+  - {phase: cruise, distance: 400}
+camera: {width: 160, height: 90, fps: 30}
+"""
+LIVE: dict[str, Any] = {
+    "scenario": "online-live",
+    "seed": 22,
+    "route": [{"road": "asphalt", "length": 100}, {"road": "gravel", "length": 100}],
+    "speed": [{"phase": "accelerate", "to": 10.0, "accel": 5.0}, {"phase": "cruise", "duration": 60}],
+    "camera": {"width": 160, "height": 90, "fps": 30},
+}
+RECORD_S = 12.0
+BLOCK_TORCH = """
+import sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {"torch", "torchvision"}:
+            raise ModuleNotFoundError(f"No module named {name!r} (blocked)", name=name)
+sys.meta_path.insert(0, Block())
+from sovkit.tools.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("online")
+    (root / "drive.yaml").write_text(DRIVE)
+    log, ds = root / "drive.mcap", root / "ds"
+    _run(["simulate", str(root / "drive.yaml"), "--out", str(log), "--duration", "42", "-q"])
+    (root / "align.yaml").write_text(ALIGN)
+    _run(["align", str(log), "--out", str(ds), "--length", "256", "--keyframe-every", "1", "--odometry", "rtk",
+          "--config", str(root / "align.yaml"), "-q"])  # fmt: skip
+    cfg = shortened(Path(str(resources.files("sovkit.vtsyn") / "configs" / "tiny.yaml")), root / "tiny.yaml",
+                    {"vae": 3, "condition": 1, "diffusion": 8}, {"sample": {"steps": 10}}, threads=1)  # fmt: skip
+    m_tiny = Path(str(resources.files("sovkit.vtsyn.baselines") / "configs" / "tiny.yaml"))
+    m_cfg = shortened(m_tiny, root / "models.yaml", {"classifier": 4})
+    _run(["train", "all", str(ds), "--config", str(cfg), "--out", str(root / "run"), "-q"])
+    _run(["train", "classifier", str(ds), "--config", str(m_cfg), "--out", str(root / "clf"), "-q"])
+    return {"root": root, "log": log, "run": root / "run", "clf": root / "clf"}
+
+
+def read(path: Path) -> dict[str, Any]:
+    reader = LogReader(path)
+    out: dict[str, Any] = {"count": {}, "predicted": [], "score": [], "score_time": []}
+    pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
+    for ch, m in reader.messages():
+        out["count"][ch.topic] = out["count"].get(ch.topic, 0) + 1
+        if ch.topic == "/vtsyn/predicted":
+            out["predicted"].append(pred(m.data))
+        elif ch.topic == "/vtsyn/score":
+            out["score"].append(score(m.data))
+            out["score_time"].append(m.log_time)
+    out["summary"] = json.loads(reader.contents.metadata["sov_session_summary"]["devices"])
+    return out
+
+
+def ns(t: Any) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[str, Path]) -> None:
+    """`sov predict`: every keyframe predicted; each score is freq ssim / RMSE of the prediction against
+    the very window `sov align` cuts for that frame; the copy keeps every original message."""
+    from sovkit.vtsyn.eval.scores import freq_ssim, squared_error
+
+    out = trained["root"] / "predicted.mcap"
+    args = ["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "--steps", "5"]
+    assert main([*args, "--classifier", str(trained["clf"]), "-q"]) == 0
+    original, copy = read_counts(trained["log"]), read(out)
+    assert {t: n for t, n in copy["count"].items() if not t.startswith("/vtsyn/")} == original
+    pred = {ns(p.header.stamp): p for p in copy["predicted"]}
+    assert len(pred) > 100  # ~2 m keyframes over ~400 m
+    assert all(p.steps == 5 and p.sampler == "ddim" and len(p.window) == 3 * 256 for p in pred.values())
+    offline = align_log(trained["log"], WindowParams(length=256, odometry="rtk", keyframe_every_m=0))
+    real = {row["t0_ns"]: offline.tactile[i] for i, row in enumerate(offline.rows)}
+    scores = copy["score"]
+    assert len(scores) > 0.8 * len(pred)  # the rest: the last 20 m of road were never crossed
+    for s in scores:
+        t0 = ns(s.header.stamp)
+        p = np.asarray(pred[t0].window, np.float32).reshape(3, 256)
+        assert s.freq_ssim == pytest.approx(float(freq_ssim(real[t0][None], p[None])[0]), abs=1e-5)
+        assert s.rmse == pytest.approx(float(np.sqrt(squared_error(real[t0][None], p[None])[0])), rel=1e-5)
+        assert s.predicted_class and s.realised_class
+    assert {s.road_type for s in scores} == {"asphalt", "gravel", "muddy"}  # labels from /sim/truth
+    assert main(["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out)]) == 1  # no overwrite
+
+
+def read_counts(path: Path) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for ch, _ in LogReader(path).messages():
+        counts[ch.topic] = counts.get(ch.topic, 0) + 1
+    return counts
+
+
+def test_evaluate_log_reports_the_scores_per_road(trained: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    out = trained["root"] / "eval.mcap"
+    assert main(["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "-q"]) == 0
+    scores = read(out)["score"]
+    capsys.readouterr()
+    assert main(["evaluate", "--log", str(out), "--json", "--bootstrap", "20"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    t = res["table2"]
+    assert set(t) == {"asphalt", "gravel", "muddy", "all"} and t["all"]["n"] == len(scores)
+    assert t["all"]["freq_ssim"]["value"] == pytest.approx(np.mean([s.freq_ssim for s in scores]))
+    assert t["all"]["rmse"]["value"] == pytest.approx(np.sqrt(np.mean([s.rmse**2 for s in scores])))
+    assert sum(t[r]["n"] for r in ("asphalt", "gravel", "muddy")) == len(scores)
+    assert main(["evaluate", "--log", str(out), "--bootstrap", "0"]) == 0
+    text = capsys.readouterr().out
+    assert "freq ssim" in text and "| asphalt |" in text.replace(" asphalt | gravel", " asphalt |")
+    assert main(["evaluate", "--log", str(trained["log"])]) == 1  # no scores in a plain log: one-line error
+    assert "no /vtsyn/score" in capsys.readouterr().err
+
+
+def record(tmp: Path, name: str, extra: list[str], *, block_torch: bool = False) -> dict[str, Any]:
+    """A `sov fake rig` of LIVE recorded for RECORD_S seconds in real time."""
+    scenario, rig = tmp / f"{name}.yaml", tmp / f"{name}-rig.yaml"
+    scenario.write_text(yaml.safe_dump(LIVE))
+    fake = subprocess.Popen(sov_cmd("fake", "rig", str(scenario), "--rig-out", str(rig), "--lead", "0.2",
+                                    "--seconds", "90"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    out = tmp / f"{name}.mcap"
+    try:
+        wait_for(rig, timeout=30.0)
+        args = ["record", str(rig), "--out", str(out), "--duration", str(RECORD_S), "-q", *extra]
+        cmd = [sys.executable, "-c", BLOCK_TORCH, *args] if block_torch else sov_cmd(*args)
+        rec = subprocess.run(cmd, capture_output=True, timeout=120, check=False)
+        assert rec.returncode == 0, rec.stderr.decode()  # 0: complete, nothing lost, no device problem
+    finally:
+        fake.send_signal(signal.SIGTERM)
+        fake.communicate(timeout=30)
+    return read(out)
+
+
+@pytest.mark.realtime
+def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], tmp_path: Path) -> None:
+    """10 m/s (deadline (0.55 + 0.6) / 10 = 115 ms): >= 90 % of keyframes predicted in time, scores once
+    the wheel crossed, and the device topics as complete as in a recording without --predict (which
+    runs with torch unimportable)."""
+    plain = record(tmp_path, "plain", [], block_torch=True)
+    live = record(tmp_path, "live", ["--predict", str(trained["run"]), "--classifier", str(trained["clf"])])
+    v = live["summary"]["vtsyn"]
+    moving = v["keyframes"] - v["skipped_slow"]  # the first keyframes, standing still, have no deadline
+    assert moving >= 0.8 * 10.0 * (RECORD_S - 2.0) / 2.0  # ~one per 2 m (the first 2 s accelerate)
+    on_time = [p for p in live["predicted"] if p.deadline_met]
+    assert len(on_time) >= 0.9 * moving and v["deadlines_met"] == len(on_time)
+    for p in live["predicted"]:
+        assert ns(p.deadline) - ns(p.header.stamp) == pytest.approx(1.15 / p.speed_mps * 1e9, rel=1e-3)
+        assert p.deadline_met == (p.latency_ms * 1e6 <= ns(p.deadline) - ns(p.header.stamp))
+    assert len(live["score"]) >= 0.5 * len(on_time)  # the last ~(20 m + hold) of the drive is not crossed yet
+    for s, t in zip(live["score"], live["score_time"], strict=True):
+        assert t > ns(s.t2) > ns(s.t1) > ns(s.header.stamp)  # written after the wheel left the far end
+        assert 0.0 <= s.freq_ssim <= 1.0 and s.rmse > 0 and s.predicted_class
+    assert v["n all"] == len(live["score"]) and "freq_ssim all" in v
+    for log in (plain, live):
+        assert log["summary"]["recorder"]["dropped"] == 0
+    rate = {k: log["count"]["/tire/fr/accel"] / RECORD_S for k, log in (("plain", plain), ("live", live))}
+    assert rate["live"] == pytest.approx(rate["plain"], rel=0.03)  # both ~500 Hz minus the held last 2 s
+    for topic in ("/gnss/velocity", "/camera/front/image/compressed", "/tire/fr/raw"):
+        assert live["count"][topic] == pytest.approx(plain["count"][topic], rel=0.05)
+    assert "/vtsyn/predicted" not in plain["count"]
+
+
+def test_predict_refuses_bad_input_in_one_line(trained: dict[str, Path], tmp_path: Path) -> None:
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"rig": "t", "devices": {
+        "tire": {"kind": "tire-serial", "port": str(tmp_path / "tty"), "wheel": "fr"},
+        "front": {"kind": "camera", "backend": "fake", "device": str(tmp_path)}}}))  # fmt: skip
+    blocked = [sys.executable, "-c", BLOCK_TORCH]  # torch and torchvision unimportable
+    cases = [
+        (sov_cmd("record", str(rig), "--predict", str(tmp_path)), "not a vtSyn run"),
+        (sov_cmd("record", str(rig), "--predict", str(tmp_path / "missing")), "not a directory"),
+        ([*blocked, "record", str(rig), "--predict", str(trained["run"])], "sovkit[train]"),
+        ([*blocked, "predict", str(trained["log"]), "--run", str(trained["run"]), "-o", str(tmp_path / "x")], "[train]"),
+    ]
+    for cmd, message in cases:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+        assert proc.returncode == 1, proc.stderr
+        assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
