@@ -209,7 +209,7 @@ def test_predict_refuses_bad_input_in_one_line(trained: dict[str, Path], tmp_pat
         (sov_cmd("record", str(rig), "--predict", str(tmp_path)), "not a vtSyn run"),
         (sov_cmd("record", str(rig), "--predict", str(tmp_path / "missing")), "not a directory"),
         ([*blocked, "record", str(rig), "--predict", str(trained["run"])], "sovkit[train]"),
-        ([*blocked, "predict", str(trained["log"]), "--run", str(trained["run"]), "-o", str(tmp_path / "x")], "[train]"),
+        ([*blocked, "predict", str(trained["log"]), "--run", str(trained["run"]), "-o", str(tmp_path)], "[train]"),
     ]
     for cmd, message in cases:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
