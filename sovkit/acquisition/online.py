@@ -28,13 +28,12 @@ import queue
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.acquisition.online_records import PREDICTED_SPEC, SCORE_SPEC, prediction_record, score_record
+from sovkit.acquisition.online_records import PREDICTED_SPEC, SCORE_SPEC, Keyframe, prediction_record, score_record
 from sovkit.acquisition.online_stats import OnlineStats
 from sovkit.alignment.feed import RecordFeed
 from sovkit.alignment.streaming import Realised, StreamingAligner
@@ -61,21 +60,6 @@ class OnlineModel(Protocol):
 
     def score(self, predicted: F32, realised: F32) -> dict[str, Any]:
         """freq_ssim, rmse, predicted_class, realised_class."""
-
-
-@dataclass
-class Keyframe:
-    """A live keyframe on its way through the model."""
-
-    key: int
-    t0_ns: int
-    jpeg: bytes
-    speed_mps: float
-    deadline_ns: int
-    label: tuple[str, str]
-    window: F32 | None = None
-    latency_ns: int = 0
-    met: bool = False
 
 
 class OnlinePredictor:
@@ -111,6 +95,12 @@ class OnlinePredictor:
         self._threads: list[threading.Thread] = []
         self._seq = {"predicted": 0, "score": 0}
         self._late_run = 0
+
+    def describe(self) -> dict[str, Any]:
+        """What every prediction record states besides its window."""
+        m, p = self.model, self.params
+        return {"model": m.model_id, "sampler": m.sampler, "steps": m.steps, "wheel": self.wheel,
+                "lever_arm_m": self.lever_m, "d_near_m": p.d_near, "d_far_m": p.d_far}  # fmt: skip
 
     def specs(self) -> list[TopicSpec]:
         """The topics this adds to the log."""
@@ -268,7 +258,7 @@ class OnlinePredictor:
         self.stats.predicted(kf.latency_ns, kf.met, ready - started)
         seq = self._seq["predicted"]
         self._seq["predicted"] += 1
-        self.publish([prediction_record(kf, window, self, ready if self.realtime else kf.t0_ns, seq)])
+        self.publish([prediction_record(kf, window, self.describe(), ready if self.realtime else kf.t0_ns, seq)])
         kf.jpeg, kf.window = b"", window
 
     def _score(self, kf: Keyframe, r: Realised) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -11,28 +12,41 @@ from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import encoder, header, stamp
 
 if TYPE_CHECKING:
-    from sovkit.acquisition.online import Keyframe, OnlinePredictor
     from sovkit.alignment.streaming import Realised
+
+
+@dataclass
+class Keyframe:
+    """A live keyframe on its way through the model."""
+
+    key: int
+    t0_ns: int
+    jpeg: bytes
+    speed_mps: float
+    deadline_ns: int
+    label: tuple[str, str]
+    window: npt.NDArray[np.float32] | None = None
+    latency_ns: int = 0
+    met: bool = False
+
 
 PREDICTED_SPEC = TopicSpec("/vtsyn/predicted", "sov_msgs/msg/TactilePrediction")
 SCORE_SPEC = TopicSpec("/vtsyn/score", "sov_msgs/msg/PredictionScore")
 
 
-def prediction_record(kf: Keyframe, window: npt.NDArray[np.float32], p: OnlinePredictor, log_time: int,
+def prediction_record(kf: Keyframe, window: npt.NDArray[np.float32], meta: dict[str, Any], log_time: int,
                       sequence: int) -> Record:  # fmt: skip
-    """The prediction of keyframe ``kf``: stamped t0, written at ``log_time`` (when it was ready)."""
+    """The prediction of keyframe ``kf``: stamped t0, written at ``log_time`` (when it was ready).
+
+    ``meta``: model, sampler, steps, wheel, lever_arm_m, d_near_m, d_far_m.
+    """
     w = np.ascontiguousarray(window, dtype=np.float32)
     data = encoder(PREDICTED_SPEC.schema_name)(
         {
-            "header": header(kf.t0_ns, p.wheel),
-            "model": p.model.model_id,
-            "sampler": p.model.sampler,
-            "steps": p.model.steps,
+            "header": header(kf.t0_ns, meta["wheel"]),
+            **{k: v for k, v in meta.items() if k != "wheel"},
             "keyframe": kf.key,
             "speed_mps": kf.speed_mps,
-            "lever_arm_m": p.lever_m,
-            "d_near_m": p.params.d_near,
-            "d_far_m": p.params.d_far,
             "deadline": stamp(kf.deadline_ns),
             "latency_ms": kf.latency_ns / 1e6,
             "deadline_met": kf.met,

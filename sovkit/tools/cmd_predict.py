@@ -41,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     if out.exists():
         raise LogExistsError(f"{out} exists already, not overwriting.")
     set_threads(args.threads)
-    model = LiveModel(args.run, device=args.device, sampler=args.sampler, steps=args.steps, classifier=args.classifier)
+    model = LiveModel.from_run(
+        args.run, device=args.device, sampler=args.sampler, steps=args.steps, classifier=args.classifier
+    )
     streams = load_streams(args.log)
     predictor = build_predictor(model, streams.geometry, streams.wheel, streams.camera, every_m=args.every_m,
                                 realtime=False)  # fmt: skip

@@ -66,7 +66,7 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     if not wheels or not cameras:
         raise ConfigError(f"--predict needs a tire and a camera in the rig (have {sorted(rig.devices)})")
     set_threads(args.threads)
-    model = LiveModel(args.predict, device=args.device, sampler=args.sampler, steps=args.steps,
+    model = LiveModel.from_run(args.predict, device=args.device, sampler=args.sampler, steps=args.steps,
                       classifier=args.classifier)  # fmt: skip
     warm = model.warm_up()
     predictor = build_predictor(model, to_dict(rig.geometry), wheels[0], cameras[0], every_m=args.every_m)

@@ -43,39 +43,45 @@ def check_run(run: Path) -> None:
 class LiveModel:
     """A trained run, ready for one keyframe at a time (see the module docstring)."""
 
-    def __init__(
-        self,
+    def __init__(self, synth: Synthesizer, model_id: str, *, sampler: str | None = None, steps: int | None = None,
+                 run: Path | None = None) -> None:  # fmt: skip
+        self.synth, self.model_id, self.run = synth, model_id, run
+        sc = synth.cfg.sample
+        self.sampler = sampler or sc.sampler
+        ddim = self.sampler == "ddim"
+        self.steps = int(steps if steps is not None else sc.steps) if ddim else synth.diffusion.steps
+        self.length = synth.length
+        self.classes: list[str] = []
+        self._clf: Any = None
+
+    @classmethod
+    def from_run(
+        cls,
         run: str | Path,
         *,
         device: str = "cpu",
         sampler: str | None = None,
         steps: int | None = None,
         classifier: str | Path | None = None,
-    ) -> None:
-        self.run = Path(run)
-        check_run(self.run)
-        self.synth = Synthesizer.from_run(self.run, device)
-        sc = self.synth.cfg.sample
-        self.sampler = sampler or sc.sampler
-        self.steps = (
-            int(steps if steps is not None else sc.steps) if self.sampler == "ddim" else self.synth.diffusion.steps
-        )
-        self.length = self.synth.length
-        digest = hashlib.sha256(checkpoint_path(self.run, "diffusion").read_bytes()).hexdigest()[:12]
-        self.model_id = f"{self.run.resolve().name}@{digest}"
-        self.classes: list[str] = []
-        self._clf: Any = None
+    ) -> LiveModel:
+        """A finished `sov train all` run (and optionally a `sov train classifier` run for the verdicts)."""
+        root = Path(run)
+        check_run(root)
+        digest = hashlib.sha256(checkpoint_path(root, "diffusion").read_bytes()).hexdigest()[:12]
+        model = cls(Synthesizer.from_run(root, device), f"{root.resolve().name}@{digest}", sampler=sampler,
+                    steps=steps, run=root)  # fmt: skip
         if classifier is not None:
             from sovkit.vtsyn.eval.downstream import load_classifier
 
-            self._clf, self.classes = load_classifier(Path(classifier))
+            model._clf, model.classes = load_classifier(Path(classifier))
+        return model
 
     def window_params(self) -> dict[str, Any]:
         """The alignment parameters of the run's dataset (d_near, d_far, length, ...), else its length."""
-        info = json.loads((self.run / "run.json").read_text())
-        manifest = Path(str(info.get("dataset", ""))) / "manifest.json"
         params: dict[str, Any] = {}
-        if manifest.is_file():
+        info = json.loads((self.run / "run.json").read_text()) if self.run is not None else {}
+        manifest = Path(str(info.get("dataset", ""))) / "manifest.json"
+        if info and manifest.is_file():
             params = dict(json.loads(manifest.read_text()).get("params", {}))
         params["length"] = self.length
         return params
