@@ -19,6 +19,7 @@ import argparse
 import io
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -134,9 +135,7 @@ def train_run() -> Path:
 def record(name: str, seconds: float, extra: list[str]) -> dict[str, object]:
     """Record the fake rig; the recorder's CPU seconds (rusage of the child) over its wall time."""
     tmp = OUT / name
-    if tmp.exists():
-        for f in sorted(tmp.rglob("*"), reverse=True):
-            f.unlink() if f.is_file() or f.is_symlink() else f.rmdir()
+    shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     (tmp / "live.yaml").write_text(yaml.safe_dump(LIVE))
     fake = subprocess.Popen(sov("fake", "rig", str(tmp / "live.yaml"), "--rig-out", str(tmp / "rig.yaml"), "--lead",
@@ -167,10 +166,12 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=10, help="DDIM steps for the recorder run")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--skip-record", action="store_true")
+    ap.add_argument("--skip-latency", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"# prediction latency per keyframe ({args.device}, 1 torch thread, {os.cpu_count()} cores)", flush=True)
-    latency_table(args.reps, args.device)
+    if not args.skip_latency:
+        latency_table(args.reps, args.device)
     if args.skip_record:
         return
     run = Path(args.run) if args.run else train_run()

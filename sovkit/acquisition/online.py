@@ -23,7 +23,9 @@ this module needs no torch.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import queue
 import threading
 from collections import deque
@@ -45,7 +47,14 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 F32 = npt.NDArray[np.float32]
 POLL_NS = 100_000_000  # realised windows are looked for every 0.1 s
+NICE = 10  # the online threads' nice value: on a busy CPU the drivers and the writer go first
 PROBE_AFTER = 5  # keyframes skipped as late in a row before one is tried anyway
+
+
+def lower_priority(nice: int = NICE) -> None:
+    """Lower the calling thread's CPU priority (Linux: nice is per thread), so devices win a busy CPU."""
+    with contextlib.suppress(AttributeError, OSError):  # not Linux / not allowed: the process's priority
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
 class OnlineModel(Protocol):
@@ -146,6 +155,7 @@ class OnlinePredictor:
     # align thread -------------------------------------------------------------------------
 
     def _align_loop(self) -> None:
+        lower_priority()
         next_poll = 0
         while True:
             try:
@@ -208,6 +218,7 @@ class OnlinePredictor:
     # model thread -------------------------------------------------------------------------
 
     def _model_loop(self) -> None:
+        lower_priority()
         while True:
             with self._cond:
                 while self._slot is None and not self._scoring and not self._closing:
