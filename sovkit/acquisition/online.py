@@ -47,7 +47,7 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 F32 = npt.NDArray[np.float32]
 POLL_NS = 100_000_000  # realised windows are looked for every 0.1 s
-NICE = 10  # the online threads' nice value: on a busy CPU the drivers and the writer go first
+NICE = 10  # the model thread's nice value: on a busy CPU the drivers and the writer go first
 PROBE_AFTER = 5  # keyframes skipped as late in a row before one is tried anyway
 
 
@@ -104,6 +104,7 @@ class OnlinePredictor:
         self._threads: list[threading.Thread] = []
         self._seq = {"predicted": 0, "score": 0}
         self._late_run = 0
+        self.closers: list[Callable[[], None]] = []  # called by stop() (the model's process)
 
     def describe(self) -> dict[str, Any]:
         """What every prediction record states besides its window."""
@@ -137,6 +138,8 @@ class OnlinePredictor:
         self._in.put(None)
         for t in self._threads:
             t.join(timeout)
+        for close in self.closers:
+            close()
 
     def run_offline(self, batches: Iterable[Sequence[Record]]) -> None:
         """A logged drive, in one thread: every keyframe is predicted (latency = the model's time)."""
@@ -154,8 +157,7 @@ class OnlinePredictor:
 
     # align thread -------------------------------------------------------------------------
 
-    def _align_loop(self) -> None:
-        lower_priority()
+    def _align_loop(self) -> None:  # at the recorder's priority: light, and keyframes must not wait
         next_poll = 0
         while True:
             try:

@@ -56,24 +56,25 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     if not args.predict:
         return None
     from sovkit.configtools import to_dict
-    from sovkit.vtsyn.runtime import require_torch, set_threads
+    from sovkit.vtsyn.runtime import require_torch
 
     require_torch()
-    from sovkit.vtsyn.online import LiveModel, build_predictor
+    from sovkit.vtsyn.online import build_predictor, check_run
+    from sovkit.vtsyn.worker import ModelProcess
 
-    wheels = sorted(str(c.wheel) for c in rig.devices.values() if c.kind.startswith("tire"))
+    check_run(Path(args.predict))
+    wheels = sorted(str(getattr(c, "wheel", "")) for c in rig.devices.values() if c.kind.startswith("tire"))
     cameras = sorted(n for n, c in rig.devices.items() if c.kind == "camera")
     if not wheels or not cameras:
         raise ConfigError(f"--predict needs a tire and a camera in the rig (have {sorted(rig.devices)})")
-    set_threads(args.threads)
-    model = LiveModel.from_run(args.predict, device=args.device, sampler=args.sampler, steps=args.steps,
-                      classifier=args.classifier)  # fmt: skip
-    warm = model.warm_up()
+    model = ModelProcess(args.predict, threads=args.threads, device=args.device, sampler=args.sampler,
+                         steps=args.steps, classifier=args.classifier)  # fmt: skip
     predictor = build_predictor(model, to_dict(rig.geometry), wheels[0], cameras[0], every_m=args.every_m)
-    predictor.seed_latency(warm)
+    predictor.seed_latency(model.warm)
+    predictor.closers.append(model.close)
     if not args.quiet:
-        print(f"--predict {model.model_id}: {model.sampler} {model.steps} steps, {warm[-1]:.0f} ms per keyframe "
-              f"(warm-up); wheel {wheels[0]}, camera {cameras[0]}, lever arm {predictor.lever_m:.2f} m",
+        print(f"--predict {model.model_id}: {model.sampler} {model.steps} steps, {model.warm[-1]:.0f} ms per "
+              f"keyframe (warm-up); wheel {wheels[0]}, camera {cameras[0]}, lever arm {predictor.lever_m:.2f} m",
               file=sys.stderr)  # fmt: skip
     return predictor
 

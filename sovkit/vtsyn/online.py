@@ -28,6 +28,7 @@ from sovkit.vtsyn.sample import Synthesizer
 
 if TYPE_CHECKING:
     from sovkit.acquisition.online import OnlinePredictor
+    from sovkit.vtsyn.worker import ModelProcess
 
 F32 = npt.NDArray[np.float32]
 
@@ -131,7 +132,7 @@ class LiveModel:
 
 
 def build_predictor(
-    model: LiveModel,
+    model: LiveModel | ModelProcess,
     geometry: dict[str, Any],
     wheel: str,
     camera: str,
