@@ -163,7 +163,7 @@ def main() -> None:
     ap.add_argument("--run", help="a tiny `sov train all` run (default: trained into benchmarks/out/online)")
     ap.add_argument("--reps", type=int, default=30)
     ap.add_argument("--record-s", type=float, default=20.0)
-    ap.add_argument("--steps", type=int, default=10, help="DDIM steps for the recorder run")
+    ap.add_argument("--steps", type=int, nargs="+", default=[5, 10], help="DDIM steps of the recorder runs")
     ap.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     ap.add_argument("--skip-record", action="store_true")
     ap.add_argument("--skip-latency", action="store_true")
@@ -177,18 +177,21 @@ def main() -> None:
     run = Path(args.run) if args.run else train_run()
     print(f"# sov record of sov fake rig at 10 m/s, {args.record_s:.0f} s, 1280x720 camera", flush=True)
     plain = record("plain", args.record_s, [])
-    live = record("live", args.record_s, ["--predict", str(run), "--steps", str(args.steps)])
-    for name, r in (("without --predict", plain), (f"--predict (ddim {args.steps})", live)):
-        print(f"{name:22s} exit {r['exit']}  recorder CPU {r['cpu_s']:.1f} s / {r['wall_s']:.1f} s = "
-              f"{100 * float(r['share']):.0f} % of one core, writer queue drops {r['dropped']}")  # fmt: skip
-    v = live["vtsyn"]
-    assert isinstance(v, dict)
-    moving = int(v["keyframes"]) - int(v["skipped_slow"])
-    print(f"added CPU share: {100 * (float(live['share']) - float(plain['share'])):.0f} % of one core")
-    print(f"keyframes {moving} (moving), predicted {v['predictions']}, on time {v['deadlines_met']} "
-          f"({100 * int(v['deadlines_met']) / max(moving, 1):.0f} %), skipped busy {v['skipped_busy']} late "
-          f"{v['skipped_late']}; latency from t0 median {v['latency_ms_median']} ms, p99 {v['latency_ms_p99']} ms; "
-          f"model compute median {v['compute_ms_median']} ms")  # fmt: skip
+    share0 = float(plain["share"])
+    print(f"without --predict      exit {plain['exit']}  recorder CPU {plain['cpu_s']:.1f} s / {plain['wall_s']:.1f} s"
+          f" = {100 * share0:.0f} % of one core, writer queue drops {plain['dropped']}", flush=True)  # fmt: skip
+    for steps in args.steps:
+        live = record(f"live{steps}", args.record_s, ["--predict", str(run), "--steps", str(steps)])
+        v = live["vtsyn"]
+        assert isinstance(v, dict)
+        moving = int(v["keyframes"]) - int(v["skipped_slow"])
+        print(f"--predict (ddim {steps:2d})   exit {live['exit']}  recorder + model CPU {live['cpu_s']:.1f} s / "
+              f"{live['wall_s']:.1f} s = {100 * float(live['share']):.0f} % of one core (added "
+              f"{100 * (float(live['share']) - share0):.0f} %), writer queue drops {live['dropped']}")  # fmt: skip
+        print(f"    keyframes {moving} (moving), predicted {v['predictions']}, on time {v['deadlines_met']} "
+              f"({100 * int(v['deadlines_met']) / max(moving, 1):.0f} %), skipped busy {v['skipped_busy']} late "
+              f"{v['skipped_late']}; latency from t0 median {v['latency_ms_median']} ms, p99 {v['latency_ms_p99']} ms;"
+              f" model compute median {v['compute_ms_median']} ms", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
