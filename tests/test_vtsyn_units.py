@@ -261,3 +261,13 @@ def test_spectral_metrics() -> None:
     assert freq_similarity(x, noise) < 0.5
     match = per_road_spectral_match(x, x, ["a", "a", "b", "b"])
     assert match == pytest.approx({"a": 1.0, "b": 1.0})
+
+
+def test_the_condition_embedded_once_equals_the_per_step_condition() -> None:
+    """Sampling embeds (feature, speed) once per window (online prediction, `sov sample`): same eps."""
+    cfg = load_config("tiny")[0]
+    den = Denoiser(cfg).eval()
+    x = torch.randn(2, cfg.vae.latent_channels, 32)
+    t, f, v = torch.tensor([5, 900]), torch.randn(2, cfg.condition.dim), torch.tensor([3.0, 10.0])
+    with torch.no_grad():
+        assert torch.allclose(den.cached(x, t, den.condition(f, v)), den(x, t, f, v), atol=1e-6)
