@@ -14,7 +14,7 @@ import hashlib
 import io
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -27,8 +27,13 @@ from sovkit.vtsyn.eval.scores import freq_ssim, squared_error
 from sovkit.vtsyn.sample import Synthesizer
 
 if TYPE_CHECKING:
-    from sovkit.acquisition.online import OnlinePredictor
-    from sovkit.vtsyn.worker import ModelProcess
+    from sovkit.acquisition.online import OnlineModel, OnlinePredictor
+
+    class ServedModel(OnlineModel, Protocol):
+        """A LiveModel or a ModelProcess (vtsyn/worker.py)."""
+
+        def window_params(self) -> dict[str, Any]: ...
+
 
 F32 = npt.NDArray[np.float32]
 
@@ -132,7 +137,7 @@ class LiveModel:
 
 
 def build_predictor(
-    model: LiveModel | ModelProcess,
+    model: ServedModel,
     geometry: dict[str, Any],
     wheel: str,
     camera: str,
