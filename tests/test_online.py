@@ -183,8 +183,8 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
     moving = v["keyframes"] - v["skipped_slow"]  # the first keyframes, standing still, have no deadline
     assert moving >= 0.8 * 10.0 * (RECORD_S - 2.0) / 2.0  # ~one per 2 m (the first 2 s accelerate)
     on_time = [p for p in live["predicted"] if p.deadline_met]
-    print(f"on time {len(on_time)} of {moving} moving keyframes; {v}")
-    assert len(on_time) >= 0.9 * moving and v["deadlines_met"] == len(on_time)
+    assert len(on_time) >= 0.9 * moving, f"on time {len(on_time)} of {moving} moving keyframes; {v}"
+    assert v["deadlines_met"] == len(on_time)
     for p in live["predicted"]:
         assert ns(p.deadline) - ns(p.header.stamp) == pytest.approx(1.15 / p.speed_mps * 1e9, rel=1e-3)
         assert p.deadline_met == (p.latency_ms * 1e6 <= ns(p.deadline) - ns(p.header.stamp))

@@ -134,11 +134,14 @@ class OnlinePredictor:
             self.stats.input_shed += len(records)
 
     def stop(self, timeout: float = 10.0) -> None:
-        """End of the drive: the rest is aligned and scored, then both threads end."""
-        self._in.put(None)
-        for t in self._threads:
-            t.join(timeout)
-        for close in self.closers:
+        """End of the drive: the rest is aligned and scored, both threads end, the model is closed (idempotent)."""
+        if self._threads:
+            self._in.put(None)  # the align thread drains the queue up to it
+            for t in self._threads:
+                t.join(timeout)
+            self._threads = []
+        closers, self.closers = self.closers, []
+        for close in closers:
             close()
 
     def run_offline(self, batches: Iterable[Sequence[Record]]) -> None:

@@ -102,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = recorder.run(args.duration, on_tick=view.update if view is not None else None)
     finally:
+        if recorder.online is not None:
+            recorder.online.stop()  # (again, after a recording: a no-op) ends the model process in any case
         if keys is not None:
             keys.stop()
         if view is not None:
