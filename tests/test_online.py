@@ -90,7 +90,9 @@ def read(path: Path) -> dict[str, Any]:
         elif ch.topic == "/vtsyn/score":
             out["score"].append(score(m.data))
             out["score_time"].append(m.log_time)
-    out["summary"] = json.loads(reader.contents.metadata["sov_session_summary"]["devices"])
+    meta = reader.contents.metadata
+    out["summary"] = json.loads(meta["sov_session_summary"]["devices"])
+    out["predict"] = json.loads(meta.get("sov_predict", {}).get("counters", "{}"))
     return out
 
 
@@ -122,6 +124,8 @@ def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[st
         assert s.rmse == pytest.approx(float(np.sqrt(squared_error(real[t0][None], p[None])[0])), rel=1e-5)
         assert s.predicted_class and s.realised_class
     assert {s.road_type for s in scores} == {"asphalt", "gravel", "muddy"}  # labels from /sim/truth
+    c = copy["predict"]  # a logged drive: every moving keyframe predicted, none skipped
+    assert c["skipped_busy"] == c["skipped_late"] == 0 and c["predictions"] == c["keyframes"] - c["skipped_slow"]
     assert main(["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out)]) == 1  # no overwrite
 
 

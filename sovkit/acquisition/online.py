@@ -146,11 +146,9 @@ class OnlinePredictor:
 
     def run_offline(self, batches: Iterable[Sequence[Record]]) -> None:
         """A logged drive, in one thread: every keyframe is predicted (latency = the model's time)."""
+        self.realtime = False
         for batch in batches:
             self.process(batch)
-            if self._slot is not None:
-                kf, self._slot = self._slot, None
-                self._predict(kf)
             self._realised(self.aligner.poll())
             while self._scoring:
                 self._score(*self._scoring.popleft())
@@ -199,6 +197,10 @@ class OnlinePredictor:
             deadline = t0 + int((self.lever_m + self.params.d_near) / v * 1e9)
             kf = Keyframe(key, t0, image_data(rec.data), v, deadline, label)
             self.aligner.request(key, t0)
+            if not self.realtime:  # a logged drive: every keyframe, in order
+                self._predicted[key] = kf
+                self._predict(kf)
+                continue
             with self._cond:
                 if self._slot is not None:
                     self.stats.skipped_busy += 1

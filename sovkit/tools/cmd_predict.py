@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -13,6 +14,7 @@ from sovkit.alignment.streams import load_streams
 from sovkit.errors import LogExistsError
 from sovkit.record import Record, TopicSpec
 
+REPLACED = ("/vtsyn/predicted", "/vtsyn/score")
 BATCH = 200  # messages fed at a time (in file order, as the recorder would have got them)
 
 
@@ -20,6 +22,8 @@ def copy_batches(reader: LogReader, writer: LogWriter) -> Iterator[Sequence[Reco
     """The log's messages, copied into ``writer`` and yielded in batches."""
     batch: list[Record] = []
     for ch, msg in reader.messages():
+        if ch.topic in REPLACED:
+            continue  # a log recorded with --predict: its own predictions are replaced, not mixed in
         writer.register(TopicSpec(ch.topic, reader.contents.schema_name(ch.id), ch.message_encoding))
         batch.append(Record(ch.topic, msg.log_time, msg.publish_time, msg.data, msg.sequence))
         if len(batch) >= BATCH:
@@ -35,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.vtsyn.runtime import require_torch, set_threads
 
     require_torch()
+    from sovkit.vtsyn.eval.log_report import PREDICT_METADATA
     from sovkit.vtsyn.online import LiveModel, build_predictor
 
     out = Path(args.out)
@@ -56,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
         predictor.publish = writer.write_many
         predictor.run_offline(copy_batches(reader, writer))
         for name, data in reader.contents.metadata.items():
-            writer.add_metadata(name, data)
+            if name != PREDICT_METADATA:
+                writer.add_metadata(name, data)
+        writer.add_metadata(PREDICT_METADATA, {"run": str(Path(args.run).resolve()), "model": model.model_id,
+                                               "counters": json.dumps(predictor.stats.as_dict())})  # fmt: skip
         for a in reader.contents.attachments:
             writer.add_attachment(a.name, a.media_type, a.data, a.log_time)
     if not args.quiet:
@@ -73,7 +81,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description="Replay LOG (`sov record`, `sov simulate` or `sov replay` output) through the online "
         "predictor: each keyframe's window is predicted from its image, the realised window is cut with the "
         "streaming alignment, and both go into a copy of the log as /vtsyn/predicted and /vtsyn/score (latency "
-        "= the model's time). Report with `sov evaluate --log LOG2`.",
+        "= the model's time; a log recorded with --predict has its own replaced). Report: `sov evaluate --log LOG2`.",
     )
     p.add_argument("log", help="the logged drive (MCAP)")
     p.add_argument("--run", required=True, help="a `sov train all` run directory")

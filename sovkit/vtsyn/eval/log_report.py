@@ -22,6 +22,7 @@ from sovkit.vtsyn.eval.bootstrap import bootstrap, mean_of, root_mean_of
 from sovkit.vtsyn.eval.tables import _md, cell
 
 ALL = "all"
+PREDICT_METADATA = "sov_predict"  # metadata of a `sov predict` copy: run, model, counters (JSON)
 FIELDS = ("model", "road_type", "freq_ssim", "rmse", "predicted_class", "realised_class", "classes_agree",
           "deadline_met", "latency_ms")  # fmt: skip
 COUNTERS = ("keyframes", "predictions", "deadlines_met", "skipped_busy", "skipped_late", "latency_ms_median",
@@ -38,8 +39,11 @@ def read_scores(path: str | Path) -> tuple[list[dict[str, Any]], dict[str, Any]]
     for _, m in reader.messages(["/vtsyn/score"]):
         s = dec(m.data)
         rows.append({k: getattr(s, k) for k in FIELDS})
-    summary = reader.contents.metadata.get("sov_session_summary", {})
-    counters = json.loads(summary.get("devices", "{}")).get("vtsyn", {})
+    meta = reader.contents.metadata
+    if PREDICT_METADATA in meta:  # a `sov predict` copy: its replay's counters
+        counters = json.loads(meta[PREDICT_METADATA].get("counters", "{}"))
+    else:  # recorded live: the session summary's
+        counters = json.loads(meta.get("sov_session_summary", {}).get("devices", "{}")).get("vtsyn", {})
     if not rows and not counters:
         raise LogFormatError(f"{path}: no /vtsyn/score (record with --predict RUN, or run `sov predict` on it)")
     return rows, counters
