@@ -171,7 +171,7 @@ def record(tmp: Path, name: str, extra: list[str], *, block_torch: bool = False)
     finally:
         fake.send_signal(signal.SIGTERM)
         fake.communicate(timeout=30)
-    return read(out)
+    return read(out) | {"path": out}
 
 
 @pytest.mark.realtime
@@ -204,6 +204,10 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
     for topic in ("/gnss/velocity", "/camera/front/image/compressed", "/tire/fr/raw"):
         assert live["count"][topic] == pytest.approx(plain["count"][topic], rel=0.05)
     assert "/vtsyn/predicted" not in plain["count"]
+    again = tmp_path / "again.mcap"  # a recorded drive scored offline: its own predictions replaced
+    assert main(["predict", str(live["path"]), "--run", str(trained["run"]), "--out", str(again), "-q"]) == 0
+    replayed = read(again)
+    assert len(replayed["predicted"]) == replayed["predict"]["predictions"] >= 0.9 * moving
 
 
 def test_predict_refuses_bad_input_in_one_line(trained: dict[str, Path], tmp_path: Path) -> None:
