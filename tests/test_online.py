@@ -48,7 +48,7 @@ LIVE: dict[str, Any] = {
     "speed": [{"phase": "accelerate", "to": 10.0, "accel": 5.0}, {"phase": "cruise", "duration": 60}],
     "camera": {"width": 160, "height": 90, "fps": 30},
 }
-RECORD_S = 12.0
+RECORD_S = 10.0
 BLOCK_TORCH = """
 import sys
 class Block:
@@ -100,14 +100,21 @@ def ns(t: Any) -> int:
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
-def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[str, Path]) -> None:
+@pytest.fixture(scope="module")
+def predicted(trained: dict[str, Path]) -> Path:
+    """`sov predict` of the training drive (DDIM 5, with the classifier)."""
+    out = trained["root"] / "predicted.mcap"
+    args = ["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "--steps", "5"]
+    assert main([*args, "--classifier", str(trained["clf"]), "-q"]) == 0
+    return out
+
+
+def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[str, Path], predicted: Path) -> None:
     """`sov predict`: every keyframe predicted; each score is freq ssim / RMSE of the prediction against
     the very window `sov align` cuts for that frame; the copy keeps every original message."""
     from sovkit.vtsyn.eval.scores import freq_ssim, squared_error
 
-    out = trained["root"] / "predicted.mcap"
-    args = ["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "--steps", "5"]
-    assert main([*args, "--classifier", str(trained["clf"]), "-q"]) == 0
+    out = predicted
     original, copy = read_counts(trained["log"]), read(out)
     assert {t: n for t, n in copy["count"].items() if not t.startswith("/vtsyn/")} == original
     pred = {ns(p.header.stamp): p for p in copy["predicted"]}
@@ -116,7 +123,10 @@ def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[st
     offline = align_log(trained["log"], WindowParams(length=256, odometry="rtk", keyframe_every_m=0))
     real = {row["t0_ns"]: offline.tactile[i] for i, row in enumerate(offline.rows)}
     scores = copy["score"]
-    assert len(scores) > 0.8 * len(pred)  # the rest: the last 20 m of road were never crossed
+    c = copy["predict"]  # the rest have no window: the last ~21 m never crossed, windows over a road change
+    no_window = {k.removeprefix("no_window "): n for k, n in c.items() if k.startswith("no_window ")}
+    assert len(scores) + sum(no_window.values()) + c["unscored"] == len(pred) and len(scores) > 0.6 * len(pred)
+    assert no_window["past_end"] >= 5 and no_window["label_change"] >= 10
     for s in scores:
         t0 = ns(s.header.stamp)
         p = np.asarray(pred[t0].window, np.float32).reshape(3, 256)
@@ -124,7 +134,7 @@ def test_predict_scores_a_logged_drive_with_the_offline_windows(trained: dict[st
         assert s.rmse == pytest.approx(float(np.sqrt(squared_error(real[t0][None], p[None])[0])), rel=1e-5)
         assert s.predicted_class and s.realised_class
     assert {s.road_type for s in scores} == {"asphalt", "gravel", "muddy"}  # labels from /sim/truth
-    c = copy["predict"]  # a logged drive: every moving keyframe predicted, none skipped
+    # a logged drive: every moving keyframe predicted, none skipped
     assert c["skipped_busy"] == c["skipped_late"] == 0 and c["predictions"] == c["keyframes"] - c["skipped_slow"]
     assert main(["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out)]) == 1  # no overwrite
 
@@ -136,9 +146,9 @@ def read_counts(path: Path) -> dict[str, int]:
     return counts
 
 
-def test_evaluate_log_reports_the_scores_per_road(trained: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    out = trained["root"] / "eval.mcap"
-    assert main(["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "-q"]) == 0
+def test_evaluate_log_reports_the_scores_per_road(trained: dict[str, Path], predicted: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = predicted
     scores = read(out)["score"]
     capsys.readouterr()
     assert main(["evaluate", "--log", str(out), "--json", "--bootstrap", "20"]) == 0
@@ -147,6 +157,7 @@ def test_evaluate_log_reports_the_scores_per_road(trained: dict[str, Path], caps
     assert set(t) == {"asphalt", "gravel", "muddy", "all"} and t["all"]["n"] == len(scores)
     assert t["all"]["freq_ssim"]["value"] == pytest.approx(np.mean([s.freq_ssim for s in scores]))
     assert t["all"]["rmse"]["value"] == pytest.approx(np.sqrt(np.mean([s.rmse**2 for s in scores])))
+    assert t["all"]["class_agreement"]["value"] == pytest.approx(np.mean([s.classes_agree for s in scores]), abs=1e-5)
     assert sum(t[r]["n"] for r in ("asphalt", "gravel", "muddy")) == len(scores)
     assert main(["evaluate", "--log", str(out), "--bootstrap", "0"]) == 0
     text = capsys.readouterr().out
@@ -210,19 +221,24 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
     assert len(replayed["predicted"]) == replayed["predict"]["predictions"] >= 0.9 * moving
 
 
-def test_predict_refuses_bad_input_in_one_line(trained: dict[str, Path], tmp_path: Path) -> None:
+def test_predict_refuses_bad_input_in_one_line(trained: dict[str, Path], tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump({"rig": "t", "devices": {
         "tire": {"kind": "tire-serial", "port": str(tmp_path / "tty"), "wheel": "fr"},
         "front": {"kind": "camera", "backend": "fake", "device": str(tmp_path)}}}))  # fmt: skip
+    for args, message in [
+        (["record", str(rig), "--predict", str(tmp_path)], "not a vtSyn run"),
+        (["record", str(rig), "--predict", str(tmp_path / "missing")], "not a directory"),
+        (["record", str(rig), "--predict", str(trained["run"]), "--every-m", "-1"], "--every-m"),
+    ]:
+        assert main(args) == 1
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
     blocked = [sys.executable, "-c", BLOCK_TORCH]  # torch and torchvision unimportable
-    cases = [
-        (sov_cmd("record", str(rig), "--predict", str(tmp_path)), "not a vtSyn run"),
-        (sov_cmd("record", str(rig), "--predict", str(tmp_path / "missing")), "not a directory"),
-        ([*blocked, "record", str(rig), "--predict", str(trained["run"])], "sovkit[train]"),
-        ([*blocked, "predict", str(trained["log"]), "--run", str(trained["run"]), "-o", str(tmp_path)], "[train]"),
-    ]
-    for cmd, message in cases:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    out = str(tmp_path / "x.mcap")
+    for args in (["record", str(rig), "--predict", str(trained["run"])],
+                 ["predict", str(trained["log"]), "--run", str(trained["run"]), "-o", out]):  # fmt: skip
+        proc = subprocess.run([*blocked, *args], capture_output=True, text=True, timeout=120, check=False)
         assert proc.returncode == 1, proc.stderr
-        assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert "sovkit[train]" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr

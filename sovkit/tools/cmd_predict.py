@@ -11,7 +11,7 @@ from pathlib import Path
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.writer import LogWriter
 from sovkit.alignment.streams import load_streams
-from sovkit.errors import LogExistsError
+from sovkit.errors import ConfigError, LogExistsError
 from sovkit.record import Record, TopicSpec
 
 REPLACED = ("/vtsyn/predicted", "/vtsyn/score")
@@ -43,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
     from sovkit.vtsyn.online import LiveModel, build_predictor
 
     out = Path(args.out)
+    if args.every_m < 0:
+        raise ConfigError(f"--every-m {args.every_m}: need >= 0 (metres between keyframes; 0: every frame)")
     if out.exists():
         raise LogExistsError(f"{out} exists already, not overwriting.")
     set_threads(args.threads)

@@ -63,6 +63,8 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     from sovkit.vtsyn.worker import ModelProcess
 
     check_run(Path(args.predict))
+    if args.every_m < 0:
+        raise ConfigError(f"--every-m {args.every_m}: need >= 0 (metres between keyframes; 0: every frame)")
     wheels = sorted(str(getattr(c, "wheel", "")) for c in rig.devices.values() if c.kind.startswith("tire"))
     cameras = sorted(n for n, c in rig.devices.items() if c.kind == "camera")
     if not wheels or not cameras:
