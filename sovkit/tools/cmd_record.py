@@ -69,8 +69,8 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     cameras = sorted(n for n, c in rig.devices.items() if c.kind == "camera")
     if not wheels or not cameras:
         raise ConfigError(f"--predict needs a tire and a camera in the rig (have {sorted(rig.devices)})")
-    model = ModelProcess(args.predict, threads=args.threads, device=args.device, sampler=args.sampler,
-                         steps=args.steps, classifier=args.classifier)  # fmt: skip
+    model = ModelProcess(args.predict, threads=args.threads, nice=args.model_nice, device=args.device,
+                         sampler=args.sampler, steps=args.steps, classifier=args.classifier)  # fmt: skip
     predictor = build_predictor(model, to_dict(rig.geometry), wheels[0], cameras[0], every_m=args.every_m)
     predictor.seed_latency(model.warm)
     predictor.closers.append(model.close)
@@ -170,4 +170,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     g.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run: its verdict in each score")
     g.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="where the model runs (default cpu)")
     g.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    g.add_argument("--model-nice", type=int, default=0, metavar="N", help="nice of the model's process (default 0;"
+                   " 10: the recorder's threads first on an overloaded CPU, at the cost of deadlines)")  # fmt: skip
     p.set_defaults(func=run)

@@ -23,11 +23,11 @@ import numpy.typing as npt
 from sovkit.errors import ConfigError, SovError
 
 F32 = npt.NDArray[np.float32]
-NICE = 10
+NICE = 0  # default nice of the model process (--model-nice): 0 keeps deadlines on a busy CPU; 10 favours devices
 START_TIMEOUT_S = 120.0
 
 
-def _serve(conn: Connection, run: str, options: dict[str, Any], threads: int) -> None:
+def _serve(conn: Connection, run: str, options: dict[str, Any], threads: int, nice: int) -> None:
     """The child: load, warm up, then answer requests until ``None``."""
     try:
         import torch
@@ -37,7 +37,8 @@ def _serve(conn: Connection, run: str, options: dict[str, Any], threads: int) ->
         torch.set_num_threads(threads)
         model = LiveModel.from_run(run, **options)
         warm = model.warm_up()
-        os.nice(NICE)
+        if nice:
+            os.nice(nice)
         conn.send(("ready", {"model_id": model.model_id, "sampler": model.sampler, "steps": model.steps,
                              "length": model.length, "params": model.window_params(), "warm": warm}))  # fmt: skip
     except Exception as exc:
@@ -59,10 +60,10 @@ def _serve(conn: Connection, run: str, options: dict[str, Any], threads: int) ->
 class ModelProcess:
     """A :class:`LiveModel` served by a child process (see the module docstring)."""
 
-    def __init__(self, run: str | Path, *, threads: int = 1, **options: Any) -> None:
+    def __init__(self, run: str | Path, *, threads: int = 1, nice: int = NICE, **options: Any) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, str(run), options, threads), name="sov-model",
+        self._proc = ctx.Process(target=_serve, args=(child, str(run), options, threads, nice), name="sov-model",
                                  daemon=True)  # fmt: skip
         self._proc.start()
         child.close()
