@@ -271,6 +271,7 @@ class OnlinePredictor:
             kf.latency_ns = ready - kf.t0_ns
         else:  # replayed log: the time the model took, counted from t0
             kf.latency_ns = ready - started
+        kf.compute_ns = ready - started
         kf.met = kf.t0_ns + kf.latency_ns <= kf.deadline_ns
         self._latencies.append(ready - started)
         self.stats.predicted(kf.latency_ns, kf.met, ready - started)

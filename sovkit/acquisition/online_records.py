@@ -27,6 +27,7 @@ class Keyframe:
     label: tuple[str, str]
     window: npt.NDArray[np.float32] | None = None
     latency_ns: int = 0
+    compute_ns: int = 0
     met: bool = False
 
 
@@ -49,6 +50,7 @@ def prediction_record(kf: Keyframe, window: npt.NDArray[np.float32], meta: dict[
             "speed_mps": kf.speed_mps,
             "deadline": stamp(kf.deadline_ns),
             "latency_ms": kf.latency_ns / 1e6,
+            "compute_ms": kf.compute_ns / 1e6,
             "deadline_met": kf.met,
             "channels": w.shape[0],
             "length": w.shape[1],

@@ -11,6 +11,7 @@ float64 d_near_m              # the window covers [d_near, d_far] ahead of the c
 float64 d_far_m
 builtin_interfaces/Time deadline  # t0 + (lever_arm + d_near) / v: the wheel reaches the near end
 float64 latency_ms            # from t0 to the prediction being ready
+float64 compute_ms            # of which the model's own time
 bool deadline_met
 uint32 channels               # 3: radial, tangential, lateral (m/s²)
 uint32 length                 # points per channel on the distance grid
