@@ -12,8 +12,9 @@ batch for the online side only and counts it). Two threads of their own:
   keyframe still waiting there when the next arrives is skipped (``skipped_busy``), never
   queued. Once the wheel has crossed a predicted keyframe's road, its realised window is cut
   and goes to scoring.
-* **model**: takes the slot; a keyframe whose prediction would be late by the recent
-  latencies (p90) is skipped (``skipped_late``); else predicts and publishes
+* **model**: takes the slot; a keyframe whose prediction would be late by the median of the
+  model's last 10 compute times is skipped (``skipped_late``; after ``PROBE_AFTER`` in a row one
+  is tried anyway); else predicts (the model: its own process, ``vtsyn/worker.py``) and publishes
   ``/vtsyn/predicted`` with its latency and whether it met the deadline. Between keyframes
   it scores predictions against their realised windows and publishes ``/vtsyn/score``.
 
@@ -23,9 +24,7 @@ this module needs no torch.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import queue
 import threading
 from collections import deque
@@ -47,14 +46,7 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 F32 = npt.NDArray[np.float32]
 POLL_NS = 100_000_000  # realised windows are looked for every 0.1 s
-NICE = 10  # the model thread's nice value: on a busy CPU the drivers and the writer go first
 PROBE_AFTER = 5  # keyframes skipped as late in a row before one is tried anyway
-
-
-def lower_priority(nice: int = NICE) -> None:
-    """Lower the calling thread's CPU priority (Linux: nice is per thread), so devices win a busy CPU."""
-    with contextlib.suppress(AttributeError, OSError):  # not Linux / not allowed: the process's priority
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
 
 
 class OnlineModel(Protocol):
@@ -158,7 +150,7 @@ class OnlinePredictor:
 
     # align thread -------------------------------------------------------------------------
 
-    def _align_loop(self) -> None:  # at the recorder's priority: light, and keyframes must not wait
+    def _align_loop(self) -> None:
         next_poll = 0
         while True:
             try:
@@ -225,7 +217,6 @@ class OnlinePredictor:
     # model thread -------------------------------------------------------------------------
 
     def _model_loop(self) -> None:
-        lower_priority()
         while True:
             with self._cond:
                 while self._slot is None and not self._scoring and not self._closing:
