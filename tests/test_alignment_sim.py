@@ -19,6 +19,8 @@ from sovkit.alignment.streams import image_data
 from sovkit.alignment.windows import WindowParams
 from tests.conftest import sov_cmd
 
+pytestmark = pytest.mark.timeout(900)  # four simulated drives in the module fixture: minutes on a busy machine
+
 CONSTANT = """
 scenario: const-{v}
 seed: {v}

@@ -17,6 +17,8 @@ from sovkit.alignment.windows import WindowParams
 from tests.conftest import sov_cmd
 from tests.test_alignment_sim import simulate
 
+pytestmark = pytest.mark.timeout(900)  # simulated drives and the packaged default drive: minutes on a busy machine
+
 DRIVE = """
 scenario: wheel-{name}
 seed: {seed}

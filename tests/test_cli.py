@@ -146,6 +146,7 @@ def test_info_on_a_non_mcap_file_is_a_clear_error(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "not a readable MCAP log" in proc.stderr
 
 
+@pytest.mark.timeout(900)  # the whole job, four models trained and scored: ~2 min idle, the default 120 s is not enough
 def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     proc = run_sov(

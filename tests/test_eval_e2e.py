@@ -13,6 +13,8 @@ import pytest
 from sovkit.tools.cli import main
 from tests.eval_data import make_eval_dataset, shortened
 
+pytestmark = pytest.mark.timeout(900)  # every model trained at tiny in the module fixture: minutes on a busy machine
+
 MODELS = ("vtsyn", "cgan", "cvae", "diffwave")
 
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import torch  # noqa: F401  (the dev extra brings torch: these tests never skip)
 import yaml
 
 from sovkit.acquisition.reader import LogReader
@@ -27,7 +28,8 @@ from tests.conftest import sov_cmd, wait_for
 from tests.eval_data import shortened
 from tests.vtsyn_data import ALIGN, _run
 
-pytest.importorskip("torch")
+# a tiny run and a classifier trained, two real-time recordings: minutes on a busy machine
+pytestmark = pytest.mark.timeout(900)
 
 DRIVE = """
 scenario: online-test

@@ -16,11 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 
 from sovkit.acquisition.reader import LogReader
 from sovkit.tools.info import log_info
 from tests.conftest import sov_cmd, wait_for
+
+pytestmark = pytest.mark.timeout(900)  # 20 s recordings of the fake rig: minutes on a busy machine
 
 SCENARIO: dict[str, Any] = {
     "scenario": "rig20",
