@@ -21,6 +21,21 @@ def sov_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "sovkit.tools.cli", *args]
 
 
+def simulate_text(tmp: Path, name: str, text: str, seconds: float) -> Path:
+    """``sov simulate`` the scenario ``text`` for ``seconds`` into ``tmp/name.mcap``."""
+    scenario = tmp / f"{name}.yaml"
+    scenario.write_text(text)
+    out = tmp / f"{name}.mcap"
+    proc = subprocess.run(
+        sov_cmd("simulate", str(scenario), "--out", str(out), "--duration", str(seconds), "-q"),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
 def wait_for(path: Path, timeout: float = 10.0) -> None:
     """Wait until ``path`` exists (a fake's pty link)."""
     deadline = time.monotonic() + timeout

@@ -17,7 +17,7 @@ from sovkit.alignment.dataset import PairedDataset, sha256_file
 from sovkit.alignment.pipeline import align_log
 from sovkit.alignment.streams import image_data
 from sovkit.alignment.windows import WindowParams
-from tests.conftest import sov_cmd
+from tests.conftest import simulate_text, sov_cmd
 
 pytestmark = pytest.mark.timeout(900)  # four simulated drives in the module fixture: minutes on a busy machine
 
@@ -55,25 +55,11 @@ camera: {width: 64, height: 36, fps: 30}
 """
 
 
-def simulate(tmp: Path, name: str, text: str, seconds: float) -> Path:
-    scenario = tmp / f"{name}.yaml"
-    scenario.write_text(text)
-    out = tmp / f"{name}.mcap"
-    proc = subprocess.run(
-        sov_cmd("simulate", str(scenario), "--out", str(out), "--duration", str(seconds), "-q"),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert proc.returncode == 0, proc.stderr
-    return out
-
-
 @pytest.fixture(scope="module")
 def drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     tmp = tmp_path_factory.mktemp("sim")
-    out = {f"v{v}": simulate(tmp, f"v{v}", CONSTANT.format(v=v), 150 / v + 12) for v in (5, 10, 20)}
-    out["eventful"] = simulate(tmp, "eventful", EVENTFUL, 60)
+    out = {f"v{v}": simulate_text(tmp, f"v{v}", CONSTANT.format(v=v), 150 / v + 12) for v in (5, 10, 20)}
+    out["eventful"] = simulate_text(tmp, "eventful", EVENTFUL, 60)
     return out
 
 

@@ -22,7 +22,7 @@ from sovkit.alignment.pipeline import stage_log
 from sovkit.alignment.runner import align_logs
 from sovkit.alignment.store import DatasetWriter, image_dir
 from sovkit.alignment.windows import WindowParams
-from tests.conftest import sov_cmd
+from tests.conftest import simulate_text, sov_cmd
 
 SHORT = """
 scenario: short-{seed}
@@ -37,17 +37,7 @@ camera: {{width: 64, height: 36, fps: 30}}
 
 
 def simulate(tmp: Path, name: str, seed: int, road: str = "asphalt", seconds: float = 16) -> Path:
-    scenario = tmp / f"{name}.yaml"
-    scenario.write_text(SHORT.format(seed=seed, road=road))
-    out = tmp / f"{name}.mcap"
-    proc = subprocess.run(
-        sov_cmd("simulate", str(scenario), "--out", str(out), "--duration", str(seconds), "-q"),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert proc.returncode == 0, proc.stderr
-    return out
+    return simulate_text(tmp, name, SHORT.format(seed=seed, road=road), seconds)
 
 
 @pytest.fixture(scope="session")

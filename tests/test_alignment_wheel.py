@@ -14,8 +14,7 @@ from sovkit.alignment.pipeline import LogAligner, align_log
 from sovkit.alignment.runner import align_logs
 from sovkit.alignment.wheel import revolutions
 from sovkit.alignment.windows import WindowParams
-from tests.conftest import sov_cmd
-from tests.test_alignment_sim import simulate
+from tests.conftest import simulate_text, sov_cmd
 
 pytestmark = pytest.mark.timeout(900)  # simulated drives and the packaged default drive: minutes on a busy machine
 
@@ -39,7 +38,7 @@ def wheel_drives(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
     def sim(name: str, seconds: float, v: float = 5.0, seed: int = 61, extra: str = "") -> Path:
         text = DRIVE.format(name=name, seed=seed, v=v, extra=extra, road="asphalt")
-        return simulate(tmp, name, text, seconds)
+        return simulate_text(tmp, name, text, seconds)
 
     a, b = OUTAGE
     tunnel = f"gnss: {{quality: [{{start: {a}, end: {b}, fix: none}}]}}"
