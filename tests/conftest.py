@@ -21,13 +21,18 @@ def sov_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "sovkit.tools.cli", *args]
 
 
+SIM_T0_NS = 1_797_000_000_000_000_000  # 2026-12-11 14:40 UTC: fixed, so a seed makes the same log every run
+
+
 def simulate_text(tmp: Path, name: str, text: str, seconds: float) -> Path:
     """``sov simulate`` the scenario ``text`` for ``seconds`` into ``tmp/name.mcap``."""
     scenario = tmp / f"{name}.yaml"
     scenario.write_text(text)
     out = tmp / f"{name}.mcap"
     proc = subprocess.run(
-        sov_cmd("simulate", str(scenario), "--out", str(out), "--duration", str(seconds), "-q"),
+        sov_cmd(
+            "simulate", str(scenario), "--out", str(out), "--duration", str(seconds), "--t0-ns", str(SIM_T0_NS), "-q"
+        ),
         capture_output=True,
         text=True,
         timeout=180,

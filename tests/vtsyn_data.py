@@ -10,7 +10,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from tests.conftest import sov_cmd
+from tests.conftest import SIM_T0_NS, sov_cmd
 
 SCENARIO = """
 scenario: vtsyn-test-{seed}
@@ -46,7 +46,17 @@ def make_datasets(root: Path, seeds: tuple[int, ...]) -> list[Path]:
         (root / f"sc{seed}.yaml").write_text(SCENARIO.format(seed=seed))
         log = root / f"d{seed}.mcap"
         if not log.exists() and not (root / f"ds{seed}" / "manifest.json").exists():
-            cmd = sov_cmd("simulate", str(root / f"sc{seed}.yaml"), "--out", str(log), "--duration", "80", "-q")
+            cmd = sov_cmd(
+                "simulate",
+                str(root / f"sc{seed}.yaml"),
+                "--out",
+                str(log),
+                "--duration",
+                "80",
+                "--t0-ns",
+                str(SIM_T0_NS),
+                "-q",
+            )
             procs.append(subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True))
     for p in procs:
         _, err = p.communicate(timeout=300)
@@ -65,7 +75,19 @@ def make_dataset(root: Path, seed: int) -> Path:
     (root / "align.yaml").write_text(ALIGN)
     log = root / f"d{seed}.mcap"
     if not log.exists():
-        _run(["simulate", str(root / f"sc{seed}.yaml"), "--out", str(log), "--duration", "80", "-q"])
+        _run(
+            [
+                "simulate",
+                str(root / f"sc{seed}.yaml"),
+                "--out",
+                str(log),
+                "--duration",
+                "80",
+                "--t0-ns",
+                str(SIM_T0_NS),
+                "-q",
+            ]
+        )
     _run(
         [
             "align",
