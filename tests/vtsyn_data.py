@@ -38,6 +38,12 @@ def _run(args: list[str]) -> None:
         raise RuntimeError(f"sov {' '.join(args)} failed: {proc.stderr}")
 
 
+def _simulate_args(root: Path, seed: int) -> list[str]:
+    """``sov simulate`` of ``sc{seed}.yaml``: 80 s at the fixed t0, into ``d{seed}.mcap``."""
+    scenario, log = root / f"sc{seed}.yaml", root / f"d{seed}.mcap"
+    return ["simulate", str(scenario), "--out", str(log), "--duration", "80", "--t0-ns", str(SIM_T0_NS), "-q"]
+
+
 def make_datasets(root: Path, seeds: tuple[int, ...]) -> list[Path]:
     """Several drives, simulated in parallel processes."""
     root.mkdir(parents=True, exist_ok=True)
@@ -46,18 +52,7 @@ def make_datasets(root: Path, seeds: tuple[int, ...]) -> list[Path]:
         (root / f"sc{seed}.yaml").write_text(SCENARIO.format(seed=seed))
         log = root / f"d{seed}.mcap"
         if not log.exists() and not (root / f"ds{seed}" / "manifest.json").exists():
-            cmd = sov_cmd(
-                "simulate",
-                str(root / f"sc{seed}.yaml"),
-                "--out",
-                str(log),
-                "--duration",
-                "80",
-                "--t0-ns",
-                str(SIM_T0_NS),
-                "-q",
-            )
-            procs.append(subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True))
+            procs.append(subprocess.Popen(sov_cmd(*_simulate_args(root, seed)), stderr=subprocess.PIPE, text=True))
     for p in procs:
         _, err = p.communicate(timeout=300)
         if p.returncode:
@@ -75,19 +70,7 @@ def make_dataset(root: Path, seed: int) -> Path:
     (root / "align.yaml").write_text(ALIGN)
     log = root / f"d{seed}.mcap"
     if not log.exists():
-        _run(
-            [
-                "simulate",
-                str(root / f"sc{seed}.yaml"),
-                "--out",
-                str(log),
-                "--duration",
-                "80",
-                "--t0-ns",
-                str(SIM_T0_NS),
-                "-q",
-            ]
-        )
+        _run(_simulate_args(root, seed))
     _run(
         [
             "align",

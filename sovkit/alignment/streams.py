@@ -100,7 +100,8 @@ def image_data(message: bytes) -> bytes:
     return message[pos + 4 : pos + 4 + n]
 
 
-def _fixed(arrays: TopicArrays) -> Any:
+def topic_fields(arrays: TopicArrays) -> Any:
+    """A topic's messages as one structured array (their fixed-size CDR fields), columns if read as such."""
     if arrays.columns:
         return arrays.columns
     if len(arrays) == 0:
@@ -112,14 +113,15 @@ def _fixed(arrays: TopicArrays) -> Any:
     return arrays.view(cdr_dtype(arrays.schema_name, sample))
 
 
-def _quality(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
+def quality_series(log: FastLog) -> tuple[I64, npt.NDArray[np.int64]]:
+    """(publish time, fix quality) from ``/gnss/quality``, else mapped from ``/gnss/fix``'s status."""
     q = log.topics.get("/gnss/quality")
     if q is not None and len(q):
         # header + quality come first: decode just that prefix of each message
         return q.publish_time, np.asarray([quality_of(b) for b in q.payloads()], dtype=np.int64)
     fix = log.topics.get("/gnss/fix")
     if fix is not None and len(fix):
-        arr = _fixed(fix)
+        arr = topic_fields(fix)
         return fix.publish_time, np.array(
             [NAVSAT_TO_QUALITY.get(int(s), 0) for s in arr["status.status"]], dtype=np.int64
         )
@@ -202,7 +204,7 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
     if wheel not in tires or camera not in cams:
         raise LogFormatError(f"{path}: wheel {wheel!r} / camera {camera!r} not in log (have {tires} / {cams})")
     tac_topic = log.topics[f"/tire/{wheel}/accel"]
-    tac = _fixed(tac_topic)
+    tac = topic_fields(tac_topic)
     t_tac = stamp_ns(tac) if len(tac) else np.zeros(0, dtype=np.int64)
     acc = (
         np.stack([tac["linear_acceleration.x"], tac["linear_acceleration.y"], tac["linear_acceleration.z"]], axis=1)
@@ -210,15 +212,15 @@ def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Stre
         else np.zeros((0, 3))
     )
     order = np.argsort(t_tac, kind="stable")
-    vel = _fixed(log.topics["/gnss/velocity"])
+    vel = topic_fields(log.topics["/gnss/velocity"])
     ve, vn = vel["twist.twist.linear.x"], vel["twist.twist.linear.y"]
     t_vel = stamp_ns(vel)
-    qt, q = _quality(log)
+    qt, q = quality_series(log)
     frames = log.topics[f"/camera/{camera}/image/compressed"]
-    label_t, labels = _labels(log)
+    label_t, labels = label_series(log)
     fix_t, fix_lla = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
     if "/gnss/fix" in log.topics and len(log.topics["/gnss/fix"]):
-        fx = _fixed(log.topics["/gnss/fix"])
+        fx = topic_fields(log.topics["/gnss/fix"])
         fix_t, fix_lla = stamp_ns(fx), np.stack([fx["latitude"], fx["longitude"], fx["altitude"]], axis=1)
     geometry = json.loads(log.metadata.get("sov_session", {}).get("geometry", "{}") or "{}")
     return Streams(
@@ -277,7 +279,8 @@ def _truth_labels(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
     return truth.publish_time[changes], labels
 
 
-def _labels(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
+def label_series(log: FastLog) -> tuple[I64, list[tuple[str, str]]]:
+    """(stamp, (road type, lighting)) from ``/sov/labels``, else from ``/sim/truth``."""
     lab = log.topics.get("/sov/labels")
     if lab is None or not len(lab):
         return _truth_labels(log)

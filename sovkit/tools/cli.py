@@ -6,7 +6,7 @@ import argparse
 import importlib
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from sovkit import __version__
 from sovkit.errors import SovError
@@ -49,6 +49,21 @@ def build_parser() -> argparse.ArgumentParser:
     for module in iter_modules(COMMANDS):
         module.add_parser(sub)  # type: ignore[attr-defined]
     return parser
+
+
+def positive(what: str) -> Callable[[str], float]:
+    """An argparse ``type`` that accepts numbers > 0 and otherwise says "expected a positive ``what``"."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"{text}: expected a positive {what}")
+        return value
+
+    return parse
 
 
 def iter_modules(names: Sequence[str]) -> list[object]:

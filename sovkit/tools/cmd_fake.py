@@ -14,7 +14,7 @@ import yaml
 from sovkit.errors import ConfigError
 from sovkit.sim.fakes.tire import FakeTire, TireFaults
 from sovkit.tools.cli import iter_modules
-from sovkit.tools.signals import on_stop_signal
+from sovkit.tools.signals import from_options, serve
 
 FAKE_DEVICES = [
     "sovkit.tools.cmd_fake_gnss",
@@ -31,30 +31,12 @@ def run_tire(args: argparse.Namespace) -> int:
         return run_can_tire(args)
     link = Path(args.link)
     link.parent.mkdir(parents=True, exist_ok=True)
-    faults = TireFaults(
-        drop_every=args.drop_every,
-        corrupt_every=args.corrupt_every,
-        garbage_every=args.garbage_every,
-        jitter_ms=args.jitter_ms,
-        drift_ppm=args.drift_ppm,
-        counter_start_us=args.counter_start_us,
-        reset_at=args.reset_at,
-        reset_count=args.reset_count,
-        reset_every=args.reset_every,
-        corrupt_time_every=args.corrupt_time_every,
-        unplug_at=args.unplug_at,
-        unplug_for=args.unplug_for,
-    )
+    faults = from_options(TireFaults, args)
     fake = FakeTire(
         link, rate=args.rate, frame_samples=args.frame_samples, fmt=args.format, faults=faults, seed=args.seed
     )
 
-    on_stop_signal(fake.stop)
-    print(f"fake tire on {link} -> {fake.pty.slave_name or 'pty'} at {args.rate} Hz", flush=True)
-    report = fake.run(args.seconds)
-    if args.report:
-        report.save(args.report)
-    return 0
+    return serve(fake, f"fake tire on {link} -> {fake.pty.slave_name or 'pty'} at {args.rate} Hz", args)
 
 
 def run_can_tire(args: argparse.Namespace) -> int:
@@ -97,21 +79,7 @@ def run_can_tire(args: argparse.Namespace) -> int:
             raise ConfigError("--unplug-at needs --slcan-link (a bus has no cable to pull)")
         sink, where = BusSink(interface, channel, fd=fd, **_options(args.can_option)), args.can
     tick_ns = layout.time_tick_ns
-    faults = CanFaults(
-        drop_every=args.drop_every,
-        bad_dlc_every=args.bad_dlc_every,
-        unknown_every=args.unknown_every,
-        error_every=args.error_every,
-        bus_off_at=args.bus_off_at,
-        jitter_ms=args.jitter_ms,
-        drift_ppm=args.drift_ppm,
-        counter_start=args.counter_start_us * 1000 // tick_ns,
-        reset_at=args.reset_at,
-        unplug_at=args.unplug_at,
-        unplug_for=args.unplug_for,
-        stall_at=args.stall_at,
-        stall_for=args.stall_for,
-    )
+    faults = from_options(CanFaults, args, counter_start=args.counter_start_us * 1000 // tick_ns)
     try:
         fake = FakeCanTire(
             sink, layout, rate=args.rate, frame_samples=args.frame_samples, faults=faults, seed=args.seed
@@ -119,15 +87,8 @@ def run_can_tire(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
 
-    on_stop_signal(fake.stop)
-    print(f"fake tire ({layout.message.name} 0x{layout.frame_id:X}) on {where} at {args.rate} Hz", flush=True)
-    try:
-        report = fake.run(args.seconds)
-    except Exception as exc:  # python-can refuses the bus (no vcan, bad group, ...)
-        raise ConfigError(f"cannot send on {where}: {exc}") from exc
-    if args.report:
-        report.save(args.report)
-    return 0
+    banner = f"fake tire ({layout.message.name} 0x{layout.frame_id:X}) on {where} at {args.rate} Hz"
+    return serve(fake, banner, args, refused_on=where)
 
 
 def _options(items: list[str]) -> dict[str, int | float | str | bool]:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from sovkit.errors import ConfigError
-from sovkit.tools.signals import on_stop_signal
+from sovkit.tools.signals import from_options, serve
 
 
 def run_gnss(args: argparse.Namespace) -> int:
@@ -28,13 +28,7 @@ def run_gnss(args: argparse.Namespace) -> int:
     trajectory = load_trajectory(args.trajectory) if args.trajectory else None
     link = Path(args.link)
     link.parent.mkdir(parents=True, exist_ok=True)
-    faults = GnssFaults(
-        bad_checksum_every=args.bad_checksum_every,
-        truncate_every=args.truncate_every,
-        garbage_every=args.garbage_every,
-        unplug_at=args.unplug_at,
-        unplug_for=args.unplug_for,
-    )
+    faults = from_options(GnssFaults, args)
     fake = FakeGnss(
         link,
         rate=args.rate,
@@ -52,13 +46,8 @@ def run_gnss(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
 
-    on_stop_signal(fake.stop)
     source = args.nmea_file or args.trajectory or "built-in trajectory"
-    print(f"fake gnss on {link}: {source} at {args.rate:g} Hz", flush=True)
-    report = fake.run(args.seconds)
-    if args.report:
-        report.save(args.report)
-    return 0
+    return serve(fake, f"fake gnss on {link}: {source} at {args.rate:g} Hz", args)
 
 
 def add_parser(devices: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

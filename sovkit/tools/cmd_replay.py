@@ -6,6 +6,7 @@ import argparse
 import threading
 from pathlib import Path
 
+from sovkit.tools.cli import positive
 from sovkit.tools.signals import on_stop_signal
 
 
@@ -36,13 +37,6 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _speed(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text}: expected a positive factor")
-    return value
-
-
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command."""
     p = sub.add_parser(
@@ -56,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("log", help="MCAP log recorded by sovkit, a CAN log (.asc, .blf, ...) or an NMEA text log")
     p.add_argument("--rig-out", required=True, help="where to write the rig file for `sov record`")
     p.add_argument("--link-dir", help="directory for the port links and camera frames (default: beside the rig)")
-    p.add_argument("--speed", type=_speed, default=1.0, help="replay this many times faster (default 1)")
+    p.add_argument("--speed", type=positive("factor"), default=1.0, help="replay this many times faster (default 1)")
     p.add_argument(
         "--can",
         metavar="INTERFACE:CHANNEL",

@@ -9,6 +9,7 @@ from pathlib import Path
 from sovkit.acquisition.session import manifest_path, resolve_parts
 from sovkit.errors import ConfigError, LogExistsError
 from sovkit.sim.scenario import load_scenario, packaged_scenario
+from sovkit.tools.cli import positive
 from sovkit.tools.info import format_info, log_info
 
 
@@ -78,13 +79,6 @@ def sim_files(out: Path, args: argparse.Namespace) -> list[Path]:
     return resolve_parts(manifest_path(out))
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"{text}: expected a positive number of seconds")
-    return value
-
-
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command."""
     p = sub.add_parser(
@@ -97,7 +91,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("scenario", nargs="?", help="scenario file (YAML); default: the packaged 'default'")
     p.add_argument("--packaged", metavar="NAME", help="a packaged scenario by name (default, night, stop-and-go)")
     p.add_argument("--out", "-o", required=True, help="output log (never overwritten)")
-    p.add_argument("--duration", "-d", type=_positive, help="seconds of drive (default: the speed profile once)")
+    p.add_argument(
+        "--duration",
+        "-d",
+        type=positive("number of seconds"),
+        help="seconds of drive (default: the speed profile once)",
+    )
     p.add_argument("--width", type=int, help="camera width in pixels (overrides the scenario)")
     p.add_argument("--height", type=int, help="camera height in pixels (overrides the scenario)")
     p.add_argument("--t0-ns", type=int, help="host time of scenario t = 0 (default: the scenario's, else now)")

@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.alignment.odometry import enu_from_wgs84
-from sovkit.alignment.streams import _fixed, _labels, _quality, stream_fields
+from sovkit.alignment.streams import STREAM_TOPICS, label_series, quality_series, stream_fields, topic_fields
 from sovkit.errors import LogFormatError
 from sovkit.schemas.cdr_layout import stamp_ns
 
@@ -35,15 +35,6 @@ QUALITY_NAMES = {
 }
 QUALITY_COLORS = {0: "#000000", 1: "#d62728", 2: "#ff7f0e", 3: "#9467bd", 4: "#2ca02c", 5: "#1f77b4", 6: "#8c564b"}
 MAX_POINTS = 20_000  # line plots above this many samples draw a min/max envelope per bucket
-PLOT_TOPICS = (
-    "/tire/*/accel",
-    "/gnss/velocity",
-    "/gnss/fix",
-    "/gnss/quality",
-    "/camera/*/image/compressed",
-    "/sov/labels",
-    "/sim/truth",
-)
 
 
 def _t0(log: FastLog) -> int:
@@ -73,7 +64,7 @@ def _save(fig: Any, path: Path) -> Path:
 
 
 def _plot_tactile(plt: Any, wheel: str, arr: TopicArrays, t0: int, out: Path) -> list[Path]:
-    tac = _fixed(arr)
+    tac = topic_fields(arr)
     t = stamp_ns(tac)
     order = np.argsort(t, kind="stable")
     t = t[order]
@@ -116,12 +107,12 @@ def _plot_tactile(plt: Any, wheel: str, arr: TopicArrays, t0: int, out: Path) ->
 
 def _plot_gnss(plt: Any, log: FastLog, t0: int, out: Path) -> list[Path]:
     vel = log.topics.get("/gnss/velocity")
-    qt, q = _quality(log)
+    qt, q = quality_series(log)
     if (vel is None or not len(vel)) and not len(q):
         return []
     fig, (ax_v, ax_q) = plt.subplots(2, 1, figsize=(12, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     if vel is not None and len(vel):
-        v = _fixed(vel)
+        v = topic_fields(vel)
         speed = np.hypot(v["twist.twist.linear.x"], v["twist.twist.linear.y"])
         ax_v.plot((stamp_ns(v) - t0) / 1e9, speed * 3.6, lw=1)
     ax_v.set_ylabel("speed [km/h]")
@@ -142,15 +133,15 @@ def _plot_track(plt: Any, log: FastLog, out: Path) -> list[Path]:
     fix = log.topics.get("/gnss/fix")
     if fix is None or not len(fix):
         return []
-    fx = _fixed(fix)
+    fx = topic_fields(fix)
     ok = np.isfinite(fx["latitude"]) & (fx["status.status"] >= 0)
     if not ok.any():
         return []
     t = stamp_ns(fx)[ok]
     enu = enu_from_wgs84(fx["latitude"][ok], fx["longitude"][ok], fx["altitude"][ok])
-    qt, q = _quality(log)
+    qt, q = quality_series(log)
     q_at = q[np.clip(np.searchsorted(qt, t, side="right") - 1, 0, None)] if len(q) else np.zeros(len(t), int)
-    label_t, labels = _labels(log)
+    label_t, labels = label_series(log)
     fig, (ax_q, ax_l) = plt.subplots(1, 2, figsize=(14, 6.5))
     for k in sorted(set(q_at.tolist())):
         m = q_at == k
@@ -275,9 +266,14 @@ def plot_log(path: str | Path, out: str | Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     path, out = Path(path), Path(out)
-    log = read_topics(path, PLOT_TOPICS, fields=stream_fields(), payload_topics=PLOT_TOPICS[:4] + PLOT_TOPICS[5:])
+    log = read_topics(
+        path,
+        STREAM_TOPICS,
+        fields=stream_fields(),
+        payload_topics=[t for t in STREAM_TOPICS if not t.startswith("/camera/")],
+    )
     if not any(len(a) for a in log.topics.values()):
-        raise LogFormatError(f"{path}: none of the plotted topics ({', '.join(PLOT_TOPICS[:5])}) has messages")
+        raise LogFormatError(f"{path}: none of the plotted topics ({', '.join(STREAM_TOPICS[:5])}) has messages")
     out.mkdir(parents=True, exist_ok=True)
     t0 = _t0(log)
     paths: list[Path] = []
