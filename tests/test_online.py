@@ -22,6 +22,7 @@ import yaml
 from sovkit.acquisition.reader import LogReader
 from sovkit.alignment.pipeline import align_log
 from sovkit.alignment.windows import WindowParams
+from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.registry import decoder
 from sovkit.tools.cli import main
 from tests.conftest import sov_cmd, wait_for
@@ -85,14 +86,19 @@ def read(path: Path) -> dict[str, Any]:
     reader = LogReader(path)
     out: dict[str, Any] = {"count": {}, "predicted": [], "score": [], "score_time": []}
     pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
+    tire: list[bytes] = []
     for ch, m in reader.messages():
         out["count"][ch.topic] = out["count"].get(ch.topic, 0) + 1
-        if ch.topic == "/vtsyn/predicted":
+        if ch.topic == "/tire/fr/accel":
+            tire.append(m.data)
+        elif ch.topic == "/vtsyn/predicted":
             out["predicted"].append(pred(m.data))
         elif ch.topic == "/vtsyn/score":
             out["score"].append(score(m.data))
             out["score_time"].append(m.log_time)
     meta = reader.contents.metadata
+    out["tire_stamps"] = ImuCodec("tire_fr").decode(tire)[0] if tire else np.zeros(0, np.int64)
+    out["start_ns"] = int(meta["sov_session"]["start_ns"])
     out["summary"] = json.loads(meta["sov_session_summary"]["devices"])
     out["predict"] = json.loads(meta.get("sov_predict", {}).get("counters", "{}"))
     return out
@@ -223,12 +229,15 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
         d = log["summary"]
         assert d["recorder"]["dropped"] == 0
         assert d["tire_fr"]["samples_lost"] == d["tire_fr"]["gaps"] == d["gnss"]["epochs_missed"] == 0
-    rate = {k: log["count"]["/tire/fr/accel"] / RECORD_S for k, log in (("plain", plain), ("live", live))}
-    assert rate["live"] == pytest.approx(rate["plain"], rel=0.03)  # both ~500 Hz minus the held last 2 s
+    for log in (plain, live):  # every sample of the 500 Hz tire from before the start (the pty's backlog,
+        t = log["tire_stamps"]  # which grows with the time to open: ~1 s plain, more with --predict) to the end
+        assert (len(t) - 1) / ((t[-1] - t[0]) / 1e9) == pytest.approx(500.0, rel=2e-3)
+        assert t[0] < log["start_ns"] + 0.5e9 and t[-1] > log["start_ns"] + (RECORD_S - 2.5) * 1e9
     for topic in ("/gnss/velocity", "/tire/fr/raw"):
         assert live["count"][topic] == pytest.approx(plain["count"][topic], rel=0.05)
-    # the fake camera renders on the recorder's CPU: a starved one drops frames, counted; the exposures
-    # it accounts for (recorded + counted drops) are the same with and without --predict
+    # the fake camera renders on the recorder's CPU (its road textures built at open, before the clock
+    # starts): a starved one drops frames, counted; the exposures it accounts for (recorded + counted
+    # drops) are the same with and without --predict (301 and 301 under a busy loop since the open fix)
     exposures = {k: log["summary"]["front"]["frames"] + log["summary"]["front"]["frames_dropped"] for k, log in
                  (("plain", plain), ("live", live))}  # fmt: skip
     assert exposures["live"] == pytest.approx(exposures["plain"], rel=0.05)

@@ -77,6 +77,7 @@ class FakeSource:
         self.sim_path = config.device[4:] if config.device.startswith("sim:") else ""
         self.path = Path(config.device)
         self._sim_class: Any = None
+        self._sim_source: Any = None  # built by open(): the road surface and first textures take seconds
         if self.sim_path:
             try:
                 self._sim_class = importlib.import_module(SIM_MODULE).SimFrameSource
@@ -103,6 +104,10 @@ class FakeSource:
         if self.sim_path:
             if not Path(self.sim_path).is_file():
                 raise DeviceError(f"{self.name}: no scenario file {self.sim_path}")
+            if self._sim_source is not None:
+                self._sim_source.close()
+            # before the recording's clock starts (the recorder opens every device first)
+            self._sim_source = self._sim_class(self.sim_path, c.width, c.height, c.fps)
         elif self.path.is_dir():
             self.kind = "folder"
             files = jpeg_files(self.path)
@@ -142,8 +147,7 @@ class FakeSource:
             self.loops += 1
 
     def _sim(self, t0_ns: int) -> Iterator[tuple[bytes, int | None, int]]:
-        c = self.config
-        source = self._sim_class(self.sim_path, c.width, c.height, c.fps, t0_ns)
+        source = self._sim_source.start(t0_ns)
         for index, (jpeg, true_ns) in enumerate(source):
             yield jpeg, int(true_ns), index
 
@@ -187,8 +191,10 @@ class FakeSource:
         self.ended = True
 
     def close(self) -> None:
-        """Write the report (if configured)."""
+        """Stop the simulator's texture thread; write the report (if configured)."""
         c = self.config
+        if self._sim_source is not None:
+            self._sim_source.close()
         if c.report is None or not self._opened:
             return
         report = {
