@@ -69,8 +69,9 @@ def _only_camera_frames_dropped(log: Path) -> None:
     built in the frame loop, it began 1-4 s late under load: 9 frames of 120): a stall of the
     process longer than its queue of BUFFERS frames (seen: 280 ms on a loaded 2-core machine) or
     a CPU too busy to render 30 fps (19 frames kept, 17 dropped in 4 s with a CPU-bound process
-    and another real-time test beside it) loses frames, counted as a real camera's would be. The tires and the receiver, whose fakes run in another process behind
-    ptys and an slcan adapter, must have lost nothing.
+    and another real-time test beside it) loses frames, counted as a real camera's would be. The
+    tires and the receiver, whose fakes run in another process behind ptys and an slcan adapter,
+    must have lost nothing.
     """
     devices = log_info(log).devices
     for name, stats in devices.items():
