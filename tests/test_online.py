@@ -98,7 +98,7 @@ def read(path: Path) -> dict[str, Any]:
             out["score_time"].append(m.log_time)
     meta = reader.contents.metadata
     out["tire_stamps"] = ImuCodec("tire_fr").decode(tire)[0] if tire else np.zeros(0, np.int64)
-    out["start_ns"] = int(meta["sov_session"]["start_ns"])
+    out["start_ns"] = int(meta.get("sov_session", {}).get("start_ns", 0))  # the recording's start
     out["summary"] = json.loads(meta["sov_session_summary"]["devices"])
     out["predict"] = json.loads(meta.get("sov_predict", {}).get("counters", "{}"))
     return out
