@@ -23,6 +23,6 @@ def test_one_second_stall_on_the_classic_counter_is_not_a_reset(tmp_path: Path) 
     log = read_log(out)
     assert stats["resets"] == 0
     assert stats["samples_lost"] == 0 and stats["late_frames"] == 0
-    # every sample once, in order, stamped within 0.5 ms of its truth: the stalled ones too
+    # every sample once, in order, stamped within 1 ms of its truth (STAMP_LIMIT_NS): the stalled ones too
     n = check_against_truth(report.__dict__, log, stats, session_anchors(log))
     assert n > 0.95 * 500 * 3.5
