@@ -87,8 +87,10 @@ def read(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"count": {}, "predicted": [], "score": [], "score_time": []}
     pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
     tire: list[bytes] = []
+    out["publish"] = publish = {}
     for ch, m in reader.messages():
         out["count"][ch.topic] = out["count"].get(ch.topic, 0) + 1
+        publish.setdefault(ch.topic, []).append(m.publish_time)
         if ch.topic == "/tire/fr/accel":
             tire.append(m.data)
         elif ch.topic == "/vtsyn/predicted":
@@ -233,8 +235,16 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
         t = log["tire_stamps"]  # which grows with the time to open: ~1 s plain, more with --predict) to the end
         assert (len(t) - 1) / ((t[-1] - t[0]) / 1e9) == pytest.approx(500.0, rel=2e-3)
         assert t[0] < log["start_ns"] + 0.5e9 and t[-1] > log["start_ns"] + (RECORD_S - 2.5) * 1e9
-    for topic in ("/gnss/velocity", "/tire/fr/raw"):
-        assert live["count"][topic] == pytest.approx(plain["count"][topic], rel=0.05)
+    # the same messages in the same stretch of each recording (its start + 0.5 s to + 7.5 s, by publish time:
+    # the measured time; whole-log counts differ by the backlog before the ports opened, 13 epochs once)
+    lo, hi, span = 0.5e9, (RECORD_S - 2.5) * 1e9, RECORD_S - 3.0
+    inside = {k: {t: sum(log["start_ns"] + lo <= x < log["start_ns"] + hi for x in log["publish"][t])
+                  for t in ("/gnss/velocity", "/tire/fr/accel", "/tire/fr/raw")}
+              for k, log in (("plain", plain), ("live", live))}  # fmt: skip
+    for k in ("plain", "live"):
+        assert inside[k]["/gnss/velocity"] == pytest.approx(20 * span, abs=1), inside  # 20 Hz receiver
+        assert inside[k]["/tire/fr/accel"] == pytest.approx(500 * span, abs=1), inside
+        assert inside[k]["/tire/fr/raw"] == pytest.approx(inside["plain"]["/tire/fr/raw"], abs=7), inside
     # the fake camera renders on the recorder's CPU (its road textures built at open, before the clock
     # starts): a starved one drops frames, counted; the exposures it accounts for (recorded + counted
     # drops) are the same with and without --predict (301 and 301 under a busy loop since the open fix)
