@@ -12,7 +12,8 @@ time as a hint, and a counter that jumps (device reset) starts a new segment.
 
 Corners the model survives by construction: a short counter (16 bits at 10 µs wraps every
 655 ms) whose host hint is inflated by a host stall is unwrapped as the next contiguous
-step when its step matches the recent ones (a stall is latency, not a reset); an
+step when its step matches the recent ones, or is a whole multiple of them (frames lost in
+the stall) that one more wrap cannot explain (a stall is latency, not a reset); an
 observation behind the newest device time (late, or a corrupted counter) is reported as
 ``late`` and never enters the fit, and two in a row are a reset; the fits of ended
 segments stay for ``retain_ns`` of host time, and the current fit is always stored
@@ -32,6 +33,7 @@ MAX_DRIFT = 2e-3  # |drift| above 2000 ppm is not a crystal, it is a bad fit
 DRIFT_PRIOR = 100e-6  # typical crystal tolerance; short fits are shrunk towards zero drift
 NOISE_FLOOR_NS = 20_000.0
 MAX_RETAINED = 4096  # ended segments kept at most (a burst of resets inside the hold)
+MAX_LOST_STEPS = 16  # frames lost inside a host stall that a short counter still bridges
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,9 +144,30 @@ class ClockModel:
             # the next frame after a pause: take the step, not the host's elapsed time, which
             # a host stall inflates (a gap of whole wraps plus one step is not resolvable)
             return self._last_ticks + delta, True
+        if self._lost_frames_in_a_stall(delta, host_ns):
+            return self._last_ticks + delta, True
         expected = (host_ns - self._last_host) / self.tick_ns
         delta += round((expected - delta) / wrap) * wrap
         return self._last_ticks + delta, False
+
+    def _lost_frames_in_a_stall(self, delta: int, host_ns: int) -> bool:
+        """A step of 2..MAX_LOST_STEPS whole steps (to a tick each) that a wrap more cannot explain.
+
+        A host stall of over half a wrap that also lost a frame or a few (a 510 ms stall of
+        the reader with one frame dropped: 2 steps of a 655 ms counter) would otherwise be
+        rounded to the next wrap, which puts the device ahead of the host, so it was taken for
+        a reset and the lost samples went uncounted. The device cannot have run a wrap more
+        than the host's elapsed time plus the last frame's latency, so when that rules the
+        wrap out and the step is a whole multiple of the recent ones, it is frames lost.
+        """
+        step, wrap_ns = self._step, self.wrap_ns
+        if not step or wrap_ns is None or step >= (self.wrap_ticks or 0) // 4:
+            return False
+        k = round(delta / step)
+        if not 2 <= k <= MAX_LOST_STEPS or abs(delta - k * step) > max(2, k):
+            return False
+        elapsed = host_ns - self._last_host
+        return delta * self.tick_ns + wrap_ns > elapsed + max(self.last_latency_ns, 0) + self.max_lead_ns
 
     def observe(self, raw_ticks: int, host_ns: int) -> Observation:
         """Add one (device counter, host receive time) pair; return the unwrapped time."""

@@ -62,6 +62,29 @@ def test_u16_counter_through_a_one_second_host_stall() -> None:
     assert model.stalls > 0 and model.resets == 0
 
 
+def test_u16_counter_through_a_half_second_stall_that_also_lost_a_frame() -> None:
+    """Seen under load: a 510 ms reader stall with one frame dropped was read as a wrap more, then a reset."""
+    model = ClockModel(tick_ns=10_000, wrap_ticks=1 << 16)
+    stream = []
+    for i in range(600):  # 1.2 s at 500 Hz, 0.1-0.3 ms latency
+        t = i * 2 * MS
+        stream.append(model.observe((t // 10_000) % (1 << 16), HOST0 + t + 100_000 + (i % 3) * 100_000))
+    t_last = 599 * 2 * MS
+    stall_end = HOST0 + t_last + 510 * MS
+    for lost in (1, 3):  # frames 600 (and 601, 602 in the second stall) never arrive
+        first = t_last + (lost + 1) * 2 * MS
+        for j in range(100):  # the backlog after the stall, then live frames
+            dev = first + j * 2 * MS
+            obs = model.observe((dev // 10_000) % (1 << 16), max(stall_end, HOST0 + dev + 100_000))
+            assert not obs.reset and obs.device_ns == dev, (lost, j)
+        t_last = first + 99 * 2 * MS
+        stall_end = HOST0 + t_last + 560 * MS
+    assert model.resets == 0 and model.stalls > 0
+    # a real reset still is one: a counter far from any whole number of steps
+    t = t_last + 2 * MS
+    assert model.observe(((t // 10_000) + 20_017) % (1 << 16), HOST0 + t + 100_000).reset
+
+
 def test_segment_and_fit_are_consistent_for_a_reader_thread() -> None:
     """stats() reads ``fit`` from the recorder thread while the reader thread resets the model."""
     model = ClockModel()
