@@ -7,8 +7,9 @@ observation with the smallest latency and fits the line under all those minima t
 closest to them on average (an edge of their lower convex hull, so late buckets cannot
 pull it); the slope is shrunk towards zero while the fit is short and noisy (100 ppm
 prior), and the offset puts the line through the lowest point. Old buckets leave a sliding window,
-so a slowly changing drift is followed. Counters are unwrapped with the host's elapsed
-time as a hint, and a counter that jumps (device reset) starts a new segment.
+so a slowly changing drift is followed. Counters are unwrapped with the fit as the hint
+(as many wraps as keep the frame at or behind the host's time: the least latency), and a
+counter that jumps (device reset) starts a new segment.
 
 Corners the model survives by construction: a short counter (16 bits at 10 µs wraps every
 655 ms) whose host hint is inflated by a host stall is unwrapped as the next contiguous
@@ -23,6 +24,7 @@ before the segment number moves, so a reader in another thread never misses it.
 from __future__ import annotations
 
 import itertools
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -146,9 +148,16 @@ class ClockModel:
             return self._last_ticks + delta, True
         if self._lost_frames_in_a_stall(delta, host_ns):
             return self._last_ticks + delta, True
-        expected = (host_ns - self._last_host) / self.tick_ns
-        delta += round((expected - delta) / wrap) * wrap
-        return self._last_ticks + delta, False
+        if self.segment < 0 or self.wrap_ns is None:
+            expected = (host_ns - self._last_host) / self.tick_ns
+            return self._last_ticks + delta + round((expected - delta) / wrap) * wrap, False
+        # as many wraps as keep the frame at or behind the host's time through the fit (a
+        # latency is never negative): the reading with the least latency. The host's time since
+        # the last frame is no hint inside a backlog, where the frames of a stall arrive together
+        fit = self._fits[self.segment]
+        ahead = int(fit.to_host((self._last_ticks + delta - self._base_ticks) * self.tick_ns)) - host_ns
+        wraps = math.floor((self.max_lead_ns - ahead) / (self.wrap_ns * (1.0 + fit.drift)))
+        return self._last_ticks + delta + wraps * wrap, False
 
     def _lost_frames_in_a_stall(self, delta: int, host_ns: int) -> bool:
         """A step of 2..MAX_LOST_STEPS whole steps (to a tick each) that a wrap more cannot explain.

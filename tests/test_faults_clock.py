@@ -85,6 +85,25 @@ def test_u16_counter_through_a_half_second_stall_that_also_lost_a_frame() -> Non
     assert model.observe(((t // 10_000) + 20_017) % (1 << 16), HOST0 + t + 100_000).reset
 
 
+def test_u16_counter_after_a_stall_whose_backlog_overflowed() -> None:
+    """A 500 ms stall whose buffer kept only its first 100 ms: the backlog arrives at once, then
+    a frame 402 ms of device time later but 2 ms of host time after the backlog. The host's
+    time since the last frame (the old hint) rounded that to one wrap back: late twice, a reset."""
+    model = ClockModel(tick_ns=10_000, wrap_ticks=1 << 16)
+    for i in range(600):  # 1.2 s at 500 Hz
+        t = i * 2 * MS
+        model.observe((t // 10_000) % (1 << 16), HOST0 + t + 100_000)
+    t0 = 599 * 2 * MS
+    for j in range(1, 51):  # the first 100 ms of the stall, delivered when it ends
+        dev = t0 + j * 2 * MS
+        assert not model.observe((dev // 10_000) % (1 << 16), HOST0 + t0 + 500 * MS).reset
+    for j in range(251, 400):  # 200 frames lost in the full buffer, then live frames
+        dev = t0 + j * 2 * MS
+        obs = model.observe((dev // 10_000) % (1 << 16), HOST0 + dev + 100_000)
+        assert not obs.reset and not obs.late and obs.device_ns == dev, j
+    assert model.resets == 0 and model.late == 0
+
+
 def test_segment_and_fit_are_consistent_for_a_reader_thread() -> None:
     """stats() reads ``fit`` from the recorder thread while the reader thread resets the model."""
     model = ClockModel()
