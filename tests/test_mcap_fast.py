@@ -116,7 +116,7 @@ def test_variable_length_messages_have_no_fixed_layout() -> None:
 
 def test_decoded_columns_equal_the_generic_decoder_and_sov_labels_are_read(tmp_path: Path) -> None:
     from sovkit.acquisition.writer import LogWriter
-    from sovkit.alignment.streams import _labels, stream_fields
+    from sovkit.alignment.streams import label_series, stream_fields
     from sovkit.record import Record, TopicSpec
     from sovkit.schemas.registry import decoder, encoder, header
 
@@ -136,5 +136,5 @@ def test_decoded_columns_equal_the_generic_decoder_and_sov_labels_are_read(tmp_p
         for t, road, light in ((200, "gravel", "night"), (100, "asphalt", "day")):
             data = enc({"header": header(t, ""), "distance_m": -1.0, "road_type": road, "lighting": light, "text": ""})
             w.write(Record("/sov/labels", t, t, data))
-    t, labels = _labels(read_topics(labelled))
+    t, labels = label_series(read_topics(labelled))
     assert t.tolist() == [100, 200] and labels == [("asphalt", "day"), ("gravel", "night")]
