@@ -146,8 +146,6 @@ class ClockModel:
             # the next frame after a pause: take the step, not the host's elapsed time, which
             # a host stall inflates (a gap of whole wraps plus one step is not resolvable)
             return self._last_ticks + delta, True
-        if self._lost_frames_in_a_stall(delta, host_ns):
-            return self._last_ticks + delta, True
         if self.segment < 0 or self.wrap_ns is None:
             expected = (host_ns - self._last_host) / self.tick_ns
             return self._last_ticks + delta + round((expected - delta) / wrap) * wrap, False
@@ -157,26 +155,23 @@ class ClockModel:
         fit = self._fits[self.segment]
         ahead = int(fit.to_host((self._last_ticks + delta - self._base_ticks) * self.tick_ns)) - host_ns
         wraps = math.floor((self.max_lead_ns - ahead) / (self.wrap_ns * (1.0 + fit.drift)))
+        if wraps == 0 and self._whole_steps(delta):
+            return self._last_ticks + delta, True  # frames lost inside a stall: latency, not a reset
         return self._last_ticks + delta + wraps * wrap, False
 
-    def _lost_frames_in_a_stall(self, delta: int, host_ns: int) -> bool:
-        """A step of 2..MAX_LOST_STEPS whole steps (to a tick each) that a wrap more cannot explain.
+    def _whole_steps(self, delta: int) -> bool:
+        """``delta`` is 2..MAX_LOST_STEPS recent steps, to a tick each.
 
-        A host stall of over half a wrap that also lost a frame or a few (a 510 ms stall of
-        the reader with one frame dropped: 2 steps of a 655 ms counter) would otherwise be
-        rounded to the next wrap, which puts the device ahead of the host, so it was taken for
-        a reset and the lost samples went uncounted. The device cannot have run a wrap more
-        than the host's elapsed time plus the last frame's latency, so when that rules the
-        wrap out and the step is a whole multiple of the recent ones, it is frames lost.
+        With no wrap possible, a step like that after a stall of over half a wrap is frames
+        lost in the stall (a 510 ms reader stall with one frame dropped: 2 steps of a 655 ms
+        counter); without this rule the latency above ``max_latency_ns`` made it a reset, and
+        a reset does not count lost samples.
         """
-        step, wrap_ns = self._step, self.wrap_ns
-        if not step or wrap_ns is None or step >= (self.wrap_ticks or 0) // 4:
+        step = self._step
+        if not step or step >= (self.wrap_ticks or 0) // 4:
             return False
         k = round(delta / step)
-        if not 2 <= k <= MAX_LOST_STEPS or abs(delta - k * step) > max(2, k):
-            return False
-        elapsed = host_ns - self._last_host
-        return delta * self.tick_ns + wrap_ns > elapsed + max(self.last_latency_ns, 0) + self.max_lead_ns
+        return 2 <= k <= MAX_LOST_STEPS and abs(delta - k * step) <= max(2, k)
 
     def observe(self, raw_ticks: int, host_ns: int) -> Observation:
         """Add one (device counter, host receive time) pair; return the unwrapped time."""
