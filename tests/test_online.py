@@ -22,7 +22,9 @@ import yaml
 from sovkit.acquisition.reader import LogReader
 from sovkit.alignment.pipeline import align_log
 from sovkit.alignment.windows import WindowParams
+from sovkit.drivers.tire.frame import FrameV1Parser
 from sovkit.schemas.imu import ImuCodec
+from sovkit.schemas.raw import RawChunkCodec
 from sovkit.schemas.registry import decoder
 from sovkit.tools.cli import main
 from tests.conftest import sov_cmd, wait_for
@@ -87,12 +89,16 @@ def read(path: Path) -> dict[str, Any]:
     out: dict[str, Any] = {"count": {}, "predicted": [], "score": [], "score_time": []}
     pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
     tire: list[bytes] = []
+    raw: list[bytes] = []  # the tire's bytes exactly as read, one chunk a read
+    raw_codec = RawChunkCodec("tire_fr")
     out["publish"] = publish = {}
     for ch, m in reader.messages():
         out["count"][ch.topic] = out["count"].get(ch.topic, 0) + 1
         publish.setdefault(ch.topic, []).append(m.publish_time)
         if ch.topic == "/tire/fr/accel":
             tire.append(m.data)
+        elif ch.topic == "/tire/fr/raw":
+            raw.append(raw_codec.decode(m.data)[1])
         elif ch.topic == "/vtsyn/predicted":
             out["predicted"].append(pred(m.data))
         elif ch.topic == "/vtsyn/score":
@@ -100,6 +106,7 @@ def read(path: Path) -> dict[str, Any]:
             out["score_time"].append(m.log_time)
     meta = reader.contents.metadata
     out["tire_stamps"] = ImuCodec("tire_fr").decode(tire)[0] if tire else np.zeros(0, np.int64)
+    out["raw_chunks"] = raw
     out["start_ns"] = int(meta.get("sov_session", {}).get("start_ns", 0))  # the recording's start
     out["summary"] = json.loads(meta["sov_session_summary"]["devices"])
     out["predict"] = json.loads(meta.get("sov_predict", {}).get("counters", "{}"))
@@ -239,12 +246,23 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
     # the measured time; whole-log counts differ by the backlog before the ports opened, 13 epochs once)
     lo, hi, span = 0.5e9, (RECORD_S - 2.5) * 1e9, RECORD_S - 3.0
     inside = {k: {t: sum(log["start_ns"] + lo <= x < log["start_ns"] + hi for x in log["publish"][t])
-                  for t in ("/gnss/velocity", "/tire/fr/accel", "/tire/fr/raw")}
+                  for t in ("/gnss/velocity", "/tire/fr/accel")}
               for k, log in (("plain", plain), ("live", live))}  # fmt: skip
     for k in ("plain", "live"):
         assert inside[k]["/gnss/velocity"] == pytest.approx(20 * span, abs=1), inside  # 20 Hz receiver
         assert inside[k]["/tire/fr/accel"] == pytest.approx(500 * span, abs=1), inside
-        assert inside[k]["/tire/fr/raw"] == pytest.approx(inside["plain"]["/tire/fr/raw"], abs=7), inside
+    # the raw topic holds every byte read: the chunks parse to exactly the recorded samples, and those read
+    # inside the stretch carry its 500 Hz x span samples, up to the chunk at each edge and one frame (how many
+    # frames one read picks up depends on the scheduler, so the chunks are not counted: 688 vs 698 once)
+    for log in (plain, live):
+        parser = FrameV1Parser()
+        frames = [parser.feed(c) for c in log["raw_chunks"]]
+        per_chunk = [sum(len(f.counts) for f in fs) for fs in frames]
+        assert sum(per_chunk) == len(log["tire_stamps"]) and parser.crc_errors == 0
+        at = np.asarray(log["publish"]["/tire/fr/raw"]) - log["start_ns"]
+        first, after = int(np.searchsorted(at, lo)), int(np.searchsorted(at, hi))
+        slack = per_chunk[first] + per_chunk[after] + max(len(f.counts) for fs in frames for f in fs)
+        assert abs(sum(per_chunk[first:after]) - 500 * span) <= slack, (sum(per_chunk[first:after]), slack)
     # the fake camera renders on the recorder's CPU (its road textures built at open, before the clock
     # starts): a starved one drops frames, counted; the exposures it accounts for (recorded + counted
     # drops) are the same with and without --predict (301 and 301 under a busy loop since the open fix)
