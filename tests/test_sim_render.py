@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -169,3 +170,28 @@ def test_sim_frame_source_loses_nothing_to_a_stall_shorter_than_its_queue(tmp_pa
     src.close()
     assert src.skipped == 0  # skipping to the latest exposure would have lost 2
     assert np.allclose(np.diff(stamps), period, atol=1)
+
+
+def _texture_threads() -> set[int]:
+    return {t.ident or 0 for t in threading.enumerate() if t.name == "sov-sim-camera-prefetch" and t.is_alive()}
+
+
+def test_close_waits_for_the_texture_thread(tmp_path: Path) -> None:
+    """A daemon thread still inside scipy's C++ FFT when the interpreter exits aborts the process
+    ("terminate called without an active exception", exit -6: `sov record` of the fake rig, once in a
+    loaded stress pass, after its log was finished; a script closing the source while its thread builds
+    textures aborted 1 in 15 runs), so close() returns only when the thread has ended."""
+    data = {
+        "scenario": "cam",
+        "seed": 4,
+        "route": [{"road": "gravel", "length": 500}],
+        "speed": [{"phase": "accelerate", "to": 30.0, "accel": 5.0}, {"phase": "cruise", "duration": 60}],
+    }
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data))
+    before = _texture_threads()
+    src = SimFrameSource(str(path), 160, 90, 10.0, None)
+    next(src)  # starts the exposure clock and the texture thread
+    assert _texture_threads() - before
+    src.close()
+    assert not _texture_threads() - before

@@ -22,6 +22,7 @@ frame loop began 1-4 s late: 9 of 120 frames in a 4 s recording.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import weakref
@@ -37,9 +38,12 @@ from sovkit.sim.world.route import TILE_LEN
 from sovkit.sim.world.vehicle import SpeedProfile
 from sovkit.timebase import now_ns
 
+log = logging.getLogger(__name__)
+
 BUFFERS = 4  # frames a late consumer gets without loss (V4L2 drivers queue 2-4)
 AHEAD_S = 1.2  # seconds of road textures kept built ahead of now
 OPEN_LEAD_S = 2.0  # the constructor also builds this far past now: open -> first frame may take that long
+CLOSE_TIMEOUT_S = 10.0  # close() waits this long for a texture being built
 
 
 class SimFrameSource:
@@ -63,6 +67,7 @@ class SimFrameSource:
         self.renderer = FrameRenderer(self.scenario, surface, width, height)
         self.skipped = 0
         self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         self._started = False
         # the textures of the first frames, before real time counts: from now on a pinned drive,
         # else from scenario t = 0 (the start is then the drive's start)
@@ -87,14 +92,25 @@ class SimFrameSource:
             self._render_at(self._prefetched)
         self._prefetch_to(self._distance(first_ns + int(AHEAD_S * 1e9)))  # built already unless it started late
         self._next = max(self._next, self._slot(now_ns(), up=True))
-        threading.Thread(
+        self._thread = threading.Thread(
             target=_prefetch, args=(weakref.ref(self), self._stop), daemon=True, name="sov-sim-camera-prefetch"
-        ).start()
+        )
+        self._thread.start()
         return self
 
     def close(self) -> None:
-        """Stop the prefetch thread (it also ends when the source is garbage collected)."""
+        """Stop the prefetch thread and wait for it (it also ends when the source is garbage collected).
+
+        Waiting matters: a daemon thread still inside scipy's FFT (C++) when the interpreter exits
+        is ended by the interpreter mid-call, which aborts the process ("terminate called without
+        an active exception", exit -6) after the log was finished.
+        """
         self._stop.set()
+        th = self._thread
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout=CLOSE_TIMEOUT_S)
+            if th.is_alive():
+                log.warning("sim camera: texture thread still running %.0f s after close", CLOSE_TIMEOUT_S)
 
     def lighting(self, s: float) -> str:
         """Lighting of the segment under the reference point at distance ``s``."""
@@ -141,10 +157,10 @@ class SimFrameSource:
 
     def _prefetch_to(self, s_end: float) -> None:
         s = self._prefetched
-        while s < s_end:  # half a tile a step, each with the lighting of its own segment
+        while s < s_end and not self._stop.is_set():  # half a tile a step, each with its segment's lighting
             s = min(s + TILE_LEN / 2, s_end)
             self.renderer.prefetch(s, self.lighting(s))
-        self._prefetched = max(self._prefetched, s_end)
+        self._prefetched = max(self._prefetched, s)
 
 
 def _prefetch(ref: weakref.ref[SimFrameSource], stop: threading.Event) -> None:
