@@ -121,19 +121,25 @@ def test_nearest_fallback_matches_bilinear() -> None:
         assert np.corrcoef(fa[a.first_row :].ravel(), fb[a.first_row :].ravel())[0, 1] > 0.8
 
 
-@pytest.mark.realtime
-def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
-    t0 = now_ns() - 2_000_000_000  # the drive started 2 s ago
+def gravel_source(tmp_path: Path, fps: float, *, seed: int, speed: float = 8.0, accel: float = 2.0,
+                  **top: Any) -> SimFrameSource:  # fmt: skip
+    """A 160x90 simulated camera on 500 m of gravel, accelerating to ``speed`` m/s, then cruising."""
     data = {
         "scenario": "cam",
-        "seed": 2,
-        "t0_ns": t0,
+        "seed": seed,
+        **top,
         "route": [{"road": "gravel", "length": 500}],
-        "speed": [{"phase": "accelerate", "to": 8.0, "accel": 2.0}, {"phase": "cruise", "duration": 60}],
+        "speed": [{"phase": "accelerate", "to": speed, "accel": accel}, {"phase": "cruise", "duration": 60}],
     }
     path = tmp_path / "scenario.yaml"
     path.write_text(yaml.safe_dump(data))
-    src = SimFrameSource(str(path), 160, 90, 20.0, None)  # the fake camera's own start would be ignored
+    return SimFrameSource(str(path), 160, 90, fps, None)
+
+
+@pytest.mark.realtime
+def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
+    t0 = now_ns() - 2_000_000_000  # the drive started 2 s ago
+    src = gravel_source(tmp_path, 20.0, seed=2, t0_ns=t0)  # the fake camera's own start would be ignored
     period = 1e9 / 20.0
     frames = []
     for (jpeg, true_ns), _ in zip(src, range(6), strict=False):
@@ -154,15 +160,7 @@ def test_sim_frame_source_follows_the_pinned_t0(tmp_path: Path) -> None:
 
 
 def test_sim_frame_source_loses_nothing_to_a_stall_shorter_than_its_queue(tmp_path: Path) -> None:
-    data = {
-        "scenario": "cam",
-        "seed": 3,
-        "route": [{"road": "gravel", "length": 500}],
-        "speed": [{"phase": "accelerate", "to": 8.0, "accel": 2.0}, {"phase": "cruise", "duration": 60}],
-    }
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(data))
-    src = SimFrameSource(str(path), 160, 90, 10.0, None)
+    src = gravel_source(tmp_path, 10.0, seed=3)
     period = 1e9 / 10.0
     stamps = [next(src)[1]]
     time.sleep(max(0.0, (stamps[0] - now_ns()) / 1e9) + (BUFFERS - 1.5) * period / 1e9)  # a 2.5-frame stall
@@ -181,16 +179,8 @@ def test_close_waits_for_the_texture_thread(tmp_path: Path) -> None:
     ("terminate called without an active exception", exit -6: `sov record` of the fake rig, once in a
     loaded stress pass, after its log was finished; a script closing the source while its thread builds
     textures aborted 1 in 15 runs), so close() returns only when the thread has ended."""
-    data = {
-        "scenario": "cam",
-        "seed": 4,
-        "route": [{"road": "gravel", "length": 500}],
-        "speed": [{"phase": "accelerate", "to": 30.0, "accel": 5.0}, {"phase": "cruise", "duration": 60}],
-    }
-    path = tmp_path / "scenario.yaml"
-    path.write_text(yaml.safe_dump(data))
     before = _texture_threads()
-    src = SimFrameSource(str(path), 160, 90, 10.0, None)
+    src = gravel_source(tmp_path, 10.0, seed=4, speed=30.0, accel=5.0)
     next(src)  # starts the exposure clock and the texture thread
     assert _texture_threads() - before
     src.close()
