@@ -16,7 +16,9 @@ Corners the model survives by construction: a short counter (16 bits at 10 µs w
 step when its step matches the recent ones, or is a whole multiple of them (frames lost in
 the stall) that one more wrap cannot explain (a stall is latency, not a reset); an
 observation behind the newest device time (late, or a corrupted counter) is reported as
-``late`` and never enters the fit, and two in a row are a reset; the fits of ended
+``late`` and never enters the fit, and two in a row are a reset (so is a late one followed
+by a jump that goes on from it: a restart whose step back is right at ``max_latency_ns``,
+where jitter puts its first frame on one side and the next on the other); the fits of ended
 segments stay for ``retain_ns`` of host time, and the current fit is always stored
 before the segment number moves, so a reader in another thread never misses it.
 """
@@ -182,6 +184,10 @@ class ClockModel:
         residual = host_ns - int(self.fit.to_host(dev))
         limit = self.max_stall_ns if contiguous else self.max_latency_ns
         if residual > limit or residual < -self.max_lead_ns:
+            if self._late_run and self._follows_late(raw_ticks, host_ns):
+                # the late one before was the device's first frame after a restart that came
+                # about max_latency_ns of counter back (which side of it is jitter)
+                return self._restart_at_first_late(raw_ticks, host_ns)
             return self._reset(raw_ticks, host_ns)
         if ticks < self._last_ticks:  # behind the newest: a late frame or a corrupted counter
             self._late_run += 1
@@ -240,6 +246,15 @@ class ClockModel:
         if self._elevated_since is None:
             self._elevated_since = host_ns
         return host_ns - self._elevated_since > self.max_stall_ns  # a backlog drains sooner
+
+    def _follows_late(self, raw_ticks: int, host_ns: int) -> bool:
+        """This observation goes on from the pending late one, as the next frames of a new segment."""
+        first_raw, first_host = self._late_first
+        delta = raw_ticks - first_raw
+        if self.wrap_ticks is not None:
+            delta %= self.wrap_ticks
+        residual = host_ns - first_host - delta * self.tick_ns
+        return delta > 0 and -self.max_lead_ns <= residual <= self.max_latency_ns
 
     def _restart_at_first_late(self, raw_ticks: int, host_ns: int) -> Observation:
         """Two observations behind the newest in a row: the device restarted at the first.

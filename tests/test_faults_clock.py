@@ -48,6 +48,28 @@ def test_late_observation_is_not_in_the_fit_and_two_in_a_row_are_a_reset() -> No
     assert model.resets == 1 and model.late == 1
 
 
+@pytest.mark.parametrize(
+    ("first_ms", "second_ms"),
+    [(-0.5, 0.5), (0.5, 1.0), (-0.5, -0.2)],
+    ids=["late-then-past-the-limit", "both-past-the-limit", "both-late"],
+)
+def test_a_restart_right_at_the_latency_limit_keeps_its_first_frame(first_ms: float, second_ms: float) -> None:
+    """Seen idle (stress pass 12): a counter that restarts 2 s back (= max_latency_ns) put its first
+    frame 0.3 ms on the late side of the limit and the next past it, so the next was the reset
+    and the first was dropped as stale. Wherever jitter puts the two, the first opens the segment."""
+    model = ClockModel()
+    for i in range(200):  # 2 s at 100 Hz, 0.1 ms latency
+        model.observe(i * 10_000, HOST0 + i * 10 * MS + 100_000)
+    limit = model.max_latency_ns
+    # the device restarts its counter at 0: the frames at 8 ms and 18 ms of the new count
+    first = model.observe(8_000, HOST0 + 8 * MS + 100_000 + limit + int(first_ms * MS))
+    second = model.observe(18_000, HOST0 + 18 * MS + 100_000 + limit + int(second_ms * MS))
+    head = first if first.reset else second.restarted_at
+    assert head is not None and head.reset and head.device_ns == 0, (first, second)
+    assert not second.reset and second.segment == head.segment and second.device_ns == 10 * MS
+    assert model.resets == 1 and model.late == 0
+
+
 def test_u16_counter_through_a_one_second_host_stall() -> None:
     model = ClockModel(tick_ns=10_000, wrap_ticks=1 << 16)
     t = 0
