@@ -257,7 +257,7 @@ class ClockModel:
         return delta > 0 and -self.max_lead_ns <= residual <= self.max_latency_ns
 
     def _restart_at_first_late(self, raw_ticks: int, host_ns: int) -> Observation:
-        """Two observations behind the newest in a row: the device restarted at the first.
+        """Two behind the newest in a row, or a late one and a jump going on from it: a restart at the first.
 
         The new segment starts at the first of them (it was not stale after all: it is no
         longer counted as late), and this one is observed inside it.
