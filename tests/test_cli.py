@@ -245,6 +245,29 @@ def small_fs(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
+def fill_disk(path: Path) -> None:
+    """Write zeros to ``path`` until its file system is full.
+
+    Unbuffered, with the ENOSPC suppressed around the ``open`` too: a buffered file keeps
+    the tail of a partial write in its buffer, and its ``close`` raises ENOSPC again
+    (loaded stress pass 18: the test failed there, not in the recorder).
+    """
+    with contextlib.suppress(OSError), path.open("wb", buffering=0) as f:
+        while True:
+            f.write(b"\0" * 65536)
+
+
+def test_fill_disk_fills_the_disk_whatever_is_already_used(small_fs: Path) -> None:
+    """At every page offset of what is already used, the filler leaves the disk full and raises nothing."""
+    page = os.statvfs(small_fs).f_frsize
+    for used in range(0, 65536 + page, page):
+        (small_fs / "used").write_bytes(b"x" * (60_000 + used))
+        fill_disk(small_fs / "filler")
+        assert os.statvfs(small_fs).f_bavail == 0, used
+        (small_fs / "filler").unlink()
+        (small_fs / "used").unlink()
+
+
 @pytest.mark.realtime
 def test_disk_full_on_a_real_file_system_is_one_line_exit_4_and_a_readable_log(
     tmp_path: Path, fake_tire: Any, small_fs: Path
@@ -265,10 +288,7 @@ def test_disk_full_on_a_real_file_system_is_one_line_exit_4_and_a_readable_log(
     deadline = time.monotonic() + 30
     while not (out.exists() and out.stat().st_size > 50_000) and time.monotonic() < deadline:
         time.sleep(0.05)
-    with (small_fs / "filler").open("wb") as f, contextlib.suppress(OSError):
-        while True:
-            f.write(b"\0" * 65536)
-            f.flush()
+    fill_disk(small_fs / "filler")
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 4, stderr
     lines = stderr.strip().splitlines()
