@@ -17,12 +17,19 @@ def summarise(lines: list[str]) -> list[str]:
     bounds: dict[tuple[str, str], str] = {}
     for line in lines:
         _, name, *fields = line.split()
+        parsed = []
         for f in fields:
             if "=" not in f:
                 continue
             key, _, value = f.partition("=")
             measured, _, bound = value.partition("/")
-            values[name, key].append(float(measured))
+            try:
+                parsed.append((key, float(measured), bound))
+            except ValueError:  # not a printed margin: the source of the print, in a failure's traceback
+                parsed = []
+                break
+        for key, measured_value, bound in parsed:
+            values[name, key].append(measured_value)
             bounds[name, key] = bound
     out = []
     for (name, key), v in sorted(values.items()):
