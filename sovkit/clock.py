@@ -18,7 +18,11 @@ the stall) that one more wrap cannot explain (a stall is latency, not a reset); 
 observation behind the newest device time (late, or a corrupted counter) is reported as
 ``late`` and never enters the fit, and two in a row are a reset (so is a late one followed
 by a jump that goes on from it: a restart whose step back is right at ``max_latency_ns``,
-where jitter puts its first frame on one side and the next on the other); the fits of ended
+where jitter puts its first frame on one side and the next on the other); with
+``confirm_resets`` a jump off the line is a reset only once the next observation goes on
+from it: a lone one is reported ``late`` too (a corrupted counter, e.g. an slcan line
+spliced by lost bytes, must not end a segment: a reset does not count the frames lost
+around it, so every later sample would be misnumbered); the fits of ended
 segments stay for ``retain_ns`` of host time, and the current fit is always stored
 before the segment number moves, so a reader in another thread never misses it.
 """
@@ -87,6 +91,7 @@ class ClockModel:
         max_latency_ns: int = 2_000_000_000,
         max_lead_ns: int = 20_000_000,
         retain_ns: int = 10_000_000_000,
+        confirm_resets: bool = False,
     ) -> None:
         self.tick_ns = tick_ns
         self.wrap_ticks = wrap_ticks
@@ -101,9 +106,12 @@ class ClockModel:
         self.max_latency_ns = max_latency_ns
         self.max_lead_ns = max_lead_ns
         self.retain_ns = retain_ns
+        # a jump is a reset only when the next observation confirms it (the caller holds a
+        # late observation until the next one, as TireSampleStream does)
+        self.confirm_resets = confirm_resets
         self.segment = -1
         self.resets = 0
-        self.late = 0  # observations behind the newest device time (not used in the fit)
+        self.late = 0  # behind the newest device time, or a lone jump (not used in the fit)
         self.stalls = 0  # contiguous steps accepted with a latency above max_latency_ns
         self._fits: dict[int, ClockFit] = {}
         self._ended: dict[int, int] = {}  # ended segment -> host ns of its end
@@ -115,6 +123,7 @@ class ClockModel:
         self._step = 0  # ticks between the last two in-order observations
         self._late_run = 0
         self._late_first = (0, 0)  # (raw ticks, host ns) of the first observation of a late run
+        self._late_jump = False  # the pending late observation is a jump off the line, not behind it
         self._elevated_since: int | None = None
         self._buckets: deque[tuple[int, int, int]] = deque()  # (index, dev_rel, offset)
         self._fit_floor = 0.0  # the fit's offset at the newest point
@@ -188,15 +197,17 @@ class ClockModel:
                 # the late one before was the device's first frame after a restart that came
                 # about max_latency_ns of counter back (which side of it is jitter)
                 return self._restart_at_first_late(raw_ticks, host_ns)
+            if self.confirm_resets:
+                return self._pending_late(raw_ticks, host_ns, dev, jump=True)
             return self._reset(raw_ticks, host_ns)
         if ticks < self._last_ticks:  # behind the newest: a late frame or a corrupted counter
+            if self._late_jump:  # a lone jump before, then one behind the line: that one was stale
+                self._late_run = 0
             self._late_run += 1
             if self._late_run >= 2:  # the counter really went back: the device restarted
                 return self._restart_at_first_late(raw_ticks, host_ns)
-            self.late += 1
-            self._late_first = (raw_ticks, host_ns)
-            return Observation(dev, self.segment, False, late=True)
-        self._late_run = 0
+            return self._pending_late(raw_ticks, host_ns, dev, jump=False)
+        self._late_run, self._late_jump = 0, False
         if self._stuck_a_wrap_late(residual, host_ns):
             return self._reset(raw_ticks, host_ns)
         if residual > self.max_latency_ns:
@@ -247,6 +258,13 @@ class ClockModel:
             self._elevated_since = host_ns
         return host_ns - self._elevated_since > self.max_stall_ns  # a backlog drains sooner
 
+    def _pending_late(self, raw_ticks: int, host_ns: int, dev: int, *, jump: bool) -> Observation:
+        """Not in the fit: stale unless the next observation goes on from it (a restart at it)."""
+        self._late_run, self._late_jump = 1 if jump else self._late_run, jump
+        self.late += 1
+        self._late_first = (raw_ticks, host_ns)
+        return Observation(dev, self.segment, False, late=True)
+
     def _follows_late(self, raw_ticks: int, host_ns: int) -> bool:
         """This observation goes on from the pending late one, as the next frames of a new segment."""
         first_raw, first_host = self._late_first
@@ -266,7 +284,7 @@ class ClockModel:
         self.late -= 1
         head = self._reset(first_raw, first_host)
         obs = self.observe(raw_ticks, host_ns)
-        if obs.reset:  # not consistent with the first either: that one stays a lone frame
+        if obs.reset or obs.late:  # not consistent with the first either: that one stays a lone frame
             return obs
         return Observation(obs.device_ns, obs.segment, obs.reset, obs.late, restarted_at=head)
 
@@ -275,7 +293,7 @@ class ClockModel:
             self.resets += 1
         self._start_segment(raw_ticks, host_ns)
         self._last_raw, self._last_ticks, self._last_host = raw_ticks, raw_ticks, host_ns
-        self._step, self._late_run, self._elevated_since = 0, 0, None
+        self._step, self._late_run, self._late_jump, self._elevated_since = 0, 0, False, None
         self._add_point(0, host_ns)
         return Observation(0, self.segment, count)
 

@@ -273,3 +273,33 @@ def test_any_frames_are_logged_raw_and_never_crash(frames: list[tuple[int, bytes
     s = {k: v for k, v in p.stats().items() if isinstance(v, int)}
     assert s["frames"] == len(frames)
     assert s["unknown_id"] + s["bad_dlc"] + s["error_frames"] + s["frames_decoded"] + s["decode_errors"] == len(frames)
+
+
+def test_a_corrupted_counter_is_no_reset_and_loss_is_still_counted_exactly() -> None:
+    """Stress pass 26 (loaded): an slcan line spliced by lost bytes gave one frame a wild counter
+    next to a run of lost frames at the u32 wrap. It was a reset and the next frame another, and a
+    reset counts no loss, so every later sample was misnumbered. Now a lone jump is taken off the
+    line: put back in place when it exactly fills the gap it left, else counted and left out."""
+    f = fd_layout()
+    lost = set(range(1062, 1066))  # just before the counter wraps (frame ~1066)
+    batch, truth = synthetic_fd(2000, lost)
+    kept = [k for k in range(2000) if k not in lost]
+
+    def recount(k: int, time_raw: int) -> None:
+        i = kept.index(k)
+        m, host = batch[i]
+        batch[i] = (msg(f, f.encode(time_raw, 312, f.decode(bytes(m.data)).counts)), host)
+
+    recount(1066, 1_865_879_633)  # the wild counter of pass 26, right after the lost run
+    recount(500, f.decode(bytes(batch[kept.index(500)][0].data)).time_raw + 50_000)  # 50 ms ahead
+    recount(1500, f.decode(bytes(batch[kept.index(1500)][0].data)).time_raw - 1_000_000)  # 1 s behind
+    p = TireCanProtocol(f, wheel="fr", fd=True, rate=3200)
+    out = p.feed_many(batch) + p.flush(batch[-1][1])
+    stamps, values, seqs = accel(out)
+    s = p.stats()
+    assert s["resets"] == 0, s
+    assert s["repaired_frames"] == 2 and s["late_frames"] == 1 and s["rejected"] == 1  # 500, 1500; 1066
+    assert s["samples_lost"] == 9 * (len(lost) + 1) and s["gaps"] == 1
+    np.testing.assert_allclose(values, truth[seqs, 1:] * LSB_G * G0, rtol=1e-12)  # seq = true sample index
+    assert set(seqs.tolist()) == {i for k in kept if k != 1066 for i in range(9 * k, 9 * k + 9)}
+    assert np.abs(stamps - truth[seqs, 0] - LATENCY).max() < 30_000

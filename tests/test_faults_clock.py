@@ -70,6 +70,32 @@ def test_a_restart_right_at_the_latency_limit_keeps_its_first_frame(first_ms: fl
     assert model.resets == 1 and model.late == 0
 
 
+def test_with_confirm_resets_a_lone_jump_is_late_and_a_real_restart_keeps_its_first_frame() -> None:
+    model = ClockModel(confirm_resets=True)
+    for i in range(300):  # 3 s at 100 Hz
+        model.observe(i * 10_000, HOST0 + i * 10 * MS + 100_000)
+    before = model.fit
+    for wild in (1_865_879_633, 300 * 10_000 + 50_000):  # a garbage counter; one 50 ms ahead
+        lone = model.observe(wild, HOST0 + 300 * 10 * MS + 100_000)
+        assert lone.late and not lone.reset and model.fit == before
+        ok = model.observe(301 * 10_000, HOST0 + 301 * 10 * MS + 100_000)  # the line goes on
+        assert not ok.late and not ok.reset and ok.restarted_at is None and ok.device_ns == 3_010_000_000
+    assert model.resets == 0 and model.late == 2
+    # a counter that jumps and goes on from there: a restart, at the first of the two
+    first = model.observe(5_000_000_000, HOST0 + 302 * 10 * MS)
+    assert first.late and not first.reset
+    again = model.observe(5_000_010_000, HOST0 + 303 * 10 * MS)
+    head = again.restarted_at
+    assert head is not None and head.reset and head.device_ns == 0
+    assert not again.reset and again.segment == head.segment and again.device_ns == 10 * MS
+    assert model.resets == 1 and model.late == 2
+    # without it (GNSS epochs hold nothing), a jump is a reset at once
+    plain = ClockModel()
+    for i in range(300):
+        plain.observe(i * 10_000, HOST0 + i * 10 * MS + 100_000)
+    assert plain.observe(1_865_879_633, HOST0 + 300 * 10 * MS).reset
+
+
 def test_u16_counter_through_a_one_second_host_stall() -> None:
     model = ClockModel(tick_ns=10_000, wrap_ticks=1 << 16)
     t = 0

@@ -12,8 +12,9 @@ from tests.test_record_pty import read_accel, record_until_fake_ends, to_monoton
 
 
 def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tire: Any, tmp_path: Path) -> None:
-    # a counter far ahead every 20th frame (5 a second at 500 Hz / 5 lines a frame): each one
-    # is a reset and the next good line another, so ~10 segments start inside every 1 s hold
+    # a counter far ahead every 20th frame (5 a second at 500 Hz / 5 lines a frame): once each
+    # one was a reset and the next good line another (~10 segments inside every 1 s hold), and a
+    # reset counts no loss; now each is a lone jump, put back where the gap it left says
     fake = fake_tire("--rate", "500", "--format", "ascii", "--seconds", "4", "--corrupt-time-every", "20")
     out = tmp_path / "ascii.mcap"
     report, recorder = record_until_fake_ends(fake, tire_rig(fake.link, 500, format="ascii"), out)
@@ -23,11 +24,13 @@ def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tir
     n = report["frame_samples"]
     corrupted = sum(bool(delivered[k * n]) for k in report["frames_time_corrupted"])
     assert corrupted >= 15
-    assert stats["resets"] == 2 * corrupted  # into the bogus time and back out of it
+    assert stats["resets"] == 0 and stats["late_frames"] == 0
+    assert stats["repaired_frames"] == corrupted
     stamps, _, seqs, session, _ = read_accel(out)
-    # every line reached the log (the corrupted ones too: only their counter was wrong)
+    # every line reached the log (the corrupted ones too: only their counter was wrong), in its place
     assert len(stamps) == int(delivered.sum())
-    assert len(set(seqs)) == len(seqs)
+    first = int(np.argmax(delivered))
+    np.testing.assert_array_equal(np.flatnonzero(delivered), first + np.asarray(seqs) - seqs[0])
     # and the stream went on to the end of the drive, stamped on the host timeline
     true_ns = np.array(report["true_ns"])
     mono = to_monotonic(
@@ -36,7 +39,7 @@ def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tir
     truth = to_monotonic(
         true_ns[delivered], report["timebase_anchor_realtime_ns"], report["timebase_anchor_monotonic_ns"]
     )
-    assert abs(int(mono[-1]) - int(truth[-1])) < 20_000_000
+    assert np.abs(mono - truth).max() < 20_000_000  # the repaired lines too
 
 
 def test_a_burst_of_frame_v1_reboots_is_followed_segment_by_segment(fake_tire: Any, tmp_path: Path) -> None:

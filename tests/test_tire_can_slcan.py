@@ -6,14 +6,19 @@ recorder opens PATH with ``interface: slcan`` exactly as it would open /dev/ttyA
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 import pytest
 
+from sovkit.drivers.tire.can_protocol import CanTireLayout
 from sovkit.schemas.can_frame import FD_FRAME_SCHEMA, FRAME_SCHEMA
+from sovkit.sim.fakes.can_sinks import SlcanAdapter, lawicel_line
 from tests.conftest import FakeProcess
 from tests.test_tire_can_bus import RecorderThread, can_rig, check_against_truth, read_log, session_anchors
 
@@ -71,6 +76,8 @@ def test_slcan_pty_every_sample_once_stamps_and_faults(
     assert stats["bad_dlc"] == len(report["frames_bad_dlc"]) > 0
     assert stats["unknown_id"] == report["unknown_frames"] > 0
     assert stats["resets"] == 0 and stats["decode_errors"] == 0 and stats["recv_errors"] == 0
+    assert stats["late_frames"] == 0 and stats["repaired_frames"] == 0  # no corrupted line reached it
+    assert report["adapter_bytes_lost"] == 0  # the report is exact: nothing left in the fake's FIFO
     assert log["raw_schema"] == (FD_FRAME_SCHEMA if fd else FRAME_SCHEMA)
     assert len(log["raw"]) == stats["frames"]
     if fd:
@@ -103,6 +110,7 @@ def test_adapter_unplugged_and_replugged_reconnects_and_counts_the_gap(fake_adap
     log = read_log(out)
 
     check_against_truth(report, log, stats, session_anchors(log))
+    assert report["adapter_bytes_lost"] == 0  # the fake's FIFO was read out before the cable went
     assert stats["reconnects"] == 1 and stats["disconnects"] >= 1  # (+1 when the fake ends first)
     # python-can's slcan bus configured the adapter twice (start, reconnect): close, 250 kbit/s, open
     assert [c for c in report["host_commands"] if c in ("C", "S5", "O")][:3] == ["C", "S5", "O"]
@@ -110,3 +118,49 @@ def test_adapter_unplugged_and_replugged_reconnects_and_counts_the_gap(fake_adap
     assert len(report["frames_undelivered"]) > 0.6 * 500 * 0.8  # the unplug really cost frames
     gap = np.diff(log["seqs"]).max()
     assert gap > 0.6 * 500 * 0.8  # ... and they show as a sequence gap in the log
+
+
+def test_a_host_that_falls_behind_loses_whole_frames_never_part_of_a_line(tmp_path: Path) -> None:
+    """Stress pass 26 (loaded): the fake wrote what the full pty took and dropped the rest of the
+    line, so the next line was spliced onto a partial one and parsed as a frame (slcan lines have
+    no checksum) with a wild counter. Like a real adapter it now queues whole lines in a FIFO and
+    drops whole frames when that is full."""
+    lay = CanTireLayout.load(None, None, fd=True)
+    frames = [
+        can.Message(
+            arbitration_id=lay.frame_id,
+            is_extended_id=lay.is_extended,
+            is_fd=True,
+            bitrate_switch=True,
+            data=lay.encode(k * 2813, 312, np.full((9, 3), k, dtype=np.int16)),
+        )
+        for k in range(600)
+    ]
+    adapter = SlcanAdapter(tmp_path / "ttyACM0", fifo_bytes=4096)
+    adapter.open()
+    host = os.open(tmp_path / "ttyACM0", os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    got = b""
+    try:
+        os.write(host, b"C\rS6\rO\r")
+        deadline = time.monotonic() + 5
+        while not adapter.ready() and time.monotonic() < deadline:
+            adapter.poll()
+        assert adapter.ready()
+        accepted = [lawicel_line(m) for m in frames if adapter.send(m)]  # the host reads nothing meanwhile
+        assert adapter.frames_overflowed == len(frames) - len(accepted) > 0
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:  # now it reads everything
+            adapter.poll()
+            try:
+                chunk = os.read(host, 65536)
+            except BlockingIOError:
+                chunk = b""
+            got += chunk
+            if not chunk and adapter.queued_bytes == 0 and adapter.unread() == 0:
+                break
+            time.sleep(0.002)
+    finally:
+        os.close(host)
+        adapter.close()
+    received = [line + b"\r" for line in got.split(b"\r") if line]  # (the commands' answers are empty)
+    assert received == accepted  # whole lines, in order: every accepted frame, nothing spliced

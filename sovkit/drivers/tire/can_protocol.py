@@ -288,7 +288,7 @@ class TireCanProtocol:
         self.stream = TireSampleStream(
             wheel,
             calibration or TireCalibration(),
-            ClockModel(tick_ns=layout.time_tick_ns, wrap_ticks=layout.time_wrap),
+            ClockModel(tick_ns=layout.time_tick_ns, wrap_ticks=layout.time_wrap, confirm_resets=True),
             hold_ns=hold_ns,
             nominal_period_us=round(1e6 / rate),
             link_latency_ns=link_latency_ns,
@@ -400,6 +400,7 @@ class TireCanProtocol:
             "decode_errors": self.decode_errors,
             "rejected": self.bad_dlc + self.decode_errors + self.remote_frames + s.late_frames,
             "late_frames": s.late_frames,
+            "repaired_frames": s.repaired_frames,
             "remote_frames": self.remote_frames,
             "error_frames": self.error_frames,
             "bus_off": self.bus_off,

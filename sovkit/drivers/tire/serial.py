@@ -50,7 +50,7 @@ class TireSerialProtocol:
         self.stream = TireSampleStream(
             config.wheel,
             config.calibration,
-            ClockModel(tick_ns=1000, wrap_ticks=1 << 32),
+            ClockModel(tick_ns=1000, wrap_ticks=1 << 32, confirm_resets=True),
             hold_ns=int(config.hold_seconds * 1e9),
             nominal_period_us=round(1e6 / config.rate),
             link_latency_ns=round(config.link_latency_us * 1000),
@@ -95,6 +95,7 @@ class TireSerialProtocol:
             "crc_errors": p.crc_errors,
             "rejected": getattr(p, "bad_headers", 0) + getattr(p, "bad_lines", 0) + s.late_frames,
             "late_frames": s.late_frames,
+            "repaired_frames": s.repaired_frames,
             "garbage_bytes": p.garbage_bytes,
             "resets": s.resets,
             **s.clock.counters(),

@@ -5,10 +5,13 @@ held for ``hold_ns`` before they are stamped, so even the first samples of a dri
 mapped with a clock model that has seen a second of data. A held frame keeps the fit its
 segment had when it arrived, so a segment whose fit left the clock model (a burst of
 device resets inside the hold) still gets a stamp: no clock-model corner ends the stream.
-Frames the clock model reports as late (behind the newest device time) are kept aside:
-when the next frame confirms that the device restarted at that frame, it becomes the first
-frame of the new segment; otherwise it was stale and is counted (``late_frames``) and left
-out of the accel topic (its bytes stay on the raw topic).
+Frames the clock model reports as late (behind the newest device time, or a lone jump
+off it) are kept aside: when the next frame confirms that the device restarted at that
+frame, it becomes the first frame of the new segment; when the next frame goes on from the
+old line leaving a gap of exactly the held frame's samples, the held frame was that frame
+with a corrupted counter and is put in its place (``repaired_frames``); otherwise it was
+stale and is counted (``late_frames``) and left out of the accel topic (its bytes stay on
+the raw topic), and the samples of the gap are counted lost.
 """
 
 from __future__ import annotations
@@ -65,7 +68,8 @@ class TireSampleStream:
         self.samples_lost = 0
         self.gaps = 0
         self.resets = 0
-        self.late_frames = 0  # behind the newest device time: not stamped, not published
+        self.late_frames = 0  # off the line of their segment (behind it, or a lone jump): not published
+        self.repaired_frames = 0  # off the line, but exactly filling the gap they left: published in place
         # the last late frame (counts, host ns, period ns), until the next frame tells whether
         # it was stale or the first frame after a device restart
         self._late_held: tuple[npt.NDArray[np.int16] | npt.NDArray[np.float64], int, float] | None = None
@@ -104,8 +108,30 @@ class TireSampleStream:
             self.late_frames -= 1
             self._append(obs.restarted_at, *held)
             obs = Observation(obs.device_ns, obs.segment, False)
+        elif held is not None and not obs.reset:
+            slot = self._slot_for(held, obs.device_ns - (n - 1) * period_ns)
+            if slot is not None:  # only its counter was wrong: it fills the gap it left, exactly
+                self.late_frames -= 1
+                self.repaired_frames += 1
+                self._append(Observation(slot, obs.segment, False), *held)
         self._append(obs, counts, host_ns, period_ns)
         return self.release(host_ns)
+
+    def _slot_for(
+        self, held: tuple[npt.NDArray[np.int16] | npt.NDArray[np.float64], int, float], dev_first: float
+    ) -> int | None:
+        """Device time of the held frame's last sample if it is exactly what is missing before ``dev_first``.
+
+        A frame taken off the line (a corrupted counter) that arrived between two good ones
+        whose gap is exactly its samples at its period was that frame: only its counter was wrong.
+        """
+        counts, _, period_ns = held
+        if self._last_dev_ns is None or not self._last_period_ns or period_ns != self._last_period_ns:
+            return None
+        missing = round((dev_first - self._last_dev_ns) / period_ns) - 1
+        if missing != len(counts):
+            return None
+        return round(self._last_dev_ns + len(counts) * period_ns)
 
     def _append(
         self,

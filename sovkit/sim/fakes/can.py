@@ -61,6 +61,8 @@ class FakeCanReport(TireReport):
     unknown_frames: int = 0
     error_frames: int = 0
     host_commands: list[str] = field(default_factory=list)  # what the host told an slcan adapter
+    adapter_overflows: int = 0  # frames an slcan adapter dropped whole: its FIFO was full (host behind)
+    adapter_bytes_lost: int = 0  # bytes still in its FIFO when its cable was pulled
 
 
 class FakeCanTire:
@@ -186,6 +188,8 @@ class FakeCanTire:
         finally:
             sink.close()
             rep.host_commands = list(getattr(sink, "commands", []))
+            rep.adapter_overflows = int(getattr(sink, "frames_overflowed", 0))
+            rep.adapter_bytes_lost = int(getattr(sink, "bytes_lost", 0))
         return rep
 
     def _extras(self, k: int, send_at: int, at: dict[str, int | None]) -> None:

@@ -115,13 +115,23 @@ class SlcanAdapter:
     It answers the host's commands (``S``/``s`` bitrate, ``Y`` data bitrate, ``O``/``L``
     open, ``C`` close, ``V``, ``N``, ``F``, transmit ``t``/``T``/``d``/...) with ``\\r`` or
     BEL, and relays bus frames to the host only while the channel is open.
+
+    Like the firmware of a real adapter it queues received frames in a FIFO of
+    ``fifo_bytes`` and sends whole lines from it as the host reads; when the host falls
+    behind and the FIFO is full, a new frame is dropped whole (``send`` returns False).
+    It never sends part of a line: bytes cut off mid-line would splice two frames into one
+    that parses (the slcan ASCII line has no checksum).
     """
 
     VERSION = b"V1013\r"
     SERIAL = b"NSOV1\r"
 
-    def __init__(self, link: str | Path) -> None:
+    def __init__(self, link: str | Path, *, fifo_bytes: int = 8192) -> None:
         self.pty = PtyLink(link)
+        self.fifo_bytes = fifo_bytes  # ~55 FD frames of 64 bytes, ~370 classic frames
+        self._out = bytearray()  # accepted lines not yet written to the pty
+        self.frames_overflowed = 0  # dropped whole: the FIFO was full
+        self.bytes_lost = 0  # still in the FIFO when the cable was pulled
         self.is_open = False
         self.bitrate_cmd = ""
         self.commands: list[str] = []
@@ -137,16 +147,19 @@ class SlcanAdapter:
         return self.is_open and self.pty.reader_present
 
     def poll(self) -> None:
-        """Read and answer what the host sent."""
+        """Send what the FIFO holds, as far as the host reads; read and answer what the host sent."""
+        self._push()
         data = self.pty.read_available()
         if not data:
             if not self.pty.reader_present:
                 self.is_open = False  # port closed: the adapter resets its channel
+                self._out.clear()
             return
         self._buf += data
         *lines, self._buf = self._buf.split(b"\r")
         for raw in lines:
-            self.pty.write(self._answer(raw.decode("ascii", "replace").strip("\n")))
+            self._out += self._answer(raw.decode("ascii", "replace").strip("\n"))  # in order, after queued frames
+        self._push()
 
     def _answer(self, cmd: str) -> bytes:
         ok, err = b"\r", b"\a"
@@ -184,11 +197,33 @@ class SlcanAdapter:
         """Relay one bus frame to the host; False while the channel is closed (see :meth:`poll`)."""
         if not self.is_open:
             return False
-        return self.pty.write(lawicel_line(msg))
+        self._push()
+        line = lawicel_line(msg)
+        if len(self._out) + len(line) > self.fifo_bytes:
+            self.frames_overflowed += 1
+            return False
+        self._out += line
+        self._push()
+        return True
+
+    @property
+    def queued_bytes(self) -> int:
+        """Bytes in the FIFO, not yet written to the pty."""
+        return len(self._out)
+
+    def _push(self) -> None:
+        """Write from the FIFO what the pty takes now."""
+        while self._out:
+            n = self.pty.write_some(bytes(self._out))
+            if n <= 0:
+                return
+            del self._out[:n]
 
     def unplug(self) -> None:
         """Pull the USB cable, once the host has read what was already sent (closing a pty drops it)."""
         self.drain()
+        self.bytes_lost += len(self._out)
+        self._out.clear()
         self.is_open = False
         self._buf = b""
         self.pty.unplug()
@@ -198,8 +233,9 @@ class SlcanAdapter:
         deadline = time.monotonic() + timeout
         left = 0
         while self.pty.master is not None and self.pty.reader_present:
+            self._push()
             time.sleep(0.005)  # the tty layer moves written bytes to the reader's queue asynchronously
-            left = self.unread()
+            left = self.unread() + len(self._out)
             if left == 0 or time.monotonic() > deadline:
                 break
         return left

@@ -77,6 +77,19 @@ class PtyLink:
             view = view[n:]
         return True
 
+    def write_some(self, data: bytes) -> int:
+        """Write what the pty takes now without blocking; the number of bytes written (0: full, no reader)."""
+        if self.master is None or not data:
+            return 0
+        try:
+            return os.write(self.master, data)
+        except BlockingIOError:
+            return 0
+        except OSError as exc:
+            if exc.errno in (errno.EIO, errno.EAGAIN):
+                return 0
+            raise
+
     def read_available(self) -> bytes:
         """Whatever the reader sent (commands); empty if nothing."""
         if self.master is None:
