@@ -167,8 +167,10 @@ def test_same_tire_signal(both: dict[str, Any], wheel: str) -> None:
     # the two agree only if both put the wheel at the same angle at the same host time
     rt = smooth(ra[:, 1], 25)[win]
     st = np.interp(rs[win], ss, smooth(sa[:, 1], 25))
-    assert np.corrcoef(rt, st)[0, 1] > 0.95
-    assert np.sqrt(np.mean((rt - st) ** 2)) < 0.2 * 9.81
+    corr, rms = np.corrcoef(rt, st)[0, 1], np.sqrt(np.mean((rt - st) ** 2))
+    print(f"MARGIN sim_rig_tire[{wheel}] corr_x1000={corr * 1000:.0f}/950 rms_cm_s2={rms * 100:.0f}/{0.2 * 981:.0f}")
+    assert corr > 0.95
+    assert rms < 0.2 * 9.81
 
 
 @pytest.mark.realtime

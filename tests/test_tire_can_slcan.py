@@ -7,6 +7,7 @@ recorder opens PATH with ``interface: slcan`` exactly as it would open /dev/ttyA
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,7 +16,10 @@ from typing import Any
 import can
 import numpy as np
 import pytest
+from can.interfaces.slcan import slcanBus
 
+from sovkit.drivers.links.can import CanLink
+from sovkit.drivers.links.slcan import SlcanBus
 from sovkit.drivers.tire.can_protocol import CanTireLayout
 from sovkit.schemas.can_frame import FD_FRAME_SCHEMA, FRAME_SCHEMA
 from sovkit.sim.fakes.can_sinks import SlcanAdapter, lawicel_line
@@ -164,3 +168,86 @@ def test_a_host_that_falls_behind_loses_whole_frames_never_part_of_a_line(tmp_pa
         adapter.close()
     received = [line + b"\r" for line in got.split(b"\r") if line]  # (the commands' answers are empty)
     assert received == accepted  # whole lines, in order: every accepted frame, nothing spliced
+
+
+@pytest.mark.parametrize("bus_cls", [slcanBus, SlcanBus], ids=["python-can", "sovkit"])
+def test_chunked_slcan_read_gets_what_python_cans_gets(tmp_path: Path, bus_cls: type[slcanBus]) -> None:
+    """sovkit's SlcanBus only replaces python-can's byte-by-byte read (40-110x the CPU per frame,
+    benchmarks/slcan_read.py); every kind of line parses the same, also when it arrives in pieces."""
+    frames = [
+        can.Message(arbitration_id=0x375, is_extended_id=False, data=bytes(range(8))),
+        can.Message(arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x01\x02"),
+        can.Message(arbitration_id=0x123, is_extended_id=False, is_remote_frame=True, dlc=4),
+        can.Message(arbitration_id=0x12345, is_extended_id=True, is_remote_frame=True, dlc=2),
+        can.Message(arbitration_id=0x376, is_extended_id=False, is_fd=True, bitrate_switch=True, data=bytes(64)),
+        can.Message(arbitration_id=0x376, is_extended_id=False, is_fd=True, data=bytes(range(12))),
+        can.Message(arbitration_id=0x1F00, is_extended_id=True, is_fd=True, bitrate_switch=True, data=bytes(20)),
+        can.Message(arbitration_id=0x1F01, is_extended_id=True, is_fd=True, data=bytes(range(48))),
+    ]
+    stream = b"".join(lawicel_line(m) for m in frames)
+    adapter = SlcanAdapter(tmp_path / "ttyACM0")
+    adapter.open()
+    stop = threading.Event()
+
+    def serve() -> None:
+        while not stop.is_set():
+            adapter.poll()
+            time.sleep(0.001)
+
+    server = threading.Thread(target=serve, daemon=True)
+    server.start()
+    bus = bus_cls(channel=str(tmp_path / "ttyACM0"), sleep_after_open=0.05, bitrate=500_000, fd=True)
+    try:
+        deadline = time.monotonic() + 5
+        while not adapter.ready() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert adapter.ready()
+        for cut in (7, 41, 150, 260):  # in pieces, cut inside lines: the rest comes 20 ms later
+            stream_part, stream = stream[:cut], stream[cut:]
+            adapter.pty.write(stream_part)
+            time.sleep(0.02)
+        adapter.pty.write(stream)
+        got = []
+        while len(got) < len(frames):
+            msg = bus.recv(2.0)
+            assert msg is not None, f"only {len(got)} of {len(frames)} frames"
+            got.append(msg)
+    finally:
+        stop.set()
+        server.join()
+        bus.shutdown()
+        adapter.close()
+    for sent, rec in zip(frames, got, strict=True):
+        assert rec.equals(sent, timestamp_delta=None, check_channel=False), (sent, rec)
+
+
+def test_a_rig_with_interface_slcan_reads_with_the_chunked_bus_and_batches_buffered_lines(tmp_path: Path) -> None:
+    adapter = SlcanAdapter(tmp_path / "ttyACM0")
+    adapter.open()
+    link = CanLink(interface="slcan", channel=str(tmp_path / "ttyACM0"), name="tire_fr", options=SLCAN_OPTIONS)
+    link.open()
+    try:
+        assert type(link.bus) is SlcanBus
+        deadline = time.monotonic() + 5
+        while not adapter.ready() and time.monotonic() < deadline:
+            adapter.poll()
+        frames = [can.Message(arbitration_id=0x375, is_extended_id=False, data=bytes([k] * 8)) for k in range(40)]
+        adapter.pty.write(b"".join(lawicel_line(m) for m in frames))  # one burst: one read takes it all
+        link.max_batch = 16
+        got: list[can.Message] = []
+        stop = threading.Event()
+
+        def on_batch(batch: list[tuple[can.Message, int]]) -> None:
+            got.extend(m for m, _ in batch)
+            if len(got) >= len(frames):
+                stop.set()
+
+        reader = threading.Thread(target=link.run, args=(on_batch, stop), daemon=True)
+        reader.start()
+        reader.join(timeout=5)
+        stop.set()
+        # batches of 16 from the bus's buffer: the port never wakes again for the lines it holds
+        assert [m.data for m in got] == [m.data for m in frames]
+    finally:
+        link.close()
+        adapter.close()

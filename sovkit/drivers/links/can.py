@@ -7,8 +7,9 @@ the bus and reopens it with backoff; a bus-off error frame reopens it at once, w
 re-initialises the controller on adapters such as slcan, pcan and kvaser.
 
 Receive time: for buses with a file descriptor the link waits in ``select`` and stamps
-the first frame of each wake-up with the wake-up time, before python-can parses it (slcan
-reads byte by byte, ~0.4 ms for a 64-byte FD line). Later frames of the same wake-up get
+the first frame of each wake-up with the wake-up time, before python-can parses it. ``slcan``
+opens :class:`~sovkit.drivers.links.slcan.SlcanBus`, python-can's bus with a chunked read
+(python-can's own reads byte by byte: 1.7 ms of CPU per 64-byte FD line). Later frames of the same wake-up get
 the time ``recv`` returned. With ``timestamps: auto`` python-can's own ``Message.timestamp``
 (kernel time on socketcan/udp_multicast, send time on virtual) is used when it is earlier,
 as long as it is a plausible realtime stamp. Every candidate is taken after the frame
@@ -27,6 +28,7 @@ from typing import Any
 import can
 
 from sovkit.drivers.links.health import LinkHealth
+from sovkit.drivers.links.slcan import SlcanBus
 from sovkit.drivers.tire.can_protocol import CAN_ERR_BUSOFF
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
@@ -156,7 +158,11 @@ class CanLink(LinkHealth):
         if self.interface == "gs_usb":
             gs_usb_probe(self.name, kwargs)
         try:
-            bus = can.Bus(ignore_config=True, **kwargs)
+            if self.interface == "slcan":  # python-can's own bus, with a chunked serial read
+                kwargs.pop("interface")
+                bus: can.BusABC = SlcanBus(**kwargs)
+            else:
+                bus = can.Bus(ignore_config=True, **kwargs)
         except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
             hint = GS_USB_HINT if self.interface == "gs_usb" else ""
             raise DeviceError(f"{self.name}: cannot open CAN bus {self.where}: {exc}{hint}") from exc
@@ -221,9 +227,10 @@ class CanLink(LinkHealth):
         assert bus is not None
         first_at: int | None = None
         if self._fd is not None:
-            ready, _, _ = select.select([self._fd], [], [], self.poll)
-            if not ready:
-                return []
+            if not (isinstance(bus, SlcanBus) and bus.has_line):  # else lines wait in its buffer
+                ready, _, _ = select.select([self._fd], [], [], self.poll)
+                if not ready:
+                    return []
             first_at = now_ns()
             msg = bus.recv(0)
         else:

@@ -1,0 +1,56 @@
+"""python-can's slcan bus, reading the serial port in chunks instead of byte by byte.
+
+python-can's ``slcanBus._read`` (4.3 .. 4.6.1, the newest release) calls ``read(1)`` once
+per byte: on this project's 2-core machine that is ~0.5 ms of CPU per classic frame and
+~1.7 ms per 64-byte FD frame (``benchmarks/slcan_read.py``), so a 3200 Hz FD tire alone
+takes ~60 % of a core and a loaded in-car computer falls behind the adapter (stress passes
+24 and 25 of issue 18: a rising receive floor, a start-up backlog draining at 140 frames/s).
+Upstream made the same change (hardbyte/python-can#2028, merged February 2026, not yet in a
+release); this subclass only replaces ``_read`` and keeps everything else of python-can's bus
+(commands, parsing, errors).
+"""
+
+from __future__ import annotations
+
+import time
+
+from can.exceptions import error_check
+from can.interfaces.slcan import slcanBus
+
+
+class SlcanBus(slcanBus):  # type: ignore[misc]
+    """``interface: slcan``: python-can's bus with a chunked read (see the module docstring)."""
+
+    def _read(self, timeout: float | None) -> str | None:
+        """The next line up to and including its terminator, or None after ``timeout`` seconds."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        buf: bytearray = self._buffer
+        port = self.serialPortOrig
+        with error_check("Could not read from serial device"):
+            while True:
+                line = self._take_line(buf)
+                if line is not None:
+                    return line
+                # what is waiting, or one byte within the port's own short timeout
+                chunk = port.read(max(1, port.in_waiting))
+                if chunk:
+                    buf.extend(chunk)
+                    continue
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+
+    @property
+    def has_line(self) -> bool:
+        """A complete line is buffered already (a ``select`` on the port would not wake for it)."""
+        return any(t in self._buffer for t in (b"\r", b"\a"))
+
+    @staticmethod
+    def _take_line(buf: bytearray) -> str | None:
+        """Cut the first line off ``buf``: \\r ends a frame or an OK, BEL an error answer."""
+        ends = [i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0]
+        if not ends:
+            return None
+        end = min(ends) + 1
+        line = buf[:end].decode("ascii", "replace")
+        del buf[:end]
+        return line
