@@ -9,7 +9,7 @@ re-initialises the controller on adapters such as slcan, pcan and kvaser.
 Receive time: for buses with a file descriptor the link waits in ``select`` and stamps
 the first frame of each wake-up with the wake-up time, before python-can parses it. ``slcan``
 opens :class:`~sovkit.drivers.links.slcan.SlcanBus`, python-can's bus with a chunked read
-(python-can's own reads byte by byte: 1.7 ms of CPU per 64-byte FD line). Later frames of the same wake-up get
+(python-can's own reads byte by byte: ~1.5 ms of CPU per 64-byte FD line). Later frames of the same wake-up get
 the time ``recv`` returned. With ``timestamps: auto`` python-can's own ``Message.timestamp``
 (kernel time on socketcan/udp_multicast, send time on virtual) is used when it is earlier,
 as long as it is a plausible realtime stamp. Every candidate is taken after the frame

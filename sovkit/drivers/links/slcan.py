@@ -1,9 +1,9 @@
 """python-can's slcan bus, reading the serial port in chunks instead of byte by byte.
 
 python-can's ``slcanBus._read`` (4.3 .. 4.6.1, the newest release) calls ``read(1)`` once
-per byte: on this project's 2-core machine that is ~0.5 ms of CPU per classic frame and
-~1.7 ms per 64-byte FD frame (``benchmarks/slcan_read.py``), so a 3200 Hz FD tire alone
-takes ~60 % of a core and a loaded in-car computer falls behind the adapter (stress passes
+per byte: on this project's 2-core machine that is ~0.27 ms of CPU per classic frame and
+~1.5 ms per 64-byte FD frame (``benchmarks/slcan_read.py``), so a 3200 Hz FD tire alone
+takes about half a core and a loaded in-car computer falls behind the adapter (stress passes
 24 and 25 of issue 18: a rising receive floor, a start-up backlog draining at 140 frames/s).
 Upstream made the same change (hardbyte/python-can#2028, merged February 2026, not yet in a
 release); this subclass only replaces ``_read`` and keeps everything else of python-can's bus

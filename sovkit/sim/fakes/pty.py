@@ -64,20 +64,14 @@ class PtyLink:
             return False
         view = memoryview(data)
         while view:
-            try:
-                n = os.write(self.master, view)
-            except BlockingIOError:
+            n = self.write_some(view)
+            if n <= 0:
                 self.bytes_dropped += len(view)
                 return False
-            except OSError as exc:
-                if exc.errno in (errno.EIO, errno.EAGAIN):
-                    self.bytes_dropped += len(view)
-                    return False
-                raise
             view = view[n:]
         return True
 
-    def write_some(self, data: bytes) -> int:
+    def write_some(self, data: bytes | memoryview) -> int:
         """Write what the pty takes now without blocking; the number of bytes written (0: full, no reader)."""
         if self.master is None or not data:
             return 0
