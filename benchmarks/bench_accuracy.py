@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sovkit.alignment.accuracy import evaluate
+from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.pipeline import LogAligner
 from sovkit.alignment.windows import WindowParams
 

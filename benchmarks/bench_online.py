@@ -32,13 +32,13 @@ import yaml
 from PIL import Image
 
 from sovkit.acquisition.reader import LogReader
-from sovkit.vtsyn.condition import ImageEncoder
-from sovkit.vtsyn.config import load_config
-from sovkit.vtsyn.diffusion import GaussianDiffusion
-from sovkit.vtsyn.objectives import Denoiser
-from sovkit.vtsyn.online import LiveModel
-from sovkit.vtsyn.sample import Synthesizer
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.live.model import LiveModel
+from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from sovkit.vtsyn.training.config import load_config
+from sovkit.vtsyn.training.objectives import Denoiser
 
 OUT = Path(__file__).parent / "out" / "online"
 LENGTH = {"tiny": 256, "paper": 1024}

@@ -25,12 +25,12 @@ import numpy as np
 import torch
 
 from sovkit.alignment.dataset import PairedDataset
-from sovkit.vtsyn.condition import ImageEncoder, LabelHead
-from sovkit.vtsyn.config import TrainerConfig, load_config
-from sovkit.vtsyn.data import PairBatches, make_loader
-from sovkit.vtsyn.diffusion import GaussianDiffusion
-from sovkit.vtsyn.objectives import Denoiser
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.training.config import TrainerConfig, load_config
+from sovkit.vtsyn.training.data import PairBatches, make_loader
+from sovkit.vtsyn.training.objectives import Denoiser
 
 OUT = Path(__file__).parent / "out"
 LENGTH = {"tiny": 256, "paper": 1024}

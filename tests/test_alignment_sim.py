@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from sovkit.acquisition.reader import LogReader
-from sovkit.alignment.accuracy import evaluate
+from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.dataset import PairedDataset, sha256_file
 from sovkit.alignment.pipeline import align_log
 from sovkit.alignment.streams import image_data
@@ -224,7 +224,7 @@ def test_torch_dataset_reads_the_pairs(drives: dict[str, Path], tmp_path: Path) 
     torch = pytest.importorskip("torch", reason="torch is the optional 'train' extra")
     from sovkit.alignment.dataset import SplitParams
     from sovkit.alignment.runner import align_logs
-    from sovkit.vtsyn.data import TorchPairedDataset
+    from sovkit.vtsyn.training.data import TorchPairedDataset
 
     align_logs([drives["v20"]], tmp_path / "ds", WindowParams(), SplitParams(val=0, test=0))
     ds: Any = TorchPairedDataset(tmp_path / "ds", split="train", image_size=(32, 64))

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sovkit.alignment.accuracy import evaluate
+from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.dataset import PairedDataset, SplitParams
 from sovkit.alignment.pipeline import LogAligner, align_log
 from sovkit.alignment.runner import align_logs

@@ -10,7 +10,7 @@ import torch
 from sovkit.errors import ConfigError
 from sovkit.vtsyn.baselines.config import load_models_config
 from sovkit.vtsyn.baselines.train import build_generator
-from sovkit.vtsyn.distributed import Noise
+from sovkit.vtsyn.training.distributed import Noise
 
 torch.set_num_threads(1)
 

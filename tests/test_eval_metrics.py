@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sovkit.vtsyn import metrics
+from sovkit.vtsyn.eval import spectra as metrics
 from sovkit.vtsyn.eval.bootstrap import bootstrap, mean_of
 from sovkit.vtsyn.eval.scores import classification_scores, confusion, frechet_distance, freq_ssim, squared_error
 

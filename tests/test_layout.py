@@ -140,7 +140,7 @@ def test_layout_by_device_family() -> None:
     drivers = {p.name for p in (ROOT / "drivers").iterdir() if not p.name.startswith("__")}
     assert drivers == {"base.py", "registry.py", "links", "tire", "gnss", "camera"}
     sim_top = {p.name for p in (ROOT / "sim").glob("*.py")} - {"__init__.py"}
-    assert sim_top == {"scenario.py", "simulate.py", "devices.py", "truth.py", "rig.py"}
+    assert sim_top == {"scenario.py", "simulate.py", "devices.py", "truth.py", "rig.py", "accuracy.py"}
     for family in ("tire", "gnss"):
         for path in (ROOT / "drivers" / family).glob("*.py"):
             assert not path.name.startswith(f"{family}_"), path
@@ -148,6 +148,65 @@ def test_layout_by_device_family() -> None:
         text = path.read_text()
         if "def add_parser(" in text:
             assert path.name.startswith("cmd_"), f"{path.name}: command modules are named cmd_<command>.py"
+
+
+def test_vtsyn_by_role() -> None:
+    """The trainer is folded by role like drivers/ by family: no model, training, sampling or live
+    module lies loose at its top."""
+    vtsyn = ROOT / "vtsyn"
+    top = {p.name for p in vtsyn.iterdir() if not p.name.startswith("__")}
+    assert top == {"models", "training", "sampling", "live", "eval", "baselines", "configs", "runtime.py",
+                   "errors.py", "demo.py"}  # fmt: skip
+    roles = {"models": {"vae", "unet1d", "condition", "layers", "diffusion"},
+             "training": {"config", "data", "objectives", "loop", "stages", "cache", "distributed", "checkpoint",
+                          "rundir", "api"},
+             "sampling": {"synthesizer", "samples"}, "live": {"model", "worker"}}  # fmt: skip
+    for role, expected in roles.items():
+        assert {p.stem for p in (vtsyn / role).glob("*.py")} - {"__init__"} == expected, role
+
+
+def _imports_of(package: str) -> dict[str, set[str]]:
+    """Module of ``package`` -> every top-level or sovkit module it imports (module level or lazily)."""
+    out: dict[str, set[str]] = {}
+    for name, path in module_names().items():
+        if name != package and not name.startswith(package + "."):
+            continue
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                names.add(node.module)
+        out[name] = names
+    return out
+
+
+def _offending(package: str, banned: tuple[str, ...]) -> list[str]:
+    return sorted(
+        f"{mod} imports {imp}"
+        for mod, imps in _imports_of(package).items()
+        for imp in imps
+        if any(imp == b or imp.startswith(b + ".") for b in banned)
+    )
+
+
+@pytest.mark.parametrize("core", ["sovkit.alignment", "sovkit.acquisition", "sovkit.drivers"])
+def test_the_core_never_imports_the_simulator(core: str) -> None:
+    """Alignment, acquisition and drivers work on real logs and devices alone."""
+    assert _offending(core, ("sovkit.sim",)) == []
+
+
+def test_torch_is_imported_only_by_vtsyn() -> None:
+    others = [m for m in module_names() if m.startswith("sovkit.") and not m.startswith("sovkit.vtsyn")]
+    bad = [line for pkg in sorted({".".join(m.split(".")[:2]) for m in others})
+           for line in _offending(pkg, ("torch", "torchvision", "pytorch_fid"))]  # fmt: skip
+    assert bad == []
+
+
+def test_the_rule_checks_find_an_offender(tmp_path: Path) -> None:
+    """The rule helpers see a lazy import inside a function (the form accuracy.py had)."""
+    assert _offending("sovkit.sim.accuracy", ("sovkit.sim",)) == ["sovkit.sim.accuracy imports sovkit.sim.truth"]
+    assert _offending("sovkit.vtsyn.models.vae", ("torch",)) != []
 
 
 def test_every_command_parses_without_the_optional_extras() -> None:

@@ -17,9 +17,9 @@ import pytest
 import torch  # the dev extra brings torch: these tests never skip
 
 from sovkit.alignment.dataset import PairedDataset
-from sovkit.vtsyn.api import train
-from sovkit.vtsyn.metrics import per_road_spectral_match
-from sovkit.vtsyn.sample import Synthesizer
+from sovkit.vtsyn.eval.spectra import per_road_spectral_match
+from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from sovkit.vtsyn.training.api import train
 from tests.conftest import sov_cmd
 from tests.vtsyn_data import make_datasets
 

@@ -12,19 +12,19 @@ import pytest
 import torch  # the dev extra brings torch and diffusers: these tests never skip
 
 from sovkit.errors import ConfigError
-from sovkit.vtsyn import checkpoint as ckpt
-from sovkit.vtsyn.condition import ConditionEmbedding, ImageEncoder
-from sovkit.vtsyn.config import load_config
-from sovkit.vtsyn.diffusion import GaussianDiffusion, ddim_timesteps, linear_beta_schedule
-from sovkit.vtsyn.distributed import Context
 from sovkit.vtsyn.errors import CheckpointError, TrainingError
-from sovkit.vtsyn.layers import SyncBatchNorm1d
-from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match
-from sovkit.vtsyn.objectives import Denoiser
-from sovkit.vtsyn.run import Run
-from sovkit.vtsyn.train import fit
-from sovkit.vtsyn.unet1d import UNet1D
-from sovkit.vtsyn.vae import ConvLayer, SelfAttention1D, TactileVAE
+from sovkit.vtsyn.eval.spectra import freq_similarity, per_road_spectral_match
+from sovkit.vtsyn.models.condition import ConditionEmbedding, ImageEncoder
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion, ddim_timesteps, linear_beta_schedule
+from sovkit.vtsyn.models.layers import SyncBatchNorm1d
+from sovkit.vtsyn.models.unet1d import UNet1D
+from sovkit.vtsyn.models.vae import ConvLayer, SelfAttention1D, TactileVAE
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.config import load_config
+from sovkit.vtsyn.training.distributed import Context
+from sovkit.vtsyn.training.loop import fit
+from sovkit.vtsyn.training.objectives import Denoiser
+from sovkit.vtsyn.training.rundir import Run
 from tests.conftest import sov_cmd
 
 torch.set_num_threads(1)
@@ -167,7 +167,7 @@ class Toy(torch.nn.Module):
 
 
 def _fit(tmp: Path, model: Toy, **kw: Any) -> Any:
-    from sovkit.vtsyn.config import OptimConfig
+    from sovkit.vtsyn.training.config import OptimConfig
 
     batches = lambda epoch, skip: [{"x": torch.full((2,), float(i))} for i in range(skip, 4)]  # noqa: E731
     ctx = Context(torch.device("cpu"), None, seed=0, quiet=True)

@@ -14,11 +14,11 @@ batch for the online side only and counts it). Two threads of their own:
   and goes to scoring.
 * **model**: takes the slot; a keyframe whose prediction would be late by the median of the
   model's last 10 compute times is skipped (``skipped_late``; after ``PROBE_AFTER`` in a row one
-  is tried anyway); else predicts (the model: its own process, ``vtsyn/worker.py``) and publishes
+  is tried anyway); else predicts (the model: its own process, ``vtsyn/live/worker.py``) and publishes
   ``/vtsyn/predicted`` with its latency and whether it met the deadline. Between keyframes
   it scores predictions against their realised windows and publishes ``/vtsyn/score``.
 
-The model (``OnlineModel``) comes from :mod:`sovkit.vtsyn.online`, loaded by the command;
+The model (``OnlineModel``) comes from :mod:`sovkit.vtsyn.live.model`, loaded by the command;
 this module needs no torch.
 """
 
@@ -50,7 +50,7 @@ PROBE_AFTER = 5  # keyframes skipped as late in a row before one is tried anyway
 
 
 class OnlineModel(Protocol):
-    """What the predictor needs of a model (sovkit.vtsyn.online.LiveModel)."""
+    """What the predictor needs of a model (sovkit.vtsyn.live.model.LiveModel)."""
 
     model_id: str
     sampler: str

@@ -10,7 +10,7 @@ DATASET/
 
 pandas/pyarrow read ``index.parquet``, HF ``datasets`` reads it with ``load_dataset("parquet")``,
 ``np.load("tactile.npy", mmap_mode="r")`` maps the windows, and :class:`PairedDataset`
-(and the torch wrapper in ``sovkit.vtsyn.data``) joins them. The files are written by
+(and the torch wrapper in ``sovkit.vtsyn.training.data``) joins them. The files are written by
 :mod:`sovkit.alignment.store` (crash-safe generations). Splits are by drive or by
 road segment, never by random pair: neighbouring frames share most of their window.
 """

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     require_torch()
     from sovkit.vtsyn.eval.log_report import PREDICT_METADATA
-    from sovkit.vtsyn.online import LiveModel, build_predictor
+    from sovkit.vtsyn.live.model import LiveModel, build_predictor
 
     out = Path(args.out)
     if args.every_m < 0:

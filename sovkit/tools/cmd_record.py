@@ -59,8 +59,8 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     from sovkit.vtsyn.runtime import require_torch
 
     require_torch()
-    from sovkit.vtsyn.online import build_predictor, check_run
-    from sovkit.vtsyn.worker import ModelProcess
+    from sovkit.vtsyn.live.model import build_predictor, check_run
+    from sovkit.vtsyn.live.worker import ModelProcess
 
     check_run(Path(args.predict))
     if args.every_m < 0:

@@ -15,8 +15,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from sovkit.alignment.dataset import PairedDataset
-    from sovkit.vtsyn.sample import Synthesizer
-    from sovkit.vtsyn.samples import plot_samples, write_samples
+    from sovkit.vtsyn.sampling.samples import plot_samples, write_samples
+    from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 
     if bool(args.images) == bool(args.dataset):
         raise ConfigError("give either --images or --dataset")
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(plots)} plots"
     )
     if real is not None:
-        from sovkit.vtsyn.metrics import freq_similarity, per_road_spectral_match
+        from sovkit.vtsyn.eval.spectra import freq_similarity, per_road_spectral_match
 
         match = per_road_spectral_match(real, windows, [str(r["road_type"]) for r in rows])
         print(

@@ -16,7 +16,7 @@ STAGES = ("vae", "condition", "diffusion", "all")
 def run(args: argparse.Namespace) -> int:
     """Train one stage or the whole chain (re-launched through torchrun for --nproc > 1)."""
     if args.stage not in KINDS:  # the baselines validate their own configs
-        from sovkit.vtsyn.config import load_config
+        from sovkit.vtsyn.training.config import load_config
 
         load_config(args.config)  # a bad config fails here, before torch is imported
     require_torch()
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         train_model(args.stage, args.dataset, args.config, args.out, condition_from=args.condition_from,
                     resume=args.resume, quiet=args.quiet)  # fmt: skip
         return 0
-    from sovkit.vtsyn.api import train
+    from sovkit.vtsyn.training.api import train
 
     train(
         args.stage,

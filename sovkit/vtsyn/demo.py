@@ -22,10 +22,10 @@ def train_demo(out: Path) -> bool:
     import yaml
 
     from sovkit.alignment.dataset import PairedDataset
-    from sovkit.vtsyn.api import train
-    from sovkit.vtsyn.config import packaged_config
-    from sovkit.vtsyn.sample import Synthesizer
-    from sovkit.vtsyn.samples import plot_samples, write_samples
+    from sovkit.vtsyn.sampling.samples import plot_samples, write_samples
+    from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+    from sovkit.vtsyn.training.api import train
+    from sovkit.vtsyn.training.config import packaged_config
 
     cfg = yaml.safe_load(packaged_config("tiny").read_text())
     cfg["name"] = "tiny-demo"

@@ -14,8 +14,8 @@ from torch.func import functional_call
 
 from sovkit.vtsyn.baselines.config import CganConfig
 from sovkit.vtsyn.baselines.nets import ConvDecoder, ConvEncoder
-from sovkit.vtsyn.condition import ConditionEmbedding
-from sovkit.vtsyn.distributed import Noise
+from sovkit.vtsyn.models.condition import ConditionEmbedding
+from sovkit.vtsyn.training.distributed import Noise
 
 
 class Generator(nn.Module):

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from sovkit.configtools import to_dict
-from sovkit.vtsyn.config import ConditionConfig, DataConfig, OptimConfig, TrainerConfig, load_yaml_config
+from sovkit.vtsyn.training.config import ConditionConfig, DataConfig, OptimConfig, TrainerConfig, load_yaml_config
 
 KINDS = ("classifier", "cgan", "cvae", "diffwave")
 

@@ -12,8 +12,8 @@ from torch import nn
 
 from sovkit.vtsyn.baselines.config import CvaeConfig
 from sovkit.vtsyn.baselines.nets import ConvDecoder, ConvEncoder
-from sovkit.vtsyn.condition import ConditionEmbedding
-from sovkit.vtsyn.distributed import Noise
+from sovkit.vtsyn.models.condition import ConditionEmbedding
+from sovkit.vtsyn.training.distributed import Noise
 
 
 class Cvae(nn.Module):

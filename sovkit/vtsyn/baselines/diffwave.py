@@ -15,10 +15,10 @@ import torch
 from torch import nn
 
 from sovkit.vtsyn.baselines.config import DiffwaveConfig
-from sovkit.vtsyn.condition import ConditionEmbedding
-from sovkit.vtsyn.diffusion import GaussianDiffusion
-from sovkit.vtsyn.distributed import Noise
-from sovkit.vtsyn.layers import sinusoidal_embedding
+from sovkit.vtsyn.models.condition import ConditionEmbedding
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.layers import sinusoidal_embedding
+from sovkit.vtsyn.training.distributed import Noise
 
 STEP_DIM = 128
 

@@ -11,12 +11,12 @@ import numpy.typing as npt
 import torch
 from torch import nn
 
-from sovkit.vtsyn import checkpoint as ckpt
 from sovkit.vtsyn.baselines import cgan, cvae, diffwave
 from sovkit.vtsyn.baselines.config import ModelsConfig
-from sovkit.vtsyn.condition import ImageEncoder
-from sovkit.vtsyn.data import decode_image, images_to_tensor
 from sovkit.vtsyn.errors import CheckpointError
+from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.data import decode_image, images_to_tensor
 
 
 def finished_state(run: Path, stage: str, device: torch.device) -> dict[str, object]:

@@ -18,16 +18,16 @@ import torch
 from torch import nn
 
 from sovkit.alignment.dataset import CHANNELS, DatasetError, PairedDataset
-from sovkit.vtsyn import checkpoint as ckpt
 from sovkit.vtsyn.baselines import cgan, cvae, diffwave
 from sovkit.vtsyn.baselines.config import KINDS, ModelsConfig, load_models_config, models_yaml
-from sovkit.vtsyn.data import PairBatches, make_loader, steps_per_epoch, tactile_scale
-from sovkit.vtsyn.distributed import Context, make_context, shutdown
 from sovkit.vtsyn.errors import CheckpointError, TrainingError
 from sovkit.vtsyn.eval.classifier import ArrayBatches, ClassifierObjective, RoadCNN, fit_scale
-from sovkit.vtsyn.run import Run
-from sovkit.vtsyn.stages import Job
-from sovkit.vtsyn.train import FitResult, fit
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.data import PairBatches, make_loader, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.training.distributed import Context, make_context, shutdown
+from sovkit.vtsyn.training.loop import FitResult, fit
+from sovkit.vtsyn.training.rundir import Run
+from sovkit.vtsyn.training.stages import Job
 
 
 def open_run(cfg: ModelsConfig, dataset: Path, out: str | Path, kind: str, quiet: bool) -> tuple[Run, Context]:
@@ -147,7 +147,7 @@ def train_model(kind: str, dataset: str | Path, config: str, out: str | Path, *,
                            quiet=quiet)  # fmt: skip
             return run.info()
         state = condition_stage(cfg, root, run, ctx, condition_from=condition_from, quiet=quiet)
-        from sovkit.vtsyn.condition import ImageEncoder
+        from sovkit.vtsyn.models.condition import ImageEncoder
 
         encoder = ImageEncoder(cfg.condition.dim).to(ctx.device)
         encoder.load_state_dict(state["model"]["encoder"])

@@ -18,7 +18,7 @@ from torch import nn
 
 from sovkit.vtsyn.baselines.config import ClassifierConfig
 from sovkit.vtsyn.baselines.nets import ConvEncoder
-from sovkit.vtsyn.distributed import Noise
+from sovkit.vtsyn.training.distributed import Noise
 
 
 class RoadCNN(nn.Module):

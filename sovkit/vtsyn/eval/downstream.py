@@ -28,7 +28,7 @@ def train_on(s: Samples, cfg: ModelsConfig, dataset: Path, *, out: Path | None, 
              classes: Sequence[str] | None = None) -> tuple[RoadCNN, list[str]]:  # fmt: skip
     """Train the CNN on ``s`` (labels: each row's road_type) into the run ``out`` (a temporary one if None)."""
     from sovkit.vtsyn.baselines.train import fit_classifier, open_run
-    from sovkit.vtsyn.distributed import shutdown
+    from sovkit.vtsyn.training.distributed import shutdown
 
     labels = [str(r.get("road_type") or "") for r in s.rows]
     names = list(classes) if classes is not None else sorted({lab for lab in labels if lab})

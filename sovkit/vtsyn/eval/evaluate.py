@@ -59,7 +59,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     from sovkit.vtsyn.baselines.config import load_models_config
     from sovkit.vtsyn.eval.classifier import apply
     from sovkit.vtsyn.eval.downstream import load_classifier, train_on
-    from sovkit.vtsyn.samples import write_samples
+    from sovkit.vtsyn.sampling.samples import write_samples
 
     t0 = time.perf_counter()
     kinds = [(Path(r), run_kind(Path(r))) for r in runs]  # every RUN checked before anything trains

@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.alignment.dataset import CHANNELS
-from sovkit.vtsyn.metrics import magnitude_spectrum
+from sovkit.vtsyn.eval.spectra import magnitude_spectrum
 
 Windows = npt.NDArray[np.float32]
 

@@ -71,7 +71,7 @@ def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: s
     paths = [dataset / r["image"] for r in rows]
     speed = torch.tensor([float(r["speed_mps"]) for r in rows], dtype=torch.float32)
     if kind == "vtsyn":
-        from sovkit.vtsyn.sample import Synthesizer
+        from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 
         syn = Synthesizer.from_run(run, device)
         sc = syn.cfg.sample

@@ -2,7 +2,7 @@
 
 Per-window values are returned where a figure is a mean over windows, so the bootstrap
 (:mod:`sovkit.vtsyn.eval.bootstrap`) can resample them without recomputing spectra. They
-build on :mod:`sovkit.vtsyn.metrics` (the trainer's spectra; RMSE = its ``rmse`` =
+build on :mod:`sovkit.vtsyn.eval.spectra` (the trainer's spectra; RMSE = its ``rmse`` =
 sqrt of the mean of :func:`squared_error`).
 """
 
@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.vtsyn.metrics import magnitude_spectrum
+from sovkit.vtsyn.eval.spectra import magnitude_spectrum
 
 Array = npt.NDArray[np.float64]
 

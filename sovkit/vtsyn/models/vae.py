@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sovkit.vtsyn.config import VaeConfig
-from sovkit.vtsyn.layers import SyncBatchNorm1d
+from sovkit.vtsyn.models.layers import SyncBatchNorm1d
+from sovkit.vtsyn.training.config import VaeConfig
 
 IN_CHANNELS = 3  # radial, tangential, lateral
 

@@ -19,12 +19,11 @@ import numpy as np
 from sovkit.alignment.pipeline import align_streams, lever_arm
 from sovkit.alignment.streams import load_streams
 from sovkit.alignment.windows import WindowParams, resample
+from sovkit.sim.truth import read_truth
 
 
 def evaluate(path: str | Path, params: WindowParams) -> dict[str, Any]:
     """Errors of every window of a simulated log; summary statistics in the result."""
-    from sovkit.sim.truth import read_truth
-
     streams = load_streams(path, wheel=params.wheel, camera=params.camera)
     truth = read_truth(path)
     res, _ = align_streams(streams, params)

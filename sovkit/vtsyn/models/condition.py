@@ -14,7 +14,7 @@ from torch import nn
 
 from sovkit.alignment.dataset import sha256_file
 from sovkit.errors import ConfigError
-from sovkit.vtsyn.layers import sinusoidal_embedding
+from sovkit.vtsyn.models.layers import sinusoidal_embedding
 
 SPEED_UNIT = 0.1  # m/s per embedding "step": 0-40 m/s -> 0-400, well inside the sinusoid periods
 

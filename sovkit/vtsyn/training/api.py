@@ -9,10 +9,10 @@ from typing import Any
 import torch
 
 from sovkit.alignment.dataset import DatasetError
-from sovkit.vtsyn.config import config_yaml, load_config
-from sovkit.vtsyn.distributed import make_context, shutdown
-from sovkit.vtsyn.run import Run
-from sovkit.vtsyn.stages import STAGES, Job
+from sovkit.vtsyn.training.config import config_yaml, load_config
+from sovkit.vtsyn.training.distributed import make_context, shutdown
+from sovkit.vtsyn.training.rundir import Run
+from sovkit.vtsyn.training.stages import STAGES, Job
 
 
 def train(

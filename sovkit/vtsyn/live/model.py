@@ -21,16 +21,16 @@ import numpy.typing as npt
 import torch
 
 from sovkit.errors import ConfigError
-from sovkit.vtsyn.checkpoint import checkpoint_path
-from sovkit.vtsyn.data import decode_image, images_to_tensor
 from sovkit.vtsyn.eval.scores import freq_ssim, squared_error
-from sovkit.vtsyn.sample import Synthesizer
+from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from sovkit.vtsyn.training.checkpoint import checkpoint_path
+from sovkit.vtsyn.training.data import decode_image, images_to_tensor
 
 if TYPE_CHECKING:
     from sovkit.acquisition.online import OnlineModel, OnlinePredictor
 
     class ServedModel(OnlineModel, Protocol):
-        """A LiveModel or a ModelProcess (vtsyn/worker.py)."""
+        """A LiveModel or a ModelProcess (vtsyn/live/worker.py)."""
 
         def window_params(self) -> dict[str, Any]: ...
 

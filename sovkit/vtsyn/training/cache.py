@@ -5,9 +5,9 @@ from __future__ import annotations
 import torch
 from torch.utils.data import Dataset
 
-from sovkit.vtsyn.condition import ImageEncoder
-from sovkit.vtsyn.data import PairBatches, make_loader
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.training.data import PairBatches, make_loader
 
 
 class CachedPairs(Dataset[dict[str, torch.Tensor]]):

@@ -5,12 +5,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sovkit.vtsyn.condition import ConditionEmbedding, ImageEncoder, LabelHead
-from sovkit.vtsyn.config import TrainerConfig
-from sovkit.vtsyn.diffusion import GaussianDiffusion
-from sovkit.vtsyn.distributed import Noise
-from sovkit.vtsyn.unet1d import UNet1D
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.models.condition import ConditionEmbedding, ImageEncoder, LabelHead
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.unet1d import UNet1D
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.training.config import TrainerConfig
+from sovkit.vtsyn.training.distributed import Noise
 
 
 class Denoiser(nn.Module):

@@ -32,7 +32,7 @@ def _serve(conn: Connection, run: str, options: dict[str, Any], threads: int, ni
     try:
         import torch
 
-        from sovkit.vtsyn.online import LiveModel
+        from sovkit.vtsyn.live.model import LiveModel
 
         torch.set_num_threads(threads)
         model = LiveModel.from_run(run, **options)

@@ -19,7 +19,7 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
-from sovkit.vtsyn.config import TrainerConfig
+from sovkit.vtsyn.training.config import TrainerConfig
 
 
 @dataclass

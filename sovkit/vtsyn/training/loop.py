@@ -18,11 +18,11 @@ from typing import Any
 import torch
 from torch import nn
 
-from sovkit.vtsyn import checkpoint as ckpt
-from sovkit.vtsyn.config import OptimConfig
-from sovkit.vtsyn.distributed import Context
 from sovkit.vtsyn.errors import TrainingError
-from sovkit.vtsyn.run import Run
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.config import OptimConfig
+from sovkit.vtsyn.training.distributed import Context
+from sovkit.vtsyn.training.rundir import Run
 
 Batches = Callable[[int, int], Iterable[dict[str, torch.Tensor]]]  # (epoch, skip batches) -> batches
 

@@ -11,18 +11,18 @@ from torch.utils.data import Dataset
 
 from sovkit.alignment.dataset import CHANNELS, PairedDataset, sha256_file
 from sovkit.errors import ConfigError
-from sovkit.vtsyn import checkpoint as ckpt
-from sovkit.vtsyn.cache import CachedPairs, encode_all
-from sovkit.vtsyn.condition import ImageEncoder, LabelHead, load_backbone
-from sovkit.vtsyn.config import OptimConfig, TrainerConfig
-from sovkit.vtsyn.data import PairBatches, label_of, make_loader, speed_gain, steps_per_epoch, tactile_scale
-from sovkit.vtsyn.diffusion import GaussianDiffusion
-from sovkit.vtsyn.distributed import Context
 from sovkit.vtsyn.errors import TrainingError
-from sovkit.vtsyn.objectives import DiffusionObjective, LabelObjective, VaeObjective, build_denoiser
-from sovkit.vtsyn.run import Run
-from sovkit.vtsyn.train import EMA, FitResult, fit
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead, load_backbone
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.cache import CachedPairs, encode_all
+from sovkit.vtsyn.training.config import OptimConfig, TrainerConfig
+from sovkit.vtsyn.training.data import PairBatches, label_of, make_loader, speed_gain, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.training.distributed import Context
+from sovkit.vtsyn.training.loop import EMA, FitResult, fit
+from sovkit.vtsyn.training.objectives import DiffusionObjective, LabelObjective, VaeObjective, build_denoiser
+from sovkit.vtsyn.training.rundir import Run
 
 STAGES = ("vae", "condition", "diffusion")
 

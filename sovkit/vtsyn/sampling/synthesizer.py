@@ -10,14 +10,14 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from sovkit.vtsyn import checkpoint as ckpt
-from sovkit.vtsyn.condition import ImageEncoder
-from sovkit.vtsyn.config import TrainerConfig, parse_config
-from sovkit.vtsyn.data import decode_image, images_to_tensor, speed_gain
-from sovkit.vtsyn.diffusion import GaussianDiffusion
 from sovkit.vtsyn.errors import CheckpointError
-from sovkit.vtsyn.objectives import Denoiser
-from sovkit.vtsyn.vae import TactileVAE
+from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.vae import TactileVAE
+from sovkit.vtsyn.training import checkpoint as ckpt
+from sovkit.vtsyn.training.config import TrainerConfig, parse_config
+from sovkit.vtsyn.training.data import decode_image, images_to_tensor, speed_gain
+from sovkit.vtsyn.training.objectives import Denoiser
 
 
 @dataclass

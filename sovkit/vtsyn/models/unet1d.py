@@ -10,8 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sovkit.vtsyn.config import UNetConfig
-from sovkit.vtsyn.layers import sinusoidal_embedding
+from sovkit.vtsyn.models.layers import sinusoidal_embedding
+from sovkit.vtsyn.training.config import UNetConfig
 
 
 def _norm(c: int) -> nn.GroupNorm:

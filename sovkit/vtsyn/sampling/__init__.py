@@ -1,0 +1,1 @@
+"""Sampling: the synthesizer (run -> windows) and the samples contract (samples.npy + samples.parquet)."""

@@ -1,0 +1,1 @@
+"""Training: config, data, objectives, stages, the loop, checkpoints, the run directory, DDP."""
