@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.pipeline import LogAligner
 from sovkit.alignment.windows import WindowParams
+from sovkit.sim.accuracy import evaluate
 
 SCENARIO = """
 scenario: const-{v}

@@ -12,11 +12,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from sovkit.acquisition.reader import LogReader
-from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.dataset import PairedDataset, sha256_file
 from sovkit.alignment.pipeline import align_log
 from sovkit.alignment.streams import image_data
 from sovkit.alignment.windows import WindowParams
+from sovkit.sim.accuracy import evaluate
 from tests.conftest import simulate_text, sov_cmd
 
 pytestmark = pytest.mark.timeout(900)  # four simulated drives in the module fixture: minutes on a busy machine

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sovkit.sim.accuracy import evaluate
 from sovkit.alignment.dataset import PairedDataset, SplitParams
 from sovkit.alignment.pipeline import LogAligner, align_log
 from sovkit.alignment.runner import align_logs
 from sovkit.alignment.wheel import revolutions
 from sovkit.alignment.windows import WindowParams
+from sovkit.sim.accuracy import evaluate
 from tests.conftest import simulate_text, sov_cmd
 
 pytestmark = pytest.mark.timeout(900)  # simulated drives and the packaged default drive: minutes on a busy machine

@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import re
 import resource
 import signal
 import subprocess
@@ -146,48 +145,7 @@ def test_info_on_a_non_mcap_file_is_a_clear_error(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "not a readable MCAP log" in proc.stderr
 
 
-@pytest.mark.timeout(900)  # the whole job, four models trained and scored: ~2 min idle, the default 120 s is not enough
-def test_demo_records_simulates_and_aligns(tmp_path: Path) -> None:
-    out = tmp_path / "demo"
-    proc = run_sov(
-        "demo",
-        "--out",
-        str(out),
-        "--record-seconds",
-        "4",
-        "--sim-seconds",
-        "60",  # about 12 road segments of 50 m: a test split in ~93 % of runs (the splits are hashed)
-        "--width",
-        "64",
-        "--height",
-        "36",
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert (
-        "/tire/fr/accel" in proc.stdout
-        and "/gnss/fix" in proc.stdout
-        and "/camera/front/image/compressed" in proc.stdout
-    )
-    assert "road type" in proc.stdout and "asphalt" in proc.stdout
-    assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
-    # step 5: the baselines beside vtSyn, scored by sov evaluate: report.md and every figure it links.
-    # Road segments go to splits by a hash of the (fresh) log, so a 60 s drive may have no test
-    # segment: then the demo must say so (tests/test_eval_e2e.py checks every output regardless).
-    if "[5/5] skipped" in proc.stdout:
-        assert "train and test splits" in proc.stdout and not (out / "evaluation").exists()
-        return
-    report = (out / "evaluation" / "report.md").read_text()
-    assert "Table II" in report and "Table III" in report
-    for model in ("vtsyn", "cgan", "cvae", "diffwave"):
-        assert model in report.lower(), model
-    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
-    assert len(linked) >= 4
-    for name in linked:
-        png = out / "evaluation" / name
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000, name
-    results = json.loads((out / "evaluation" / "results.json").read_text())
-    assert len(results["models"]) == 4 and all("table2" in m and "table3" in m for m in results["models"].values())
+# `sov demo` end to end: tests/test_extras.py (with only the demo extra importable)
 
 
 def test_demo_refuses_a_directory_that_is_not_empty(tmp_path: Path) -> None:

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from sovkit.errors import DeviceError
+from sovkit.errors import DependencyError, DeviceError
+from sovkit.extras import install_hint
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import msgdef
 
@@ -62,7 +63,7 @@ class FoxgloveLive:
         try:
             import foxglove
         except ImportError as exc:
-            raise DeviceError("--live needs foxglove-sdk: pip install 'sovkit[live]'") from exc
+            raise DependencyError(f"--live needs foxglove-sdk, not installed: {install_hint('live')}") from exc
         self._context = foxglove.Context()
         try:
             self._server = foxglove.start_server(

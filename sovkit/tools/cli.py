@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 
 from sovkit import __version__
 from sovkit.errors import SovError
+from sovkit.extras import dependency_error
 
 # One module per command; each has add_parser(subparsers) that sets defaults(func=...).
 COMMANDS = [
@@ -34,6 +35,10 @@ COMMANDS = [
 ]
 
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+# the extra a command's missing package is named with (others: the smallest extra that brings it)
+COMMAND_EXTRA = {"demo": "demo", "simulate": "sim"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,6 +91,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         code: int = args.func(args)
     except SovError as exc:
         print(f"sov {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except ModuleNotFoundError as exc:  # an optional extra's package that no up-front check caught
+        err = dependency_error(exc, COMMAND_EXTRA.get(args.command))
+        if err is None:
+            raise
+        print(f"sov {args.command}: error: {err}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print(f"sov {args.command}: interrupted", file=sys.stderr)

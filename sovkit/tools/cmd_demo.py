@@ -20,10 +20,14 @@ import sys
 from pathlib import Path
 
 from sovkit.errors import LogExistsError
+from sovkit.extras import NEEDS, require
 
 
 def run(args: argparse.Namespace) -> int:
     """Record, simulate, align; print what each step produced."""
+    # every package the chosen steps import, checked before step 1 (not minutes into step 5)
+    steps = NEEDS["sim"] + NEEDS["dataset"] + (() if args.no_train else NEEDS["train"])
+    require("sov demo" + (" --no-train" if args.no_train else ""), "demo", dict.fromkeys(steps))
     from dataclasses import replace
 
     from sovkit.acquisition.config import load_rig
@@ -86,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_train:
         from sovkit.vtsyn.demo import evaluate_demo, train_demo  # torch is imported only in sovkit.vtsyn
 
-        if train_demo(out) and not args.no_eval:
+        train_demo(out)
+        if not args.no_eval:
             evaluate_demo(out)
     print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0

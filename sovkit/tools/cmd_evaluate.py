@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from sovkit.errors import ConfigError, LogExistsError
+from sovkit.extras import NEEDS
 from sovkit.vtsyn.runtime import pick_device, require_torch, set_threads
 
 
@@ -23,7 +24,7 @@ def run_log(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Score every RUN on DATASET's split; print the tables (or JSON); write files into --out."""
-    require_torch()
+    require_torch("sov evaluate", NEEDS["train"])
 
     from sovkit.vtsyn.eval.evaluate import evaluate_runs
     from sovkit.vtsyn.eval.tables import as_text

@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     """Copy LOG to --out with /vtsyn/predicted and /vtsyn/score added; print the drive's totals."""
     from sovkit.vtsyn.runtime import require_torch, set_threads
 
-    require_torch()
+    require_torch("sov predict", ("torch", "torchvision", "PIL"))
     from sovkit.vtsyn.eval.log_report import PREDICT_METADATA
     from sovkit.vtsyn.live.model import LiveModel, build_predictor
 

@@ -58,7 +58,7 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
     from sovkit.configtools import to_dict
     from sovkit.vtsyn.runtime import require_torch
 
-    require_torch()
+    require_torch("sov record --predict", ("torch", "torchvision", "PIL"))
     from sovkit.vtsyn.live.model import build_predictor, check_run
     from sovkit.vtsyn.live.worker import ModelProcess
 

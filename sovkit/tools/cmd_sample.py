@@ -11,7 +11,7 @@ from sovkit.vtsyn.runtime import pick_device, require_torch, speed_tensor
 
 def run(args: argparse.Namespace) -> int:
     """Synthesise tactile windows for images (with a speed) or a dataset split."""
-    require_torch()
+    require_torch("sov sample", ("torch", "torchvision", "pyarrow", "matplotlib", "PIL"))
     import numpy as np
 
     from sovkit.alignment.dataset import PairedDataset

@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
         from sovkit.vtsyn.training.config import load_config
 
         load_config(args.config)  # a bad config fails here, before torch is imported
-    require_torch()
+    require_torch("sov train", ("torch", "torchvision", "pyarrow", "matplotlib", "PIL"))
     if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
         argv = list(sys.argv[1:])
         i = argv.index("--nproc") if "--nproc" in argv else -1

@@ -8,16 +8,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sovkit.vtsyn.runtime import has_torch, speed_tensor
+from sovkit.vtsyn.runtime import speed_tensor
 
 MIN_EVAL_PAIRS = 8  # train and test pairs the demo's evaluation needs
 
 
-def train_demo(out: Path) -> bool:
-    """Step 4: train tiny (epochs cut for the demo) and sample the test split; print a short report."""
-    if not has_torch():
-        print("\n[4/5] skipped: the vtSyn trainer needs torch (pip install -e '.[demo]')")
-        return False
+def train_demo(out: Path) -> None:
+    """Step 4: train tiny (epochs cut for the demo) and sample the test split; print a short report.
+
+    ``sov demo`` has checked the ``demo`` extra's packages before step 1."""
     import numpy as np
     import yaml
 
@@ -64,7 +63,6 @@ def train_demo(out: Path) -> bool:
         f"      {len(windows)} synthetic windows {windows.shape[1:]} -> {samples / 'samples.npy'} (+ samples.parquet, "
         f"plots/)\n      more: sov sample {run} --dataset {out / 'dataset'} --split test --out {out / 'samples'}"
     )
-    return True
 
 
 def evaluate_demo(out: Path) -> None:

@@ -10,25 +10,17 @@ from collections.abc import Sequence
 from typing import Any
 
 from sovkit.errors import DependencyError
+from sovkit.extras import install_hint, require
 
 
-def has_torch() -> bool:
-    """torch and torchvision import."""
+def require_torch(what: str = "the trainer", modules: tuple[str, ...] = ("torch", "torchvision")) -> None:
+    """Raise a one-line DependencyError when torch, torchvision (or another of ``modules``) is missing."""
+    require(what, "train", modules)
     try:
         import torch  # noqa: F401
         import torchvision  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def require_torch() -> None:
-    """Raise a one-line DependencyError when torch or torchvision is missing."""
-    try:
-        import torch  # noqa: F401
-        import torchvision  # noqa: F401
-    except ImportError as exc:
-        raise DependencyError(f"the trainer needs torch and torchvision ({exc}); pip install 'sovkit[train]'") from exc
+    except ImportError as exc:  # found but broken (a torchvision built for another torch)
+        raise DependencyError(f"{what} needs torch and torchvision ({exc}): {install_hint('train')}") from exc
 
 
 def pick_device(requested: str | None = None) -> str:
