@@ -184,6 +184,9 @@ def test_demo_runs_with_only_the_demo_extra(tmp_path: Path) -> None:
     assert "No module named" not in proc.stdout + proc.stderr
     assert all(t in proc.stdout for t in ("/tire/fr/accel", "/gnss/fix", "/camera/front/image/compressed"))
     assert "road type" in proc.stdout and "asphalt" in proc.stdout
+    # the recording is labelled as an operator would (start label, then each road change): no
+    # `unknown` row in Table I
+    assert not re.search(r"^unknown\s", proc.stdout, flags=re.M), proc.stdout
     assert (out / "dataset" / "tactile.npy").exists() and (out / "recorded.mcap").exists()
     assert (out / "vtsyn-run" / "run.json").exists() and (out / "samples" / "samples.npy").exists()
     if "[5/5] skipped" in proc.stdout:

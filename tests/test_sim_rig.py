@@ -221,3 +221,23 @@ def test_fake_rig_refuses_a_bad_scenario_in_one_line(tmp_path: Path, capsys: pyt
     assert main(["fake", "rig", str(bad), "--rig-out", str(tmp_path / "rig.yaml")]) == 1
     assert "tires[0].link" in capsys.readouterr().err
     assert not (tmp_path / "rig.yaml").exists()
+
+
+def test_label_changes_are_where_the_route_changes_road(tmp_path: Path) -> None:
+    """The labels the demo gives its recording (as an operator would) are the simulator's own: the
+    road type of the segment under the reference point, changing where the route changes."""
+    from sovkit.sim.fakes.rig import FakeRig
+    from sovkit.sim.scenario import packaged_scenario
+    from sovkit.sim.world.vehicle import SpeedProfile
+
+    t0 = 1_797_000_000_000_000_000
+    rig = FakeRig(packaged_scenario(), tmp_path / "rig.yaml", link_dir=tmp_path / "links", t0_ns=t0)
+    scenario, _ = load_scenario(packaged_scenario())
+    changes = rig.label_changes(t0 + 200 * 1_000_000_000)
+    roads = [(s.road, s.lighting) for s in scenario.route]
+    assert [(r, li) for _, r, li in changes] == roads[: len(changes)] and len(changes) >= 5
+    assert changes[0][0] == t0
+    profile, ends = SpeedProfile(scenario.speed), np.cumsum([s.length for s in scenario.route])
+    for (t, _, _), end in zip(changes[1:], ends, strict=False):
+        s = float(profile.distance((t - t0) / 1e9))
+        assert end - 0.2 < s <= end + 0.2, (s, end)  # to the 10 ms grid at <= 12 m/s

@@ -17,10 +17,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
+import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from sovkit.errors import LogExistsError
 from sovkit.extras import NEEDS, require
+from sovkit.timebase import now_ns
+
+if TYPE_CHECKING:
+    from sovkit.acquisition.recorder import Recorder
+    from sovkit.sim.fakes.rig import FakeRig
 
 
 def run(args: argparse.Namespace) -> int:
@@ -60,7 +68,14 @@ def run(args: argparse.Namespace) -> int:
     fake.start()
     try:
         rig, text = load_rig(out / "rig.yaml")
-        Recorder(rig, recorded, rig_text=text).run(args.record_seconds)
+        # label the drive as an operator does (the start label, then keys 1-6 and d/n at each road change)
+        changes = fake.label_changes(now_ns() + round((args.record_seconds + 5.0) * 1e9))
+        _, road, lighting = changes[0]
+        rig = replace(rig, labels=replace(rig.labels, road_type=road, lighting=lighting))  # type: ignore[arg-type]
+        recorder = Recorder(rig, recorded, rig_text=text)
+        labeller = threading.Thread(target=_label, args=(recorder, fake, changes[1:]), daemon=True)
+        labeller.start()
+        recorder.run(args.record_seconds)
     finally:
         fake.stop()
     print(format_info(log_info(recorded)), flush=True)
@@ -95,6 +110,15 @@ def run(args: argparse.Namespace) -> int:
             evaluate_demo(out)
     print(f"\nnext: sov info {simulated}   sov dataset plot {out / 'dataset'} --out {out / 'plots'}")
     return 0
+
+
+def _label(recorder: Recorder, fake: FakeRig, changes: list[tuple[int, str, str]]) -> None:
+    """Set the recorder's road type and lighting when the fake vehicle enters each route segment."""
+    for at_ns, road, lighting in changes:
+        time.sleep(max(0.0, (at_ns - now_ns()) / 1e9))
+        if fake.stop_event.is_set():
+            return
+        recorder.set_label(road_type=road, lighting=lighting)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

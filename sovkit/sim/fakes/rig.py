@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from sovkit.acquisition.config import parse_rig
@@ -217,6 +218,21 @@ class FakeRig:
             s = float(self.profile.distance((now_ns() - self.t0) / 1e9 + 1.0))
             for x in x_wheels:
                 self.surface.prefetch(s + x, ahead=1)
+
+    def label_changes(self, until_ns: int) -> list[tuple[int, str, str]]:
+        """(host ns, road type, lighting) where the vehicle enters each route segment up to ``until_ns``:
+        the labels an operator gives with keys 1-6 and d/n (the simulator's /sim/truth labels the same way)."""
+        ends = np.cumsum([seg.length for seg in self.scenario.route])
+        t = np.arange(0.0, max((until_ns - self.t0) / 1e9, 0.0) + 0.01, 0.01)  # scenario seconds
+        lap = float(ends[-1])
+        s = self.profile.distance(t)
+        k = np.searchsorted(ends, np.mod(s, lap), side="right")  # the segment under the reference point
+        starts = np.flatnonzero(np.diff(k, prepend=-1) != 0)
+        route = self.scenario.route
+        segs = [route[int(k[i]) % len(route)] for i in starts.tolist()]
+        return [
+            (self.t0 + round(float(t[i]) * 1e9), g.road, g.lighting) for i, g in zip(starts.tolist(), segs, strict=True)
+        ]
 
     def stop(self) -> RigRun:
         """Stop every fake (their links go away) and wait for them; returns the fakes' reports."""

@@ -63,7 +63,7 @@ def hash01(a: npt.ArrayLike, b: npt.ArrayLike, salt: int) -> FloatArray:
     h ^= h >> np.uint64(31)
     h *= np.uint64(0x94D049BB133111EB)
     h ^= h >> np.uint64(29)
-    return (h >> np.uint64(40)).astype(np.float64) / float(1 << 24)
+    return np.asarray((h >> np.uint64(40)).astype(np.float64) / float(1 << 24), dtype=np.float64)
 
 
 @dataclass(frozen=True)
