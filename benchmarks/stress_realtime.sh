@@ -30,7 +30,7 @@ if [ "$load" = 1 ]; then
 fi
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
 for i in $(seq 1 "$runs"); do
-    python3 -m pytest -q -s -rA -p no:cacheprovider "$@" >"$out/run$i.log" 2>&1 || true
+    python3 -m pytest -q -s -rA -n 0 -p no:cacheprovider "$@" >"$out/run$i.log" 2>&1 || true
     grep -E '^(PASSED|FAILED|ERROR) ' "$out/run$i.log" | sed -E 's/ - .*//' >>"$out/outcomes.txt" || true
     grep -oE 'MARGIN .*' "$out/run$i.log" >>"$out/margins.txt" || true
     echo "run $i/$runs: $(grep -cE '^PASSED ' "$out/run$i.log" || true) passed, $(grep -cE '^(FAILED|ERROR) ' "$out/run$i.log" || true) failed"

@@ -95,3 +95,45 @@ def tire_rig(port: Path, rate: float, **device: Any) -> dict[str, Any]:
         "output": {"compression": "zstd", "flush_seconds": 0.5},
         "devices": {"tire_fr": {"kind": "tire-serial", "port": str(port), "wheel": "fr", "rate": rate, **device}},
     }
+
+
+# --- the suite on every core (pytest-xdist; pyproject.toml's addopts: -n 3 --dist loadgroup) ------------
+# The real-time tests (marker `realtime`: wall-clock timing through ptys, buses, fakes) form one xdist
+# group, so one worker runs them one after another, at normal priority. Every other test runs at
+# SCHED_IDLE: it takes only the CPU that the real-time test and its processes leave, so a real-time
+# test sees the machine as if it ran alone. The rest are grouped by module (a module's fixtures are
+# made once), and the longest start first.
+LONGEST_FIRST = ("test_extras", "test_vtsyn_learning", "test_online", "test_alignment_wheel", "test_vtsyn_ddp",
+                 "test_eval_e2e", "test_alignment_sim", "test_alignment_store", "test_layout", "test_cli")  # fmt: skip
+REALTIME_GROUP = "realtime"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Realtime tests into one group (first), the others by module (the longest modules first)."""
+
+    def rank(item: pytest.Item) -> int:
+        if item.get_closest_marker("realtime"):
+            return 0
+        module = item.module.__name__.rsplit(".", 1)[-1] if getattr(item, "module", None) else ""
+        return 1 + (LONGEST_FIRST.index(module) if module in LONGEST_FIRST else len(LONGEST_FIRST))
+
+    for item in items:
+        if item.get_closest_marker("realtime"):
+            item.add_marker(pytest.mark.xdist_group(REALTIME_GROUP))
+        elif getattr(item, "module", None) is not None:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__.rsplit(".", 1)[-1]))
+    items.sort(key=rank)  # stable: a module's tests keep their order
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Under xdist: normal priority for a real-time test, SCHED_IDLE (children too) for the others."""
+    if "PYTEST_XDIST_WORKER" not in os.environ or not hasattr(os, "sched_setscheduler"):
+        return
+    policy = os.SCHED_OTHER if item.get_closest_marker("realtime") else os.SCHED_IDLE
+    try:
+        if os.sched_getscheduler(0) != policy:
+            os.sched_setscheduler(0, policy, os.sched_param(0))
+    except OSError:  # not allowed back to SCHED_OTHER without CAP_SYS_NICE: the test runs as it is
+        pass

@@ -5,10 +5,13 @@ from __future__ import annotations
 import uuid
 from pathlib import Path
 
+import pytest
+
 from sovkit.sim.fakes.can import BusSink, CanFaults, FakeCanTire
 from tests.test_tire_can_bus import RecorderThread, can_rig, check_against_truth, read_log, session_anchors
 
 
+@pytest.mark.realtime
 def test_one_second_stall_on_the_classic_counter_is_not_a_reset(tmp_path: Path) -> None:
     channel = f"sov-{uuid.uuid4().hex[:8]}"
     out = tmp_path / "stall.mcap"

@@ -6,11 +6,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from tests.conftest import tire_rig
 from tests.test_record_pty import read_accel, record_until_fake_ends, to_monotonic
 
 
+@pytest.mark.realtime
 def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tire: Any, tmp_path: Path) -> None:
     # a counter far ahead every 20th frame (5 a second at 500 Hz / 5 lines a frame): once each
     # one was a reset and the next good line another (~10 segments inside every 1 s hold), and a
@@ -42,6 +44,7 @@ def test_corrupted_ascii_counters_inside_the_hold_do_not_end_the_stream(fake_tir
     assert np.abs(mono - truth).max() < 20_000_000  # the repaired lines too
 
 
+@pytest.mark.realtime
 def test_a_burst_of_frame_v1_reboots_is_followed_segment_by_segment(fake_tire: Any, tmp_path: Path) -> None:
     # the first reboot jumps back from 50 min of uptime, the next five come 0.15 s apart:
     # counters that step back less than the 2 s latency limit are resets too, not latency

@@ -49,6 +49,7 @@ def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[s
     return channels, got
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> None:
     fake = fake_tire("--seconds", "30")

@@ -57,6 +57,7 @@ def stop_rig(fake: subprocess.Popen[bytes]) -> None:
     assert fake.returncode == 0, err.decode()
 
 
+@pytest.mark.realtime
 def test_twenty_seconds_slow_writer_drops_counted_exactly_camera_first_raw_never(tmp_path: Path) -> None:
     fake, rig = start_rig(tmp_path)
     try:
@@ -102,6 +103,7 @@ def test_twenty_seconds_slow_writer_drops_counted_exactly_camera_first_raw_never
     assert info.drops == drops
 
 
+@pytest.mark.realtime
 def test_sigkill_then_recover_brings_back_raw_and_the_held_tire_samples(tmp_path: Path) -> None:
     fake, rig = start_rig(tmp_path)
     out = tmp_path / "killed.mcap"

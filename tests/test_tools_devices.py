@@ -11,6 +11,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
 import usb.backend
 import usb.core
 
@@ -129,6 +130,7 @@ def test_video_nodes_from_sysfs(tmp_path: Path) -> None:
     assert found[0].access.startswith("not a V4L2 device")
 
 
+@pytest.mark.realtime
 def test_devices_json_shows_running_fakes_and_rig_init_writes_a_rig(fake_tire: Any, tmp_path: Path) -> None:
     fake = fake_tire("--seconds", "30")
     proc = subprocess.run(sov_cmd("devices", "--json", "--scan", str(tmp_path)), capture_output=True, text=True)

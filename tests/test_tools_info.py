@@ -67,6 +67,7 @@ def test_truncated_log_is_read_to_the_cut_and_fails_strict(sim_log: Path, tmp_pa
     assert proc.returncode == 1 and "INCOMPLETE" in proc.stdout
 
 
+@pytest.mark.realtime
 def test_degraded_rig_names_every_fault(tmp_path: Path) -> None:
     """Tire drops + CRC errors, GNSS bad checksums + unplugged 1.5 s, a tire that never sends."""
     tire = FakeTire(tmp_path / "tire", rate=500, faults=TireFaults(drop_every=20, corrupt_every=31))

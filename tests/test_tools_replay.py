@@ -58,6 +58,7 @@ def record_replay(replay: Replay, rig_path: Path, out: Path) -> None:
     assert done
 
 
+@pytest.mark.realtime
 def test_replayed_drive_records_byte_identical_raw_and_equal_decoded(drive: Path, tmp_path: Path) -> None:
     replay = Replay(drive, tmp_path / "links", tail_s=1.5)
     replay.start()
@@ -86,6 +87,7 @@ def test_replayed_drive_records_byte_identical_raw_and_equal_decoded(drive: Path
     assert shift_residual(a.topics["/gnss/fix"].publish_time, b.topics["/gnss/fix"].publish_time) < STAMP_TOLERANCE_NS
 
 
+@pytest.mark.realtime
 def test_canoe_log_replays_through_a_virtual_bus(tmp_path: Path) -> None:
     import can
 
@@ -104,6 +106,7 @@ def test_canoe_log_replays_through_a_virtual_bus(tmp_path: Path) -> None:
     assert replay.rig["devices"]["tire_can"]["interface"] == "virtual"
 
 
+@pytest.mark.realtime
 def test_cli_replays_a_gpsd_nmea_log_and_writes_a_loadable_rig(tmp_path: Path) -> None:
     rig = tmp_path / "rig.yaml"
     log = ROOT / "tests/data/nmea/nmea-rtk.log"
