@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -137,3 +139,26 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
             os.sched_setscheduler(0, policy, os.sched_param(0))
     except OSError:  # not allowed back to SCHED_OTHER without CAP_SYS_NICE: the test runs as it is
         pass
+
+
+def shared(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[[Path], None]) -> Path:
+    """A directory made once per test run and shared by every xdist worker: the first caller runs
+    ``build(dir)`` under a lock, the others wait for it and reuse the result."""
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if "PYTEST_XDIST_WORKER" in os.environ else base  # the run's folder, above the workers'
+    out, done = root / f"shared-{name}", root / f"shared-{name}.done"
+    with open(root / f"shared-{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not done.exists():
+                if out.exists():  # a builder that failed before: start again
+                    import shutil
+
+                    shutil.rmtree(out)
+                out.mkdir()
+                build(out)
+                done.touch()
+        finally:
+            with contextlib.suppress(OSError):
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    return out

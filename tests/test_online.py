@@ -27,7 +27,7 @@ from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.raw import RawChunkCodec
 from sovkit.schemas.registry import decoder
 from sovkit.tools.cli import main
-from tests.conftest import sov_cmd, wait_for
+from tests.conftest import shared, sov_cmd, wait_for
 from tests.eval_data import shortened
 from tests.vtsyn_data import ALIGN, _run
 
@@ -68,7 +68,13 @@ sys.exit(main(sys.argv[1:]))
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("online")
+    """The drive, its dataset, a tiny run and a classifier: made once per test run (the real-time test
+    and the others may run in different xdist workers)."""
+    root = shared(tmp_path_factory, "online", _make_trained)
+    return {"root": root, "log": root / "drive.mcap", "run": root / "run", "clf": root / "clf"}
+
+
+def _make_trained(root: Path) -> None:
     (root / "drive.yaml").write_text(DRIVE)
     log, ds = root / "drive.mcap", root / "ds"
     _run(["simulate", str(root / "drive.yaml"), "--out", str(log), "--duration", "42", "-q"])
@@ -81,7 +87,6 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     m_cfg = shortened(m_tiny, root / "models.yaml", {"classifier": 4})
     _run(["train", "all", str(ds), "--config", str(cfg), "--out", str(root / "run"), "-q"])
     _run(["train", "classifier", str(ds), "--config", str(m_cfg), "--out", str(root / "clf"), "-q"])
-    return {"root": root, "log": log, "run": root / "run", "clf": root / "clf"}
 
 
 def read(path: Path) -> dict[str, Any]:
@@ -118,9 +123,9 @@ def ns(t: Any) -> int:
 
 
 @pytest.fixture(scope="module")
-def predicted(trained: dict[str, Path]) -> Path:
+def predicted(trained: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> Path:
     """`sov predict` of the training drive (DDIM 5, with the classifier)."""
-    out = trained["root"] / "predicted.mcap"
+    out = tmp_path_factory.mktemp("predicted") / "predicted.mcap"
     args = ["predict", str(trained["log"]), "--run", str(trained["run"]), "--out", str(out), "--steps", "5"]
     assert main([*args, "--classifier", str(trained["clf"]), "-q"]) == 0
     return out
