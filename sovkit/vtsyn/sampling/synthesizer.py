@@ -13,6 +13,7 @@ import torch
 from sovkit.vtsyn.errors import CheckpointError
 from sovkit.vtsyn.models.condition import ImageEncoder
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.template import SyncTemplate, split_sync
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.config import TrainerConfig, parse_config
@@ -35,6 +36,7 @@ class Synthesizer:
     length: int
     wheel_radius: float | None  # windows were also divided by speed_gain(v, r)
     device: torch.device
+    template: SyncTemplate | None = None  # set: the model generates the road residual, the template is added
 
     @classmethod
     def from_run(cls, run: str | Path, device: str | torch.device = "cpu") -> Synthesizer:
@@ -68,6 +70,7 @@ class Synthesizer:
             int(diff["extra"]["length"]),
             diff["extra"].get("wheel_radius"),
             dev,
+            None if diff["extra"].get("template") is None else SyncTemplate.from_state(diff["extra"]["template"]),
         )
 
     @torch.no_grad()
@@ -115,15 +118,39 @@ class Synthesizer:
 
             z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta=eta, generator=gen, device=self.device)
             x = self.vae.decoder(z * self.latent_std[None, :, None] + self.latent_mean[None, :, None])
-            out.append(self.from_model(x.float().cpu().numpy(), v.cpu().numpy()))  # [b, 3, L] m/s²
+            w = self.from_model(x.float().cpu().numpy(), v.cpu().numpy())  # [b, 3, L] m/s²
+            if self.template is not None:
+                rng = np.random.default_rng([seed, i])  # wheel phase: no image shows it
+                vv = v.cpu().numpy()
+                w += self.template.render(vv, self.speed_factor(vv), w.shape[-1], rng)
+            out.append(w)
         return np.concatenate(out).astype(np.float32)
+
+    @property
+    def target(self) -> str:
+        """What the model generates: ``signal`` (the whole window, the paper) or ``residual``."""
+        return "signal" if self.template is None else "residual"
+
+    @torch.no_grad()
+    def reconstruct(
+        self, windows: npt.NDArray[np.float32], speed: npt.ArrayLike, road: npt.NDArray[np.float32] | None = None
+    ) -> npt.NDArray[np.float32]:
+        """m/s² windows [N, 3, L] through the VAE (latent mean) and back to m/s²."""
+        sync = np.zeros_like(windows)
+        if self.template is not None:  # the VAE sees the residual; the true synchronous part is added back
+            sync, windows = split_sync(windows, road)
+        x = torch.from_numpy(self.to_model(windows, speed)).to(self.device)
+        return self.from_model(self.vae.decoder(self.vae.encoder(x)[0]).float().cpu().numpy(), speed) + sync
+
+    def speed_factor(self, speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """[N]: speed_gain of these speeds (ones without speed normalisation)."""
+        if self.wheel_radius is None:
+            return np.ones(len(np.atleast_1d(speed)), np.float32)
+        return speed_gain(np.atleast_1d(speed), self.wheel_radius)
 
     def gain(self, speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
         """[N, 3, 1] factor between the model's [-1, 1] and m/s² for windows at these speeds."""
-        g = np.ones(len(np.atleast_1d(speed)), np.float32)
-        if self.wheel_radius is not None:
-            g = speed_gain(speed, self.wheel_radius)
-        return g[:, None, None] * self.scale[None, :, None]
+        return self.speed_factor(speed)[:, None, None] * self.scale[None, :, None]
 
     def to_model(self, windows: npt.NDArray[np.float32], speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
         """m/s² windows [N, 3, L] -> the VAE's input scale."""

@@ -17,6 +17,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from sovkit.alignment.dataset import PairedDataset
+from sovkit.vtsyn.models.template import pick, split_sync
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -33,16 +34,23 @@ def tactile_scale(
     indices: Sequence[int],
     percentile: float,
     gains: npt.NDArray[np.float32] | None = None,
+    *,
+    residual: bool = False,
+    road: npt.NDArray[np.float32] | None = None,
 ) -> npt.NDArray[np.float32]:
-    """Per-channel scale [3]: the ``percentile`` of |a| (/ gain) over (at most 2,000 evenly spaced) train windows."""
+    """Per-channel scale [3]: the ``percentile`` of |a| (/ gain) over (at most 2,000 evenly spaced) train windows.
+
+    With ``residual``, of the road residual (``road`` rows if given, else window - its synchronous average).
+    """
     idx = np.asarray(indices, dtype=np.int64)
-    pick = np.arange(len(idx))
-    if len(idx) > 2000:
-        pick = np.linspace(0, len(idx) - 1, 2000).astype(np.int64)
-    order = np.argsort(idx[pick])
-    a = np.abs(np.asarray(tactile[idx[pick][order]], dtype=np.float32))  # [n, 3, L]
+    k = pick(len(idx))
+    order = np.argsort(idx[k])
+    a = np.asarray(tactile[idx[k][order]], dtype=np.float32)  # [n, 3, L]
+    if residual:
+        a = split_sync(a, None if road is None else np.asarray(road[idx[k][order]], dtype=np.float32))[1]
+    a = np.abs(a)
     if gains is not None:
-        a /= np.asarray(gains, dtype=np.float32)[pick][order][:, None, None]
+        a /= np.asarray(gains, dtype=np.float32)[k][order][:, None, None]
     scale = np.percentile(a.transpose(1, 0, 2).reshape(3, -1), percentile, axis=1)
     return np.asarray(np.maximum(scale, 1e-6), dtype=np.float32)
 
@@ -72,7 +80,7 @@ def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
 class PairBatches(Dataset[dict[str, torch.Tensor]]):
     """``ds[[i, j, ...]]`` -> one batch dict; use with :func:`make_loader` (batch_size=None).
 
-    Windows are divided by ``scale`` and, with ``wheel_radius``, by their speed_gain.
+    Windows (their road residual with ``residual``) are divided by ``scale`` and, with ``wheel_radius``, by speed_gain.
 
     Keys: ``index`` [B] (dataset ids), ``speed`` [B] m/s, and on request ``tactile`` [B, 3, L]
     divided by ``scale``, ``image`` [B, 3, H, W], ``label`` [B] (road_type x lighting class, -1 if unknown).
@@ -90,8 +98,10 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
         image_size: tuple[int, int] = (64, 64),
         classes: Sequence[str] = (),
         wheel_radius: float | None = None,
+        residual: bool = False,
     ) -> None:
         self.base = PairedDataset(root, split)
+        self.residual = residual  # windows minus their wheel-synchronous part (road.npy when aligned with it)
         self.root = Path(root)
         self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)[None, :, None]
         self.tactile, self.images = tactile, images
@@ -123,6 +133,9 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
             order = np.argsort(j)  # memmap reads in file order
             win = np.empty((len(j), *self.base.tactile.shape[1:]), dtype=np.float32)
             win[order] = self.base.tactile[j[order]]
+            if self.residual:
+                road = self.base.road
+                win = split_sync(win, None if road is None else np.asarray(road[j[order]])[np.argsort(order)])[1]
             if self.wheel_radius is not None:
                 win /= speed_gain([r["speed_mps"] for r in rows], self.wheel_radius)[:, None, None]
             out["tactile"] = torch.from_numpy(win / self.scale if self.scale is not None else win)

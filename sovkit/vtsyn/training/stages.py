@@ -14,6 +14,7 @@ from sovkit.errors import ConfigError
 from sovkit.vtsyn.errors import TrainingError
 from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead, load_backbone
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
+from sovkit.vtsyn.models.template import SyncTemplate
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.cache import CachedPairs, encode_all
@@ -99,14 +100,21 @@ class Job:
             raise TrainingError(f"{self.dataset}: no pairs in split {split!r}")
         radius = cfg.data.wheel_radius_m if cfg.data.speed_norm else None
         gains = None if radius is None else speed_gain([base.rows[j]["speed_mps"] for j in base.indices], radius)
-        scale = tactile_scale(base.tactile, base.indices, cfg.data.scale_percentile, gains)
+        residual = cfg.data.target == "residual"
+        pct = cfg.data.scale_percentile
+        scale = tactile_scale(base.tactile, base.indices, pct, gains, residual=residual, road=base.road)
+        template = None
+        if residual:
+            speeds = [base.rows[j]["speed_mps"] for j in base.indices]
+            g = np.ones(len(speeds), np.float32) if gains is None else gains
+            template = SyncTemplate.fit_dataset(base.tactile, base.road, base.indices, speeds, g).state()
         vae = TactileVAE(cfg.vae)
         length = int(base.tactile.shape[2])
         if length % vae.factor:
             raise ConfigError(f"vae: window length {length} is not divisible by the VAE's downsampling {vae.factor}")
         self.run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
-        ds = PairBatches(self.dataset, split, scale=scale, wheel_radius=radius)
-        extra = {"scale": [float(s) for s in scale], "length": length, "wheel_radius": radius}
+        ds = PairBatches(self.dataset, split, scale=scale, wheel_radius=radius, residual=residual)
+        extra = {"scale": [float(s) for s in scale], "length": length, "wheel_radius": radius, "template": template}
         return self.fit(
             "vae",
             VaeObjective(vae),
@@ -164,6 +172,7 @@ class Job:
             crop_top=d.crop_top,
             image_size=d.image_size,
             wheel_radius=vae_state["extra"]["wheel_radius"],
+            residual=vae_state["extra"].get("template") is not None,
         )
         latents, features = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev)
         mean, std = latents.mean(dim=(0, 2)), latents.std(dim=(0, 2)).clamp_min(1e-6)  # [Cz] each
@@ -182,6 +191,7 @@ class Job:
             "scale": [float(s) for s in scale],
             "length": vae_state["extra"]["length"],
             "wheel_radius": vae_state["extra"]["wheel_radius"],
+            "template": vae_state["extra"].get("template"),
         }
         ema = EMA(denoiser, dc.ema).to(dev)
         return self.fit(

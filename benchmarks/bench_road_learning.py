@@ -1,0 +1,177 @@
+"""Where vtSyn loses the road (issue 28): band power and road-classifier accuracy along the chain.
+
+A simulated drive at one constant speed (8 m/s) over three roads far apart in roughness
+(asphalt, dirt, muddy), aligned with ``--channels both`` (1024-point windows, 1 m keyframes),
+split per road (first 70 % train, 20 m gap, rest test), trained with ``sov train all``. Per
+road (test split) it prints lateral and radial power in rfft bins 200-500, and the accuracy of
+a nearest-centroid road classifier (log band powers) fitted on real train windows, on:
+(a) real test windows, (b) VAE reconstructions of them, (c) samples with the true condition,
+(d) samples with shuffled conditions; and (e) the condition encoder's road accuracy on the
+test images (nearest centroid on its features, fitted on the train images).
+
+Run: python benchmarks/bench_road_learning.py [--road-m 200|500] [--config tiny] [--out DIR] [--retrain]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from sovkit.alignment.dataset import PairedDataset
+from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from sovkit.vtsyn.training.config import load_config
+
+F = npt.NDArray[np.float64]
+ROADS = ("asphalt", "dirt", "muddy")
+BAND = (200, 500)  # rfft bins of the 1024-point window: 10-26 cycles/m
+EDGES = (10, 25, 53, 100, 200, 300, 513)
+SCENARIO = """
+scenario: road-learning
+seed: 11
+route:
+  - {{road: asphalt, length: {m}, lighting: day}}
+  - {{road: dirt, length: {m}, lighting: day}}
+  - {{road: muddy, length: {m}, lighting: day}}
+speed:
+  - {{phase: stop, duration: 1}}
+  - {{phase: accelerate, to: 8.0, accel: 4.0}}
+  - {{phase: cruise, distance: {total}}}
+  - {{phase: stop, duration: 1}}
+camera: {{width: 160, height: 90, fps: 30}}
+"""
+
+
+def sov(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "sovkit.tools.cli", *args], check=True)
+
+
+def resplit(root: Path, train: float = 0.7, gap_m: float = 20.0) -> None:
+    """Per road: the first ``train`` of its pairs train, a ``gap_m`` gap excluded, the rest test."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(root / "index.parquet")
+    rows = table.to_pylist()
+    for road in {r["road_type"] for r in rows}:
+        mine = [r for r in rows if r["road_type"] == road]
+        cut = sorted(r["s0_m"] for r in mine)[int(train * len(mine))]
+        for r in mine:
+            r["split"] = "train" if r["s0_m"] < cut else "excluded" if r["s0_m"] < cut + gap_m else "test"
+    pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), root / "index.parquet")
+
+
+def make_dataset(out: Path, road_m: int) -> Path:
+    ds = out / f"ds{road_m}"
+    if (ds / "manifest.json").exists():
+        return ds
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"sc{road_m}.yaml").write_text(SCENARIO.format(m=road_m, total=3 * road_m))
+    log = out / f"drive{road_m}.mcap"
+    sov("simulate", str(out / f"sc{road_m}.yaml"), "--out", str(log), "-q")
+    sov("align", str(log), "--out", str(ds), "--channels", "both", "--keyframe-every", "1", "-q")
+    resplit(ds)
+    return ds
+
+
+def band_power(w: npt.NDArray[np.float32], lo: int, hi: int) -> F:
+    """[N, 3, L] -> [N, 3] mean-removed rfft power in bins lo..hi."""
+    spec = np.abs(np.fft.rfft(w - w.mean(-1, keepdims=True), axis=-1)) ** 2 / w.shape[-1]
+    return np.asarray(spec[..., lo:hi].sum(-1), dtype=np.float64)
+
+
+class RoadClassifier:
+    """Nearest centroid on standardised log band powers (3 channels x 6 bands), fitted on real windows."""
+
+    def __init__(self, windows: npt.NDArray[np.float32], roads: list[str]) -> None:
+        f = self.features(windows)
+        self.mu, self.sd = f.mean(0), f.std(0) + 1e-9
+        z = (f - self.mu) / self.sd
+        self.classes = sorted(set(roads))
+        self.centroids = np.stack([z[np.asarray(roads) == c].mean(0) for c in self.classes])
+
+    @staticmethod
+    def features(w: npt.NDArray[np.float32]) -> F:
+        return np.log(np.concatenate([band_power(w, a, b) for a, b in itertools.pairwise(EDGES)], axis=1) + 1e-6)
+
+    def predict(self, windows: npt.NDArray[np.float32]) -> list[str]:
+        z = (self.features(windows) - self.mu) / self.sd
+        d = ((z[:, None, :] - self.centroids[None]) ** 2).sum(-1)
+        return [self.classes[i] for i in d.argmin(1)]
+
+
+def centroid_accuracy(ftrain: F, ytrain: list[str], ftest: F, ytest: list[str]) -> dict[str, float]:
+    """Per-road accuracy of a nearest centroid on standardised features (the encoder probe)."""
+    mu, sd = ftrain.mean(0), ftrain.std(0) + 1e-9
+    classes = sorted(set(ytrain))
+    cen = np.stack([((ftrain - mu) / sd)[np.asarray(ytrain) == c].mean(0) for c in classes])
+    pred = np.asarray(classes)[(((ftest - mu) / sd)[:, None] - cen[None]) ** (2).sum(-1).argmin(1)]
+    y = np.asarray(ytest)
+    return {r: float((pred[y == r] == r).mean()) for r in ROADS}
+
+
+def split(ds: Path, name: str) -> tuple[PairedDataset, list[dict[str, object]]]:
+    d = PairedDataset(ds, name)
+    return d, [d.rows[j] for j in d.indices]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--road-m", type=int, default=200, help="metres per road (the issue: 500)")
+    ap.add_argument("--config", default="tiny")
+    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "road")
+    ap.add_argument("--retrain", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    ds = make_dataset(args.out, args.road_m)
+    cfg_name = Path(args.config).stem
+    run = args.out / f"run-{cfg_name}-{args.road_m}"
+    if args.retrain or not (run / "checkpoints" / "diffusion.pt").exists():
+        t = time.perf_counter()
+        sov("train", "all", str(ds), "--config", args.config, "--out", str(run), "-q")
+        print(f"training ({args.config}): {time.perf_counter() - t:.1f} s")
+    syn = Synthesizer.from_run(run)
+    tr, trows = split(ds, "train")
+    te, rows = split(ds, "test")
+    real_tr = np.asarray(tr.tactile[tr.indices], dtype=np.float32)
+    real = np.asarray(te.tactile[te.indices], dtype=np.float32)
+    road_te = None if te.road is None else np.asarray(te.road[te.indices], dtype=np.float32)
+    roads, roads_tr = [str(r["road_type"]) for r in rows], [str(r["road_type"]) for r in trows]
+    speed = torch.tensor([float(r["speed_mps"]) for r in rows])  # type: ignore[arg-type]
+    clf = RoadClassifier(real_tr, roads_tr)
+    feats = syn.features([ds / str(r["image"]) for r in rows])
+    feats_tr = syn.features([ds / str(r["image"]) for r in trows])
+    perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(0))
+    views = {
+        "real": real,
+        "recon": syn.reconstruct(real, speed.numpy(), road_te),
+        "cond": syn.generate(feats, speed, seed=1),
+        "shuffled": syn.generate(feats[perm], speed[perm], seed=1),
+    }
+    probe = centroid_accuracy(feats_tr.numpy().astype(np.float64), roads_tr, feats.numpy().astype(np.float64), roads)
+    print(f"{args.config}, {args.road_m} m per road, {len(trows)} train / {len(rows)} test pairs, mode {syn.target}")
+    print("| view | road | radial mean/RMS | lateral RMS | lateral P200-500 | radial P200-500 | road clf acc |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    y = np.asarray(roads)
+    for view, w in views.items():
+        pred, bp = np.asarray(clf.predict(w)), band_power(w, *BAND)
+        for r in ROADS:
+            m = y == r
+            print(
+                f"| {view} | {r} | {w[m, 0].mean():.1f}/{w[m, 0].std(-1).mean():.1f} | {w[m, 2].std(-1).mean():.2f} "
+                f"| {bp[m, 2].mean():.0f} | {bp[m, 0].mean():.0f} | {(pred[m] == r).mean():.2f} |"
+            )
+        print(f"| {view} | all | | | | | {(pred == y).mean():.2f} |")
+    print("| encoder probe (e) | " + " | ".join(f"{r} {probe[r]:.2f}" for r in ROADS) + " | | | | |")
+    print(f"chance {1 / len(ROADS):.2f}; config {load_config(args.config)[0].name}")
+
+
+if __name__ == "__main__":
+    main()
