@@ -4,7 +4,7 @@ A simulated drive at one constant speed (8 m/s) over three roads far apart in ro
 (asphalt, dirt, muddy), aligned with ``--channels both`` (1024-point windows, 1 m keyframes),
 split per road (first 70 % train, 20 m gap, rest test), trained with ``sov train all``. Per
 road (test split) it prints lateral and radial power in rfft bins 200-500, and the accuracy of
-a nearest-centroid road classifier (log band powers) fitted on real train windows, on:
+a nearest-centroid road classifier (eval/bands.py: log band powers) fitted on real train windows, on:
 (a) real test windows, (b) VAE reconstructions of them, (c) samples with the true condition,
 (d) samples with shuffled conditions; and (e) the condition encoder's road accuracy on the
 test images (nearest centroid on its features, fitted on the train images).
@@ -15,7 +15,6 @@ Run: python benchmarks/bench_road_learning.py [--road-m 200|500] [--config tiny]
 from __future__ import annotations
 
 import argparse
-import itertools
 import subprocess
 import sys
 import time
@@ -26,13 +25,13 @@ import numpy.typing as npt
 import torch
 
 from sovkit.alignment.dataset import PairedDataset
+from sovkit.vtsyn.eval.bands import BandClassifier, band_power
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 from sovkit.vtsyn.training.config import load_config
 
 F = npt.NDArray[np.float64]
 ROADS = ("asphalt", "dirt", "muddy")
 BAND = (200, 500)  # rfft bins of the 1024-point window: 10-26 cycles/m
-EDGES = (10, 25, 53, 100, 200, 300, 513)
 SCENARIO = """
 scenario: road-learning
 seed: 11
@@ -81,38 +80,12 @@ def make_dataset(out: Path, road_m: int) -> Path:
     return ds
 
 
-def band_power(w: npt.NDArray[np.float32], lo: int, hi: int) -> F:
-    """[N, 3, L] -> [N, 3] mean-removed rfft power in bins lo..hi."""
-    spec = np.abs(np.fft.rfft(w - w.mean(-1, keepdims=True), axis=-1)) ** 2 / w.shape[-1]
-    return np.asarray(spec[..., lo:hi].sum(-1), dtype=np.float64)
-
-
-class RoadClassifier:
-    """Nearest centroid on standardised log band powers (3 channels x 6 bands), fitted on real windows."""
-
-    def __init__(self, windows: npt.NDArray[np.float32], roads: list[str]) -> None:
-        f = self.features(windows)
-        self.mu, self.sd = f.mean(0), f.std(0) + 1e-9
-        z = (f - self.mu) / self.sd
-        self.classes = sorted(set(roads))
-        self.centroids = np.stack([z[np.asarray(roads) == c].mean(0) for c in self.classes])
-
-    @staticmethod
-    def features(w: npt.NDArray[np.float32]) -> F:
-        return np.log(np.concatenate([band_power(w, a, b) for a, b in itertools.pairwise(EDGES)], axis=1) + 1e-6)
-
-    def predict(self, windows: npt.NDArray[np.float32]) -> list[str]:
-        z = (self.features(windows) - self.mu) / self.sd
-        d = ((z[:, None, :] - self.centroids[None]) ** 2).sum(-1)
-        return [self.classes[i] for i in d.argmin(1)]
-
-
 def centroid_accuracy(ftrain: F, ytrain: list[str], ftest: F, ytest: list[str]) -> dict[str, float]:
     """Per-road accuracy of a nearest centroid on standardised features (the encoder probe)."""
     mu, sd = ftrain.mean(0), ftrain.std(0) + 1e-9
     classes = sorted(set(ytrain))
     cen = np.stack([((ftrain - mu) / sd)[np.asarray(ytrain) == c].mean(0) for c in classes])
-    pred = np.asarray(classes)[(((ftest - mu) / sd)[:, None] - cen[None]) ** (2).sum(-1).argmin(1)]
+    pred = np.asarray(classes)[((((ftest - mu) / sd)[:, None] - cen[None]) ** 2).sum(-1).argmin(1)]
     y = np.asarray(ytest)
     return {r: float((pred[y == r] == r).mean()) for r in ROADS}
 
@@ -145,7 +118,7 @@ def main() -> None:
     road_te = None if te.road is None else np.asarray(te.road[te.indices], dtype=np.float32)
     roads, roads_tr = [str(r["road_type"]) for r in rows], [str(r["road_type"]) for r in trows]
     speed = torch.tensor([float(r["speed_mps"]) for r in rows])  # type: ignore[arg-type]
-    clf = RoadClassifier(real_tr, roads_tr)
+    clf = BandClassifier(real_tr, roads_tr)
     feats = syn.features([ds / str(r["image"]) for r in rows])
     feats_tr = syn.features([ds / str(r["image"]) for r in trows])
     perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(0))

@@ -1,0 +1,97 @@
+"""vtSyn carries the road (issue 28): one speed, three roads, so only the road can tell windows apart.
+
+Controls, not tuned constants: a band-power road classifier fitted on real train windows
+must label the synthetic test windows far above chance and far above the same model given
+shuffled conditions (same noise), and the per-road band-power order of the synthetic windows
+must be the real one. The figures of the paper's single-signal model are in docs/vtsyn.md.
+"""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from sovkit.alignment.dataset import PairedDataset
+from sovkit.vtsyn.eval.bands import BandClassifier, band_power
+from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from tests.conftest import sov_cmd
+from tests.eval_data import resplit
+from tests.vtsyn_data import _run
+
+torch.set_num_threads(1)
+pytestmark = pytest.mark.timeout(900)
+ROADS = ("asphalt", "dirt", "muddy")
+BAND = (25, 129)  # rfft bins of the 256-point window: 1.3-6.6 cycles/m, above the wheel's first harmonics
+SCENARIO = """
+scenario: vtsyn-road
+seed: 5
+route:
+  - {road: asphalt, length: 130, lighting: day}
+  - {road: dirt, length: 130, lighting: day}
+  - {road: muddy, length: 130, lighting: day}
+speed:
+  - {phase: stop, duration: 1}
+  - {phase: accelerate, to: 8.0, accel: 4.0}
+  - {phase: cruise, distance: 390}
+  - {phase: stop, duration: 1}
+camera: {width: 160, height: 90, fps: 30}
+"""
+
+
+@pytest.fixture(scope="session")
+def road_drive(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.getbasetemp() / "vtsyn-road"
+    out = root / "ds"
+    if not (out / "manifest.json").exists():
+        root.mkdir(parents=True, exist_ok=True)
+        (root / "sc.yaml").write_text(SCENARIO)
+        _run(["simulate", str(root / "sc.yaml"), "--out", str(root / "d.mcap"), "-q"])
+        _run(["align", str(root / "d.mcap"), "--out", str(out), "--length", "256", "--keyframe-every", "1",
+              "--channels", "both", "-q"])  # fmt: skip
+        resplit(out, train=0.6)
+    return out
+
+
+def road_figures(run: Path, ds: Path) -> dict[str, Any]:
+    """Classifier accuracy (real, conditional, shuffled) and per-road band power of the test windows."""
+    syn = Synthesizer.from_run(run)
+    tr, te = PairedDataset(ds, "train"), PairedDataset(ds, "test")
+    rows, trows = [te.rows[j] for j in te.indices], [tr.rows[j] for j in tr.indices]
+    clf = BandClassifier(np.asarray(tr.tactile[tr.indices]), [r["road_type"] for r in trows])
+    real, roads = np.asarray(te.tactile[te.indices]), [r["road_type"] for r in rows]
+    feats = syn.features([ds / r["image"] for r in rows])
+    speed = torch.tensor([float(r["speed_mps"]) for r in rows])
+    perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(0))
+    views = {"real": real, "cond": syn.generate(feats, speed, seed=1),
+             "shuffled": syn.generate(feats[perm], speed[perm], seed=1)}  # fmt: skip
+    y = np.asarray(roads)
+    out: dict[str, Any] = {"chance": 1 / len(set(roads))}
+    for name, w in views.items():
+        bp = band_power(w, *BAND)[:, [0, 2]].sum(1)  # radial + lateral
+        out[name] = {"accuracy": clf.accuracy(w, roads)["all"], "power": [float(bp[y == r].mean()) for r in ROADS]}
+    return out
+
+
+def test_synthetic_windows_carry_the_road(road_drive: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    run = tmp_path_factory.getbasetemp() / "vtsyn-road-run"
+    if not (run / "checkpoints" / "diffusion.pt").exists():
+        proc = subprocess.run(
+            sov_cmd("train", "all", str(road_drive), "--config", "tiny", "--out", str(run), "-q"),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert proc.returncode == 0, proc.stderr
+    f = road_figures(run, road_drive)
+    print("road figures", f)
+    assert f["real"]["accuracy"] > 0.9  # the data do carry the road at one speed
+    assert np.argsort(f["real"]["power"]).tolist() == [0, 1, 2]  # asphalt < dirt < muddy
+    # shuffled conditions stay near chance (a few windows' binomial noise); the true condition far above both
+    control = max(f["chance"], f["shuffled"]["accuracy"])
+    assert f["cond"]["accuracy"] > control + 0.3, f
+    assert np.argsort(f["cond"]["power"]).tolist() == [0, 1, 2], f
