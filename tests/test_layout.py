@@ -157,7 +157,7 @@ def test_vtsyn_by_role() -> None:
     top = {p.name for p in vtsyn.iterdir() if not p.name.startswith("__")}
     assert top == {"models", "training", "sampling", "live", "eval", "baselines", "configs", "runtime.py",
                    "errors.py", "demo.py"}  # fmt: skip
-    roles = {"models": {"vae", "unet1d", "condition", "layers", "diffusion", "template"},
+    roles = {"models": {"vae", "unet1d", "condition", "layers", "diffusion", "template", "texture"},
              "training": {"config", "data", "objectives", "loop", "stages", "cache", "distributed", "checkpoint",
                           "rundir", "api"},
              "sampling": {"synthesizer", "samples"}, "live": {"model", "worker"}}  # fmt: skip

@@ -14,6 +14,7 @@ from sovkit.vtsyn.errors import CheckpointError
 from sovkit.vtsyn.models.condition import ImageEncoder
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
 from sovkit.vtsyn.models.template import SyncTemplate, split_sync
+from sovkit.vtsyn.models.texture import Texture
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.config import TrainerConfig, parse_config
@@ -37,6 +38,7 @@ class Synthesizer:
     wheel_radius: float | None  # windows were also divided by speed_gain(v, r)
     device: torch.device
     template: SyncTemplate | None = None  # set: the model generates the road residual, the template is added
+    texture: Texture | None = None  # set: the decoder's dropped road texture is drawn and added
 
     @classmethod
     def from_run(cls, run: str | Path, device: str | torch.device = "cpu") -> Synthesizer:
@@ -71,6 +73,7 @@ class Synthesizer:
             diff["extra"].get("wheel_radius"),
             dev,
             None if diff["extra"].get("template") is None else SyncTemplate.from_state(diff["extra"]["template"]),
+            None if diff["extra"].get("texture") is None else Texture.from_state(diff["extra"]["texture"]),
         )
 
     @torch.no_grad()
@@ -118,10 +121,12 @@ class Synthesizer:
 
             z = self.diffusion.sample(eps, (len(f), cz, lz), sampler, steps, eta=eta, generator=gen, device=self.device)
             x = self.vae.decoder(z * self.latent_std[None, :, None] + self.latent_mean[None, :, None])
-            w = self.from_model(x.float().cpu().numpy(), v.cpu().numpy())  # [b, 3, L] m/s²
+            x_np, vv = x.float().cpu().numpy(), v.cpu().numpy()
+            rng = np.random.default_rng([seed, i])  # wheel phase and texture phases: no image shows them
+            if self.texture is not None:
+                x_np = x_np + self.texture.render(f.double().cpu().numpy(), vv, x_np.shape[-1], rng)
+            w = self.from_model(x_np, vv)  # [b, 3, L] m/s²
             if self.template is not None:
-                rng = np.random.default_rng([seed, i])  # wheel phase: no image shows it
-                vv = v.cpu().numpy()
                 w += self.template.render(vv, self.speed_factor(vv), w.shape[-1], rng)
             out.append(w)
         return np.concatenate(out).astype(np.float32)

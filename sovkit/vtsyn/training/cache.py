@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch.utils.data import Dataset
 
 from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.models.texture import band_log_power
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training.data import PairBatches, make_loader
 
@@ -31,15 +33,27 @@ class CachedPairs(Dataset[dict[str, torch.Tensor]]):
 
 @torch.no_grad()
 def encode_all(
-    vae: TactileVAE, encoder: ImageEncoder | None, ds: PairBatches, workers: int, device: torch.device
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Latent means [N, Cz, Lz] of every pair (dataset order) and, with an encoder, image features [N, dim]."""
+    vae: TactileVAE,
+    encoder: ImageEncoder | None,
+    ds: PairBatches,
+    workers: int,
+    device: torch.device,
+    *,
+    cuts: list[int] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Latent means [N, Cz, Lz] of every pair (dataset order), with an encoder image features [N, dim], and with
+    ``cuts`` the band log power of the reconstruction error [N, 3, B] (texture.band_log_power)."""
     ds.images = encoder is not None
     loader = make_loader(ds, len(ds), 64, shuffle=False, drop_last=False, workers=workers)
-    lat, feat = [], []
+    lat, feat, err = [], [], []
     for batch in loader:
-        lat.append(vae.encoder(batch["tactile"].to(device))[0].float().cpu())
+        x = batch["tactile"].to(device)
+        z = vae.encoder(x)[0]
+        lat.append(z.float().cpu())
         if encoder is not None:
             feat.append(encoder(batch["image"].to(device)).float().cpu())
+        if cuts is not None:
+            err.append(band_log_power((x - vae.decoder(z)).float().cpu().numpy(), cuts))
     ds.images = True
-    return torch.cat(lat), torch.cat(feat) if feat else torch.zeros(0)
+    errors = np.concatenate(err) if err else np.zeros((0, 3, 0))
+    return torch.cat(lat), torch.cat(feat) if feat else torch.zeros(0), errors

@@ -15,6 +15,7 @@ from sovkit.vtsyn.errors import TrainingError
 from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead, load_backbone
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
 from sovkit.vtsyn.models.template import SyncTemplate
+from sovkit.vtsyn.models.texture import Texture, edges
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.cache import CachedPairs, encode_all
@@ -174,7 +175,10 @@ class Job:
             wheel_radius=vae_state["extra"]["wheel_radius"],
             residual=vae_state["extra"].get("template") is not None,
         )
-        latents, features = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev)
+        cuts = edges(int(vae_state["extra"]["length"])) if ds.residual and not finetune else None
+        latents, features, errors = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev, cuts=cuts)
+        speeds = [float(ds.row(i)["speed_mps"]) for i in range(len(ds))]
+        texture = None if cuts is None else Texture.fit(features.double().numpy(), speeds, errors, cuts).state()
         mean, std = latents.mean(dim=(0, 2)), latents.std(dim=(0, 2)).clamp_min(1e-6)  # [Cz] each
         self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {std.mean():.3g}")
         normalised = (latents - mean[None, :, None]) / std[None, :, None]
@@ -192,6 +196,7 @@ class Job:
             "length": vae_state["extra"]["length"],
             "wheel_radius": vae_state["extra"]["wheel_radius"],
             "template": vae_state["extra"].get("template"),
+            "texture": texture,
         }
         ema = EMA(denoiser, dc.ema).to(dev)
         return self.fit(
