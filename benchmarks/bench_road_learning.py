@@ -9,7 +9,11 @@ a nearest-centroid road classifier (eval/bands.py: log band powers) fitted on re
 (d) samples with shuffled conditions; and (e) the condition encoder's road accuracy on the
 test images (nearest centroid on its features, fitted on the train images).
 
+With --predict it also runs ``sov predict`` (the online LiveModel) over the drive and prints the
+predictions' lateral band power per road.
+
 Run: python benchmarks/bench_road_learning.py [--road-m 200|500] [--config tiny] [--out DIR] [--retrain]
+     [--predict]
 """
 
 from __future__ import annotations
@@ -95,12 +99,38 @@ def split(ds: Path, name: str) -> tuple[PairedDataset, list[dict[str, object]]]:
     return d, [d.rows[j] for j in d.indices]
 
 
+def online(run: Path, log: Path, out: Path) -> dict[str, list[float]]:
+    """``sov predict`` over the drive: per road, the lateral P200-500 of each predicted window."""
+    from sovkit.acquisition.reader import LogReader
+    from sovkit.schemas.registry import decoder
+
+    pred_mcap = out / f"predicted-{run.name}.mcap"
+    pred_mcap.unlink(missing_ok=True)
+    sov("predict", str(log), "--run", str(run), "--out", str(pred_mcap), "--every-m", "4", "-q")
+    dec_p, dec_s = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
+    windows, roads = {}, {}
+    for ch, m in LogReader(pred_mcap).messages():
+        if ch.topic in ("/vtsyn/predicted", "/vtsyn/score"):
+            msg = (dec_p if ch.topic == "/vtsyn/predicted" else dec_s)(m.data)
+            t = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+            if ch.topic == "/vtsyn/predicted":
+                windows[t] = np.asarray(msg.window, np.float32).reshape(3, int(msg.length))
+            else:
+                roads[t] = str(msg.road_type)
+    per: dict[str, list[float]] = {r: [] for r in ROADS}
+    for t, w in windows.items():
+        if roads.get(t) in per:
+            per[roads[t]].append(float(band_power(w[None], *BAND)[0, 2]))
+    return per
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--road-m", type=int, default=200, help="metres per road (the issue: 500)")
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "road")
     ap.add_argument("--retrain", action="store_true")
+    ap.add_argument("--predict", action="store_true", help="also `sov predict` the drive (the online path)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     ds = make_dataset(args.out, args.road_m)
@@ -144,6 +174,10 @@ def main() -> None:
         print(f"| {view} | all | | | | | {(pred == y).mean():.2f} |")
     print("| encoder probe (e) | " + " | ".join(f"{r} {probe[r]:.2f}" for r in ROADS) + " | | | | |")
     print(f"chance {1 / len(ROADS):.2f}; config {load_config(args.config)[0].name}")
+    if args.predict:
+        per = online(run, args.out / f"drive{args.road_m}.mcap", args.out)
+        print("sov predict (whole drive, every 4 m): lateral P200-500 per road, median [n]: "
+              + ", ".join(f"{r} {np.median(v):.0f} [{len(v)}]" for r, v in per.items() if v))  # fmt: skip
 
 
 if __name__ == "__main__":

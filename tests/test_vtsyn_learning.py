@@ -74,9 +74,7 @@ def test_tiny_learns_against_controls(tiny_run: Path, drives: dict[str, Path]) -
 
     # 1. VAE: reconstruction error per channel well below the data's own spread (m/s²)
     speeds = np.asarray([r["speed_mps"] for r in rows], dtype=np.float32)
-    with torch.no_grad():
-        x = torch.from_numpy(syn.to_model(real, speeds))
-        recon = syn.from_model(syn.vae.decoder(syn.vae.encoder(x)[0]).numpy(), speeds)
+    recon = syn.reconstruct(real, speeds)  # residual target: the VAE sees window - its synchronous part
     rmse = np.sqrt(((recon - real) ** 2).mean(axis=(0, 2)))
     std = real.std(axis=(0, 2))
     assert np.all(rmse < 0.5 * std), (rmse, std)

@@ -4,7 +4,7 @@
 # docs/vtsyn.md explains each.
 name: paper
 seed: 0
-data: {workers: 4, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, crop_top: 0.4, image_size: [224, 224]}
+data: {workers: 4, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, target: residual, crop_top: 0.4, image_size: [224, 224]}
 vae:
   channels: [64, 128, 128, 256]
   strides: [2, 2, 2, 2]

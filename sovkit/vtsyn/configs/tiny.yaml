@@ -2,7 +2,7 @@
 name: tiny
 seed: 0
 threads: 1  # tiny tensors: one thread is fastest, and robust on a shared machine
-data: {workers: 1, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, crop_top: 0.4, image_size: [48, 64]}
+data: {workers: 1, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, target: residual, crop_top: 0.4, image_size: [48, 64]}
 vae:
   channels: [32, 32, 48, 48]
   strides: [2, 2, 2, 1]

@@ -43,7 +43,7 @@ class DataConfig:
     scale_percentile: float = 99.5  # per-channel scale = this percentile of |a| on the train split
     speed_norm: bool = True  # also divide each window by g + v^2 / wheel_radius (its keyframe speed v)
     wheel_radius_m: float = 0.30
-    target: Literal["signal", "residual"] = "signal"  # residual: generate window - wheel-synchronous template
+    target: Literal["signal", "residual"] = "signal"  # signal: the paper; residual: template + generated road part
     crop_top: float = 0.4  # fraction of the image height cut from the top (sky, far field)
     image_size: tuple[int, int] = (64, 64)  # H, W after the crop
     train_split: str = "train"
