@@ -9,6 +9,7 @@ whatever an extra forgot) is made unimportable in the demo and every process it 
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -63,6 +64,7 @@ def _applies(req: Requirement, extras: set[str]) -> bool:
     return any(req.marker.evaluate({**env, "extra": e}) for e in extras or {""})
 
 
+@functools.cache
 def closure(extra: str, pyproject: Path = PYPROJECT) -> set[str]:
     """Every distribution ``pip install 'sovkit[extra]'`` installs, by the installed packages' metadata."""
     dists: set[str] = set()
@@ -84,10 +86,16 @@ def closure(extra: str, pyproject: Path = PYPROJECT) -> set[str]:
     return {d.split("[")[0] for d in dists} | VENV_SEED
 
 
+@functools.cache
+def providers() -> dict[str, list[str]]:
+    """Top-level import name -> the installed distributions that provide it (one scan of site-packages)."""
+    return dict(metadata.packages_distributions())
+
+
 def blocked_modules(allowed: set[str]) -> set[str]:
     """Top-level import names that only distributions outside ``allowed`` provide."""
     out = set()
-    for module, dists in metadata.packages_distributions().items():
+    for module, dists in providers().items():
         if module == "sovkit" or not module.isidentifier():
             continue
         if not any(canon(d) in allowed for d in dists):
@@ -125,9 +133,9 @@ def test_every_provider_is_in_its_extra() -> None:
     """PROVIDER's extra of each optional import really brings its distribution."""
     for module, (dist, extra) in PROVIDER.items():
         assert canon(dist) in closure(extra), f"{module}: {dist} is not in the {extra!r} extra"
-        assert metadata.packages_distributions().get(module) is None or canon(dist) in {
-            canon(d) for d in metadata.packages_distributions()[module]
-        }, f"{module} is not provided by {dist}"
+        assert module not in providers() or canon(dist) in {canon(d) for d in providers()[module]}, (
+            f"{module} is not provided by {dist}"
+        )
 
 
 @pytest.mark.parametrize("job", sorted(NEEDS))
