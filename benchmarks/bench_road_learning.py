@@ -124,6 +124,38 @@ def online(run: Path, log: Path, out: Path) -> dict[str, list[float]]:
     return per
 
 
+def figure(png: Path, views: dict[str, npt.NDArray[np.float32]], roads: list[str], target: str) -> None:
+    """Per road: one real and one synthetic window (radial, lateral) over the 0.6-20 m range, and the
+    mean lateral |rfft| of real, conditional and shuffled-condition windows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    y = np.asarray(roads)
+    n = views["real"].shape[-1]
+    s = np.linspace(0.6, 20.0, n)
+    fig, ax = plt.subplots(len(ROADS), 3, figsize=(15, 3.2 * len(ROADS)), squeeze=False)
+    for i, r in enumerate(ROADS):
+        k = int(np.flatnonzero(y == r)[0])
+        for j, ch in ((0, 0), (1, 2)):
+            ax[i, j].plot(s, views["real"][k, ch], lw=0.6, label="real")
+            ax[i, j].plot(s, views["cond"][k, ch], lw=0.6, alpha=0.8, label=f"vtSyn ({target})")
+            ax[i, j].set_title(f"{r}: {'radial' if ch == 0 else 'lateral'} (m/s²)")
+            ax[i, j].set_xlabel("distance ahead of the camera (m)")
+        for view in ("real", "cond", "shuffled"):
+            w = views[view][y == r, 2]
+            spec = np.abs(np.fft.rfft(w - w.mean(-1, keepdims=True), axis=-1)).mean(0)
+            ax[i, 2].semilogy(np.arange(len(spec)) / 19.4, spec, lw=0.7, label=view)
+        ax[i, 2].set_title(f"{r}: lateral mean |rfft|")
+        ax[i, 2].set_xlabel("cycles per metre")
+        ax[i, 0].legend(fontsize=8)
+        ax[i, 2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--road-m", type=int, default=200, help="metres per road (the issue: 500)")
@@ -174,6 +206,9 @@ def main() -> None:
         print(f"| {view} | all | | | | | {(pred == y).mean():.2f} |")
     print("| encoder probe (e) | " + " | ".join(f"{r} {probe[r]:.2f}" for r in ROADS) + " | | | | |")
     print(f"chance {1 / len(ROADS):.2f}; config {load_config(args.config)[0].name}")
+    png = args.out / f"road-{cfg_name}-{args.road_m}-{syn.target}.png"
+    figure(png, views, roads, syn.target)
+    print(f"figure: {png}")
     if args.predict:
         per = online(run, args.out / f"drive{args.road_m}.mcap", args.out)
         print("sov predict (whole drive, every 4 m): lateral P200-500 per road, median [n]: "

@@ -5,7 +5,8 @@ Prints:
      `paper` configs: forward + backward + AdamW on batches of the config's shapes;
   2. data-loader images/s (PairBatches: draft decode, crop, resize, normalise; 0 and 2
      worker processes) beside a bare PIL decode + resize of the same JPEG files;
-  3. sampling windows/s: DDPM (all 1000 steps) vs DDIM (50 steps), untrained models of each config.
+  3. tactile windows/s of the loader for data.target signal vs residual (the per-window template split);
+  4. sampling windows/s: DDPM (all 1000 steps) vs DDIM (50 steps), untrained models of each config.
 
 The dataset is simulated once into benchmarks/out/ (default-scenario asphalt and gravel,
 1280x720 camera like the default rig) unless --dataset is given.
@@ -137,6 +138,23 @@ def loader_rates(ds: Path, size: tuple[int, int], crop: float) -> dict[str, floa
     return out
 
 
+def window_rates(ds: Path) -> dict[str, float]:
+    """Tactile batches/s of PairBatches per ``data.target``: the whole window (signal) vs the road residual
+    (road.npy when the dataset has it, else window minus its own synchronous average)."""
+    out = {}
+    for residual in (False, True):
+        pb = PairBatches(ds, None, tactile=True, images=False, residual=residual)
+        loader = make_loader(pb, len(pb), 32, shuffle=False, workers=0)
+        t0, n = time.perf_counter(), 0
+        for batch in loader:
+            n += len(batch["tactile"])
+            if n >= 512:
+                break
+        road = "road.npy" if pb.base.road is not None else "own synchronous average"
+        out["residual (" + road + ")" if residual else "signal"] = n / (time.perf_counter() - t0)
+    return out
+
+
 @torch.no_grad()
 def sample_rates(cfg: TrainerConfig, length: int, batch: int) -> dict[str, float]:
     den = Denoiser(cfg).eval()
@@ -171,6 +189,8 @@ def main() -> None:
         d = load_config(name)[0].data
         rates = loader_rates(ds, d.image_size, d.crop_top)
         print(f"images {name:5s} {d.image_size}: " + "  ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()), flush=True)
+    rates = window_rates(ds)
+    print("windows (data.target): " + "  ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()), flush=True)
     for name in ("tiny", "paper"):
         rates = sample_rates(load_config(name)[0], LENGTH[name], 16)
         print(
