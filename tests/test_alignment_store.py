@@ -3,6 +3,7 @@ logs identified by content, failing logs reported while the others land."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -244,7 +245,11 @@ def test_a_dask_cluster_builds_the_same_dataset_even_when_a_worker_dies(short_lo
     deadline = time.monotonic() + 60
     while victim is None and time.monotonic() < deadline and run.poll() is None:
         staging = killed / ".staging"
-        leaves = [c for c in psutil.Process(run.pid).children(recursive=True) if not c.children()]
+        leaves = []
+        for c in psutil.Process(run.pid).children(recursive=True):
+            with contextlib.suppress(psutil.NoSuchProcess):  # a short-lived child (Dask's spawn helpers) ended
+                if not c.children():
+                    leaves.append(c)
         if staging.exists() and any(staging.iterdir()) and len(leaves) >= 2:
             victim = leaves[0]
             victim.kill()
