@@ -77,7 +77,9 @@ def road_figures(run: Path, ds: Path) -> dict[str, Any]:
     return out
 
 
-def test_synthetic_windows_carry_the_road(road_drive: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+@pytest.fixture(scope="session")
+def road_run(road_drive: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`sov train all --config tiny` on the road drive."""
     run = tmp_path_factory.getbasetemp() / "vtsyn-road-run"
     if not (run / "checkpoints" / "diffusion.pt").exists():
         proc = subprocess.run(
@@ -87,7 +89,11 @@ def test_synthetic_windows_carry_the_road(road_drive: Path, tmp_path_factory: py
             timeout=600,
         )
         assert proc.returncode == 0, proc.stderr
-    f = road_figures(run, road_drive)
+    return run
+
+
+def test_synthetic_windows_carry_the_road(road_drive: Path, road_run: Path) -> None:
+    f = road_figures(road_run, road_drive)
     print("road figures", f)
     assert f["real"]["accuracy"] > 0.8  # the data do carry the road at one speed
     assert np.argsort(f["real"]["power"]).tolist() == [0, 1, 2]  # asphalt < dirt < muddy
@@ -95,3 +101,39 @@ def test_synthetic_windows_carry_the_road(road_drive: Path, tmp_path_factory: py
     control = max(f["chance"], f["shuffled"]["accuracy"])
     assert f["cond"]["accuracy"] > control + 0.3, f
     assert np.argsort(f["cond"]["power"]).tolist() == [0, 1, 2], f
+
+
+def test_online_predictions_follow_the_road(
+    road_drive: Path, road_run: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """`sov predict` (the live model of `sov record --predict`) over the same drive: the per-road band power
+    of its predicted windows has the real order, and a real-trained classifier labels them far above chance
+    (measured: radial power 8.1k / 10.6k / 28.4k, accuracy 0.88; the drive includes the training stretch)."""
+    from sovkit.acquisition.reader import LogReader
+    from sovkit.schemas.registry import decoder
+
+    out = tmp_path_factory.mktemp("road-predict") / "predicted.mcap"
+    _run(["predict", str(road_drive.parent / "d.mcap"), "--run", str(road_run), "--out", str(out), "--every-m", "3",
+          "--steps", "10", "-q"])  # fmt: skip
+    pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
+    windows: dict[int, np.ndarray] = {}
+    roads: dict[int, str] = {}
+    for ch, m in LogReader(out).messages():
+        if ch.topic == "/vtsyn/predicted":
+            p = pred(m.data)
+            windows[p.header.stamp.sec * 10**9 + p.header.stamp.nanosec] = np.asarray(p.window, np.float32)
+        elif ch.topic == "/vtsyn/score":
+            s = score(m.data)
+            roads[s.header.stamp.sec * 10**9 + s.header.stamp.nanosec] = str(s.road_type)
+    keys = [t for t in windows if roads.get(t) in ROADS]  # scored: the wheel crossed one road's stretch
+    w = np.stack([windows[t].reshape(3, -1) for t in keys])
+    y = np.asarray([roads[t] for t in keys])
+    assert all((y == r).sum() >= 10 for r in ROADS), {r: int((y == r).sum()) for r in ROADS}
+    bp = band_power(w, *BAND)[:, 0]
+    power = [float(np.median(bp[y == r])) for r in ROADS]
+    tr = PairedDataset(road_drive, "train")
+    clf = BandClassifier(np.asarray(tr.tactile[tr.indices]), [tr.rows[j]["road_type"] for j in tr.indices])
+    accuracy = clf.accuracy(w, list(y))["all"]
+    print("online road figures", power, accuracy)
+    assert np.argsort(power).tolist() == [0, 1, 2], power
+    assert accuracy > 1 / len(ROADS) + 0.3, accuracy
