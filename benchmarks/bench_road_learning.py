@@ -145,8 +145,8 @@ def figure(png: Path, views: dict[str, npt.NDArray[np.float32]], roads: list[str
             ax[i, j].set_xlabel("distance ahead of the camera (m)")
         for view in ("real", "cond", "shuffled"):
             w = views[view][y == r, 2]
-            spec = np.abs(np.fft.rfft(w - w.mean(-1, keepdims=True), axis=-1)).mean(0)
-            ax[i, 2].semilogy(np.arange(len(spec)) / 19.4, spec, lw=0.7, label=view)
+            spec = np.abs(np.fft.rfft(w - w.mean(-1, keepdims=True), axis=-1)).mean(0)[1:]  # bin 0: the mean
+            ax[i, 2].semilogy(np.arange(1, len(spec) + 1) / 19.4, spec, lw=0.7, label=view)
         ax[i, 2].set_title(f"{r}: lateral mean |rfft|")
         ax[i, 2].set_xlabel("cycles per metre")
         ax[i, 0].legend(fontsize=8)
