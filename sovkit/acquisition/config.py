@@ -26,6 +26,7 @@ class OutputConfig:
     split_bytes: int = 0  # start a new part past this size (0: never)
     split_seconds: float = 0.0  # start a new part after this long (0: never)
     write_delay: float = 0.0  # test hook: seconds of artificial delay per written message (a slow disk)
+    fsync_delays: list[float] = field(default_factory=list)  # test hook: extra seconds of the 1st, 2nd, ... fsync (a slow card)
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.flush_seconds <= 60:
@@ -34,6 +35,8 @@ class OutputConfig:
             raise ValueError(f"queue_bytes {self.queue_bytes}: expected >= 1048576 (1 MiB)")
         if self.min_free_bytes < 0 or self.split_bytes < 0 or self.split_seconds < 0 or self.write_delay < 0:
             raise ValueError("min_free_bytes, split_bytes, split_seconds and write_delay must be >= 0")
+        if any(d < 0 for d in self.fsync_delays):
+            raise ValueError(f"fsync_delays {list(self.fsync_delays)}: expected seconds >= 0")
         if 0 < self.split_bytes < 1 << 16:
             raise ValueError(f"split_bytes {self.split_bytes}: expected 0 (never) or >= 65536")
         if 0 < self.split_seconds < 1:

@@ -267,6 +267,7 @@ class Recorder:
                 split_seconds=o.split_seconds,
                 grace_ns=int((self._hold_seconds() + 1.0) * 1e9),
                 write_delay=o.write_delay,
+                fsync_delays=o.fsync_delays,
                 durable=lambda topic: self.queue.class_of(topic) == KEEP,
                 on_open=self._write_session,
             )

@@ -101,6 +101,7 @@ class SessionWriter:
     split_seconds: float = 0.0
     grace_ns: int = 2_000_000_000
     write_delay: float = 0.0
+    fsync_delays: Sequence[float] = ()  # test hook of the first part (see LogWriter)
     durable: Callable[[str], bool] | None = None
     on_open: Callable[[LogWriter, int], None] | None = None  # session metadata, attachments of a new part
     specs: list[TopicSpec] = field(default_factory=list)
@@ -128,6 +129,7 @@ class SessionWriter:
             flush_seconds=self.flush_seconds,
             write_delay=self.write_delay,
             durable=self.durable,
+            fsync_delays=self.fsync_delays if index == 0 else (),
         )
         part = Part(w, index, start_ns)
         self.parts.append(part)

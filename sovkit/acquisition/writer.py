@@ -7,8 +7,16 @@ much, and everything before it stays readable (``sov info`` reads truncated logs
 a write error (ENOSPC, EFBIG, EIO) the file is cut back to the end of the last chunk that
 was written whole, so it is a clean prefix that every reader and ``sov recover`` accept.
 
-Test hook: ``write_delay`` (seconds per written message, also ``output.write_delay`` in a
-rig) makes the writer artificially slow, to exercise the recorder's shedding.
+The margin kept before ``flush_seconds`` is a decaying estimate of the flush time (the
+slowest recent flush, halved at every later flush) plus 50 ms, at most half of
+``flush_seconds``: one slow fsync does not make every later batch an fsync, and flushes
+forced by the age of raw data come at most twice per ``flush_seconds`` (plus the one right
+after a flush that took longer than that).
+
+Test hooks: ``write_delay`` (seconds per written message, also ``output.write_delay`` in a
+rig) makes the writer artificially slow, to exercise the recorder's shedding;
+``fsync_delays`` (``output.fsync_delays``) adds ``fsync_delays[n]`` seconds to the n-th
+fsync (a slow SD card).
 """
 
 from __future__ import annotations
@@ -16,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -32,6 +40,8 @@ from sovkit.schemas.registry import msgdef
 
 COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 PROFILE = "ros2"
+FLUSH_SLACK_NS = 50_000_000  # added to the flush estimate
+FLUSH_DECAY = 0.5  # the estimate falls to this fraction at each faster flush
 
 
 class WriteError(SovError):
@@ -50,6 +60,7 @@ class LogWriter:
         flush_seconds: float = 0.5,
         write_delay: float = 0.0,
         durable: Callable[[str], bool] | None = None,
+        fsync_delays: Sequence[float] = (),
     ) -> None:
         if compression not in COMPRESSION:
             raise ConfigError(f"compression {compression!r}: allowed {', '.join(COMPRESSION)}")
@@ -71,6 +82,9 @@ class LogWriter:
         self.unflushed_since: int | None = None  # log time of the oldest durable record not yet fsynced
         self.flushed_offset = self._file.tell()  # end of the last chunk known to be on disk
         self.flush_seconds_max = 0.0  # longest flush + fsync seen
+        self.flush_estimate = 0.0  # decaying peak of recent flush times (s)
+        self.flushes = 0
+        self.fsync_delays = tuple(fsync_delays)
         self.final_size = 0
         self.messages = 0
         self.topic_counts: dict[str, int] = {}
@@ -127,12 +141,12 @@ class LogWriter:
         """Close the open chunk and fsync when due; True when it flushed.
 
         With ``durable`` set: when the oldest unflushed durable record will be
-        ``flush_seconds`` old by the time the fsync is done (margin: the slowest flush seen
-        plus 50 ms). Otherwise every ``flush_seconds`` of ``now_ns``.
+        ``flush_seconds`` old by the time the fsync is done (see :meth:`margin_ns`).
+        Otherwise every ``flush_seconds`` of ``now_ns``.
         """
         if self.durable is not None:
             since = self.unflushed_since
-            margin = int(self.flush_seconds_max * 1e9) + 50_000_000
+            margin = self.margin_ns()
             if since is not None and now_ns - since >= self.flush_ns - margin:
                 self.flush()
                 return True
@@ -145,17 +159,26 @@ class LogWriter:
             return True
         return False
 
+    def margin_ns(self) -> int:
+        """How long before ``flush_seconds`` a flush starts: the flush estimate + 50 ms, at most half of it."""
+        return min(int(self.flush_estimate * 1e9) + FLUSH_SLACK_NS, self.flush_ns // 2)
+
     def flush(self) -> None:
         """Close the open chunk, write it and fsync the file."""
         t = time.perf_counter()
         try:
             self._mcap.flush()  # type: ignore[no-untyped-call]
             os.fsync(self._file.fileno())
+            if self.flushes < len(self.fsync_delays):
+                time.sleep(self.fsync_delays[self.flushes])  # test hook: a slow fsync
             self.flushed_offset = self._file.tell()
         except OSError as exc:
             self._fail(exc)
         self.unflushed_since = None
-        self.flush_seconds_max = max(self.flush_seconds_max, time.perf_counter() - t)
+        self.flushes += 1
+        took = time.perf_counter() - t
+        self.flush_seconds_max = max(self.flush_seconds_max, took)
+        self.flush_estimate = max(took, self.flush_estimate * FLUSH_DECAY)
 
     @property
     def size(self) -> int:
