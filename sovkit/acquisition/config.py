@@ -26,7 +26,7 @@ class OutputConfig:
     split_bytes: int = 0  # start a new part past this size (0: never)
     split_seconds: float = 0.0  # start a new part after this long (0: never)
     write_delay: float = 0.0  # test hook: seconds of artificial delay per written message (a slow disk)
-    fsync_delays: list[float] = field(default_factory=list)  # test hook: extra seconds of the 1st, 2nd, ... fsync (a slow card)
+    fsync_delays: list[float] = field(default_factory=list)  # test hook: extra s of fsync 1, 2, ..
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.flush_seconds <= 60:

@@ -40,7 +40,7 @@ from sovkit.acquisition.writer import LogWriter, WriteError
 from sovkit.configtools import redact_yaml
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
-from sovkit.errors import DeviceError
+from sovkit.errors import DeviceError, SovError
 from sovkit.record import Record
 from sovkit.timebase import now_ns
 
@@ -58,6 +58,7 @@ __all__ = [
 ]
 log = logging.getLogger(__name__)
 Listener = Callable[[Sequence[Record]], None]
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or SSH session is gone
 TAKE_BYTES = 4 << 20  # the writer takes at most this much per turn, so a slow disk sheds while it writes
 
 
@@ -140,6 +141,12 @@ class _Sink:
             self._open = False
 
 
+def one_line(exc: BaseException, where: str) -> str:
+    """A sovkit error's message, or ``where: Type: message`` for anything else, on one line."""
+    text = str(exc) if isinstance(exc, SovError) else f"{where}: {type(exc).__name__}: {exc}"
+    return " ".join(text.split())
+
+
 def build_drivers(rig: RigConfig) -> list[Driver]:
     """One driver per device in the rig."""
     return [driver_class(cfg.kind)(name, cfg) for name, cfg in rig.devices.items()]
@@ -182,6 +189,7 @@ class Recorder:
         self._stop = threading.Event()
         self.stopped_by = ""
         self.error = ""
+        self._on_tick: Callable[[Status], None] | None = None
         self.session: SessionWriter | None = None
         self.start_ns = 0
         self.label = {"road_type": rig.labels.road_type, "lighting": rig.labels.lighting, "text": ""}
@@ -230,10 +238,10 @@ class Recorder:
         self.request_stop(signal.Signals(signum).name)
 
     def run(self, duration: float | None = None, on_tick: Callable[[Status], None] | None = None) -> RecordingResult:
-        """Record; installs SIGINT/SIGTERM handlers when called from the main thread."""
+        """Record; installs SIGINT/SIGTERM/SIGHUP handlers when called from the main thread."""
         old: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
+            for signum in STOP_SIGNALS:
                 old[signum] = signal.signal(signum, self._on_signal)
         try:
             return self._run(duration, on_tick)
@@ -301,6 +309,7 @@ class Recorder:
         previous: dict[str, dict[str, Any]] = {}
         next_diag = start + self.diagnostics_period_ns
         diag_seq = 0
+        self._on_tick = on_tick
         try:
             while not self._stop.wait(0.02):
                 t = now_ns()
@@ -311,10 +320,14 @@ class Recorder:
                     next_diag += self.diagnostics_period_ns
                     if self.guard.state.stop:
                         self.request_stop("disk guard")
-                    if on_tick is not None:
-                        on_tick(self.status(t))
+                    self._tick(t)
                 if end_at is not None and t >= end_at:
                     self.request_stop("duration")
+                if not writer.is_alive():
+                    self._failed("writer thread ended unexpectedly", "writer error")
+        except Exception as exc:  # a bug in the control loop: the log is still finished below
+            log.exception("recorder control loop failed")
+            self._failed(f"recorder: {type(exc).__name__}: {exc}", "recorder error")
         finally:
             for d in self.drivers:
                 d.stop()
@@ -325,14 +338,15 @@ class Recorder:
             self.queue.put((diagnostics_record(t, self._stats(t), previous, diag_seq),))
             self.queue.close()
             writer.join()
+            self._count_undrained()
         devices = self._stats(now_ns(), check_disk=False)
         drops = self.queue.drops()
-        if not self.error:
-            try:
-                session.finish([(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, devices, drops))])
-            except WriteError as exc:
-                self.error = str(exc)
-        if self.error:
+        try:  # also after a writer failure: parts that can still be written get the summary
+            session.finish([(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, devices, drops))])
+        except Exception as exc:  # the drive's result is still reported
+            self.error = self.error or (
+                str(exc) if isinstance(exc, SovError) else f"finish: {type(exc).__name__}: {exc}"
+            )
             session.abort()
         summary = DriveSummary(session.topic_counts(), drops, devices, self.stopped_by, self.error)
         return RecordingResult(
@@ -347,6 +361,27 @@ class Recorder:
             session.paths,
             summary,
         )
+
+    def _tick(self, t: int) -> None:
+        """The status callback; one that raises (a closed pipe, a gone terminal) is dropped, the drive goes on."""
+        if self._on_tick is None:
+            return
+        try:
+            self._on_tick(self.status(t))
+        except Exception:
+            log.warning("status output failed; recording continues without it", exc_info=True)
+            self._on_tick = None
+
+    def _failed(self, error: str, reason: str) -> None:
+        """End the drive after data was lost (exit 4)."""
+        if not self.error:
+            self.error = error
+        self.request_stop(reason)
+
+    def _count_undrained(self) -> None:
+        """Records a dead writer left in the queue: counted as lost."""
+        while not self.queue.empty():
+            self.queue.unaccept(self.queue.take_some(0.0, TAKE_BYTES))
 
     def _online_specs(self) -> list[Any]:
         return self.online.specs() if self.online is not None else []
@@ -368,7 +403,7 @@ class Recorder:
                 try:
                     session.write_many(batch)
                     session.tick(now_ns())
-                except WriteError as exc:
+                except Exception as exc:  # any writer failure ends the drive, reported
                     self._write_failed(exc, batch)
                     continue
                 for listener in self.listeners:
@@ -380,15 +415,17 @@ class Recorder:
             else:
                 try:
                     session.tick(now_ns())
-                except WriteError as exc:
+                except Exception as exc:
                     self._write_failed(exc, [])
             if q.closed and q.empty():
                 return
 
-    def _write_failed(self, exc: WriteError, batch: Sequence[Record]) -> None:
-        self.error = str(exc)
+    def _write_failed(self, exc: Exception, batch: Sequence[Record]) -> None:
+        """Nothing more is written; what was taken and what is queued is counted as lost (exit 4)."""
+        if not isinstance(exc, WriteError | SovError):
+            log.error("writer failed", exc_info=exc)
+        self._failed(one_line(exc, "writer"), "write error" if isinstance(exc, WriteError) else "writer error")
         self.queue.unaccept(batch)  # some of it may be in the cut-off chunk; counted as lost
-        self.request_stop("write error")
 
     # state --------------------------------------------------------------------------------
 

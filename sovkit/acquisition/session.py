@@ -131,16 +131,23 @@ class SessionWriter:
             durable=self.durable,
             fsync_delays=self.fsync_delays if index == 0 else (),
         )
+        try:
+            if self.split:
+                w.add_metadata(
+                    PART_METADATA, {"session": self.out.stem, "index": str(index), "cut_start_ns": str(start_ns)}
+                )
+            if self.on_open is not None:
+                self.on_open(w, start_ns)
+            for spec in self.specs:
+                w.register(spec)
+        except BaseException:  # a part that could not be set up holds no record: not left behind
+            with contextlib.suppress(WriteError):
+                w.finish()
+            with contextlib.suppress(OSError):
+                path.unlink()
+            raise
         part = Part(w, index, start_ns)
         self.parts.append(part)
-        if self.split:
-            w.add_metadata(
-                PART_METADATA, {"session": self.out.stem, "index": str(index), "cut_start_ns": str(start_ns)}
-            )
-        if self.on_open is not None:
-            self.on_open(w, start_ns)
-        for spec in self.specs:
-            w.register(spec)
         return part
 
     def register(self, spec: TopicSpec) -> None:
@@ -169,8 +176,8 @@ class SessionWriter:
     def topic_counts(self) -> dict[str, int]:
         """Messages per topic over every part."""
         out: dict[str, int] = {}
-        for p in self.parts:
-            for t, n in p.writer.topic_counts.items():
+        for p in list(self.parts):  # copies: the writer thread adds parts and topics meanwhile
+            for t, n in p.writer.topic_counts.copy().items():
                 out[t] = out.get(t, 0) + n
         return out
 
@@ -225,13 +232,16 @@ class SessionWriter:
             raise WriteError(f"{self.out}: more than {MAX_PARTS} parts; raise output.split_bytes/split_seconds")
         if self._prev is not None:
             self._close(self._prev)
+            self._prev = None
+        new = self._open(self.current.index + 1, now_ns)  # if it cannot be opened the current part goes on
         self.current.end_ns = now_ns
-        self._prev = self.current
-        self.current = self._open(self.current.index + 1, now_ns)
+        self._prev, self.current = self.current, new
         self.write_manifest(finished=False)
 
     def _close(self, part: Part, metadata: Iterable[tuple[str, dict[str, str]]] = ()) -> None:
         w = part.writer
+        if w.failed:
+            w.finish()  # just closes: nothing more can be written to it
         if w.finished:
             return
         for name, data in metadata:

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from sovkit.acquisition.config import RigConfig, load_rig
-from sovkit.acquisition.recorder import Recorder
+from sovkit.acquisition.recorder import Recorder, RecordingResult, Status
 from sovkit.acquisition.recover import unfinished_logs
 from sovkit.acquisition.session import manifest_path
 from sovkit.acquisition.summary import topic_problems
@@ -19,6 +22,7 @@ from sovkit.tools.keys import KeyLabels
 from sovkit.tools.status import StatusView
 
 if TYPE_CHECKING:
+    from sovkit.acquisition.live import FoxgloveLive
     from sovkit.acquisition.online import OnlinePredictor
 
 EPILOG = """\
@@ -49,6 +53,32 @@ def offer_recovery(directory: Path) -> None:
             f"sov recover {path} --out {fixed}",
             file=sys.stderr,
         )
+
+
+def silence_output() -> None:
+    """Point stdout and stderr at /dev/null once a reader has gone (a closed pipe, a hung-up terminal)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(devnull, stream.fileno())
+    os.close(devnull)
+
+
+def guarded(show: Callable[[Status], None]) -> Callable[[Status], None]:
+    """The status view, silenced (never raising) from the first failed write on."""
+    failed = False
+
+    def update(status: Status) -> None:
+        nonlocal failed
+        if failed:
+            return
+        try:
+            show(status)
+        except OSError:
+            failed = True
+            silence_output()
+
+    return update
 
 
 def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredictor | None:
@@ -102,22 +132,40 @@ def run(args: argparse.Namespace) -> int:
         if keys.start(sys.stdin):
             view.note(keys.help())
     try:
-        result = recorder.run(args.duration, on_tick=view.update if view is not None else None)
+        result = recorder.run(args.duration, on_tick=guarded(view.update) if view is not None else None)
     finally:
         if recorder.online is not None:
             recorder.online.stop()  # (again, after a recording: a no-op) ends the model process in any case
-        if keys is not None:
-            keys.stop()
-        if view is not None:
-            view.close()
-        if live is not None:
-            live.stop()
-            st = live.stats
-            print(
-                f"live view: served {st.records_served} messages, dropped {st.records_dropped} "
-                f"({st.batches_dropped} batches) on the live side only",
-                file=sys.stderr,
-            )
+        try:
+            close_views(keys, view, live)
+        except OSError:  # the terminal or pipe is gone; the log is finished, the exit code still counts
+            silence_output()
+    try:
+        report(args, rig, out, result)
+    except OSError:
+        silence_output()
+    assert result.summary is not None
+    return result.summary.exit_code
+
+
+def close_views(keys: KeyLabels | None, view: StatusView | None, live: FoxgloveLive | None) -> None:
+    """Restore the terminal, end the status view and the live view (with its counts)."""
+    if keys is not None:
+        keys.stop()
+    if view is not None:
+        view.close()
+    if live is not None:
+        live.stop()
+        st = live.stats
+        print(
+            f"live view: served {st.records_served} messages, dropped {st.records_dropped} "
+            f"({st.batches_dropped} batches) on the live side only",
+            file=sys.stderr,
+        )
+
+
+def report(args: argparse.Namespace, rig: RigConfig, out: Path, result: RecordingResult) -> None:
+    """The error line, the per-topic table, the verdict and the files."""
     summary = result.summary
     assert summary is not None
     if result.error:
@@ -133,7 +181,6 @@ def run(args: argparse.Namespace) -> int:
         if args.summary:
             split = rig.output.splits
             print(format_info(log_info([p for p in result.files if p != manifest_path(out)] if split else out)))
-    return summary.exit_code
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
