@@ -19,7 +19,7 @@ import yaml
 
 from sovkit.acquisition.reader import LogReader
 from sovkit.timebase import now_ns
-from sovkit.tools.cli import build_parser
+from sovkit.tools.cli import build_parser, main
 from sovkit.tools.info import log_info
 from tests.conftest import sov_cmd, tire_rig
 
@@ -35,9 +35,18 @@ def subcommands(parser: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ..
 
 
 @pytest.mark.parametrize("command", subcommands(build_parser()), ids=" ".join)
-def test_every_command_has_help(command: tuple[str, ...]) -> None:
-    proc = subprocess.run(sov_cmd(*command, "--help"), capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0 and "usage: sov" in proc.stdout and len(proc.stdout) > 200
+def test_every_command_has_help(command: tuple[str, ...], capsys: pytest.CaptureFixture[str]) -> None:
+    """In-process (the entry point's own parser; one interpreter start per command cost ~1 s of CPU
+    each); `sov --help` itself runs as a subprocess below."""
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0 and "usage: sov" in out and len(out) > 200
+
+
+def test_the_entry_point_runs_as_a_program() -> None:
+    proc = subprocess.run(sov_cmd("--help"), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "usage: sov" in proc.stdout and "demo" in proc.stdout
 
 
 def run_sov(*args: str, timeout: float = 60) -> subprocess.CompletedProcess[str]:

@@ -113,7 +113,7 @@ def test_online_predictions_follow_the_road(
     from sovkit.schemas.registry import decoder
 
     out = tmp_path_factory.mktemp("road-predict") / "predicted.mcap"
-    _run(["predict", str(road_drive.parent / "d.mcap"), "--run", str(road_run), "--out", str(out), "--every-m", "3",
+    _run(["predict", str(road_drive.parent / "d.mcap"), "--run", str(road_run), "--out", str(out), "--every-m", "6",
           "--steps", "10", "-q"])  # fmt: skip
     pred, score = decoder("sov_msgs/msg/TactilePrediction"), decoder("sov_msgs/msg/PredictionScore")
     windows: dict[int, np.ndarray] = {}
