@@ -33,6 +33,7 @@ from sovkit.vtsyn.eval.bands import BandClassifier, band_power
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 from sovkit.vtsyn.training.config import load_config
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.eval_data: the per-road split
 F = npt.NDArray[np.float64]
 ROADS = ("asphalt", "dirt", "muddy")
 BAND = (200, 500)  # rfft bins of the 1024-point window: 10-26 cycles/m
@@ -56,21 +57,6 @@ def sov(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "sovkit.tools.cli", *args], check=True)
 
 
-def resplit(root: Path, train: float = 0.7, gap_m: float = 20.0) -> None:
-    """Per road: the first ``train`` of its pairs train, a ``gap_m`` gap excluded, the rest test."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    table = pq.read_table(root / "index.parquet")
-    rows = table.to_pylist()
-    for road in {r["road_type"] for r in rows}:
-        mine = [r for r in rows if r["road_type"] == road]
-        cut = sorted(r["s0_m"] for r in mine)[int(train * len(mine))]
-        for r in mine:
-            r["split"] = "train" if r["s0_m"] < cut else "excluded" if r["s0_m"] < cut + gap_m else "test"
-    pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), root / "index.parquet")
-
-
 def make_dataset(out: Path, road_m: int) -> Path:
     ds = out / f"ds{road_m}"
     if (ds / "manifest.json").exists():
@@ -80,7 +66,9 @@ def make_dataset(out: Path, road_m: int) -> Path:
     log = out / f"drive{road_m}.mcap"
     sov("simulate", str(out / f"sc{road_m}.yaml"), "--out", str(log), "-q")
     sov("align", str(log), "--out", str(ds), "--channels", "both", "--keyframe-every", "1", "-q")
-    resplit(ds)
+    from tests.eval_data import resplit
+
+    resplit(ds, train=0.7)  # per road: first 70 % train, a 20 m gap, the rest test
     return ds
 
 
