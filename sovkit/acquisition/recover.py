@@ -14,7 +14,9 @@ says whether the re-derivation reproduces the recorder exactly. The broken file 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -27,7 +29,7 @@ from mcap.writer import Writer as McapWriter
 
 from sovkit import __version__
 from sovkit.acquisition.metadata import SESSION_METADATA
-from sovkit.acquisition.writer import COMPRESSION, PROFILE
+from sovkit.acquisition.writer import COMPRESSION, PROFILE, fsync_dir
 from sovkit.configtools import build
 from sovkit.drivers.registry import config_class
 from sovkit.errors import ConfigError, LogExistsError, LogFormatError, SovError
@@ -168,6 +170,7 @@ class RecoveryReport:
     compared: Counter[str] = field(default_factory=Counter)
     mismatched: Counter[str] = field(default_factory=Counter)
     truncated: list[str] = field(default_factory=list)  # per source: where it was cut ('' when complete)
+    skipped: list[str] = field(default_factory=list)  # '<part>: why' for a newest part with nothing to read
     bytes_lost: int = 0  # bytes after the last whole record
     last_raw_ns: dict[str, int] = field(default_factory=dict)
 
@@ -176,6 +179,8 @@ class RecoveryReport:
         lines = [f"recovered {sum(self.messages.values())} messages into {self.out}"]
         for src, cut in zip(self.sources, self.truncated, strict=True):
             lines.append(f"  {src}: " + (f"cut short ({cut})" if cut else "complete"))
+        for skipped in self.skipped:
+            lines.append(f"  skipped {skipped} (the newest part: the drive ended right after a cut)")
         lines.append(f"{'topic':<36} {'kept':>9} {'re-derived':>11} {'checked':>8} {'differ':>7}")
         for t in sorted(set(self.messages) | set(self.rederived)):
             lines.append(
@@ -213,82 +218,163 @@ def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
 
 
 def recover(sources: list[Path], out: Path, *, compression: str = "zstd") -> RecoveryReport:
-    """Copy every readable record of ``sources`` (one log or a session's parts) into ``out``; re-derive held data."""
+    """Copy every readable record of ``sources`` (one log or a session's parts) into ``out``; re-derive held data.
+
+    The newest part of a session that is missing or holds no whole record (a kill right after
+    a cut) is skipped and reported. ``out`` is written under a temporary name and appears
+    only once it is whole: a failed recovery leaves nothing behind.
+    """
     if out.exists():
         raise LogExistsError(f"{out} exists already, not overwriting.")
     if any(out.resolve() == s.resolve() for s in sources):
         raise ConfigError(f"{out}: the output must not be the broken log")
+    if not out.parent.is_dir():
+        raise ConfigError(f"{out}: no such directory {out.parent}")
     report = RecoveryReport([str(s) for s in sources], str(out))
-    with out.open("xb") as f:
-        w = McapWriter(f, compression=COMPRESSION[compression])
-        w.start(profile=PROFILE, library=f"sovkit {__version__} (sov recover)")
-        schema_ids: dict[tuple[str, bytes], int] = {}
-        channel_ids: dict[str, int] = {}
-        derives: dict[str, _Derive] = {}
-        by_raw: dict[str, _Derive] = {}
-        decoded_of: dict[str, _Derive] = {}
-        seen_metadata: set[tuple[str, str]] = set()
-        seen_attachments: set[str] = set()
-        for src in sources:
-            schemas: dict[int, Schema] = {}
-            topics: dict[int, str] = {}
-            for rec in _records(src, report):
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    topics[rec.id] = rec.topic
-                    if rec.topic not in channel_ids:
-                        s = schemas.get(rec.schema_id)
-                        key = (s.name, s.data) if s else ("", b"")
-                        if s is not None and key not in schema_ids:
-                            schema_ids[key] = w.register_schema(s.name, s.encoding, s.data)
-                        channel_ids[rec.topic] = w.register_channel(
-                            rec.topic, rec.message_encoding, schema_ids.get(key, 0), dict(rec.metadata)
-                        )
-                elif isinstance(rec, Message):
-                    topic = topics[rec.channel_id]
-                    w.add_message(channel_ids[topic], rec.log_time, rec.data, rec.publish_time, rec.sequence)
-                    report.messages[topic] += 1
-                    d = by_raw.get(topic)
-                    if d is not None:
-                        d.add_derived(d.feed(rec.data, rec.log_time), report)
-                        d.last_host = rec.log_time
-                        report.last_raw_ns[topic] = rec.log_time
-                    elif topic in decoded_of:
-                        decoded_of[topic].add_logged(topic, rec.data, report)
-                elif isinstance(rec, Metadata):
-                    mkey = (rec.name, json.dumps(dict(rec.metadata), sort_keys=True))
-                    if mkey not in seen_metadata:
-                        seen_metadata.add(mkey)
-                        w.add_metadata(rec.name, dict(rec.metadata))
-                    if rec.name == SESSION_METADATA and not derives:
-                        for name, d in _protocols(dict(rec.metadata)):
-                            derives[name] = by_raw[d.raw_topic] = d
-                elif isinstance(rec, Attachment) and rec.name not in seen_attachments:
-                    seen_attachments.add(rec.name)
-                    w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
-                if derives and not decoded_of:
-                    decoded_of = _decoded_topics(derives)
-        for d in derives.values():
-            d.add_derived(d.flush(d.last_host), report)
-            for topic, left in d.derived.items():
-                for r in left:  # what the hold had not released when the log was cut
-                    if topic not in channel_ids:
-                        continue
-                    w.add_message(channel_ids[topic], r.log_time, r.data, r.publish_time, r.sequence)
-                    report.rederived[topic] += 1
-        w.add_metadata(
+    tmp = out.with_name(f".{out.name}.{os.urandom(4).hex()}.partial")  # hidden, beside it (same file system)
+    try:
+        with tmp.open("xb") as f:
+            _Copy(McapWriter(f, compression=COMPRESSION[compression]), report).run(sources)
+            f.flush()
+            os.fsync(f.fileno())
+        _publish(tmp, out)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    return report
+
+
+def _publish(tmp: Path, out: Path) -> None:
+    """Give ``tmp`` the name ``out`` (never replacing a file that appeared meanwhile) and make it durable."""
+    try:
+        os.link(tmp, out)
+    except FileExistsError as exc:
+        raise LogExistsError(f"{out} exists already, not overwriting.") from exc
+    except OSError:  # a file system without hard links (FAT)
+        if out.exists():
+            raise LogExistsError(f"{out} exists already, not overwriting.") from None
+        os.rename(tmp, out)
+    else:
+        tmp.unlink()
+    fsync_dir(out.parent)
+
+
+def _skip_reason(src: Path) -> str:
+    """Why the newest part holds nothing to recover ('' when it may)."""
+    if not src.is_file():
+        return "missing"
+    size = src.stat().st_size
+    return f"empty ({size} bytes)" if size <= len(MAGIC) else ""
+
+
+@dataclass
+class _Copy:
+    """The records of every source into one writer, with the re-derivation of what the hold kept."""
+
+    w: McapWriter
+    report: RecoveryReport
+    schema_ids: dict[tuple[str, bytes], int] = field(default_factory=dict)
+    channel_ids: dict[str, int] = field(default_factory=dict)
+    derives: dict[str, _Derive] = field(default_factory=dict)
+    by_raw: dict[str, _Derive] = field(default_factory=dict)
+    decoded_of: dict[str, _Derive] = field(default_factory=dict)
+    seen_metadata: set[tuple[str, str]] = field(default_factory=set)
+    seen_attachments: set[str] = field(default_factory=set)
+
+    def run(self, sources: list[Path]) -> None:
+        """Start, copy each source (skipping an empty or missing newest part), re-derive, finish."""
+        self.w.start(profile=PROFILE, library=f"sovkit {__version__} (sov recover)")
+        for i, src in enumerate(sources):
+            newest = len(sources) > 1 and i == len(sources) - 1
+            why = _skip_reason(src) if newest else ""
+            if not why and not src.is_file():
+                raise LogFormatError(f"{src}: no such log (a part of the session is missing)")
+            try:
+                if not why:
+                    self.source(src)
+            except LogFormatError as exc:  # nothing of it could be read (raised before its first record)
+                if not newest:
+                    raise
+                why = str(exc).removeprefix(f"{src}: ")
+            if why:
+                self.report.skipped.append(f"{src}: {why}")
+                self.report.sources.remove(str(src))
+        self.rederive()
+        r = self.report
+        self.w.add_metadata(
             RECOVERY_METADATA,
             {
-                "sources": json.dumps(report.sources),
-                "truncated": json.dumps(report.truncated),
-                "bytes_lost": str(report.bytes_lost),
-                "rederived": json.dumps(dict(report.rederived)),
-                "mismatched": json.dumps(dict(report.mismatched)),
+                "sources": json.dumps(r.sources),
+                "skipped": json.dumps(r.skipped),
+                "truncated": json.dumps(r.truncated),
+                "bytes_lost": str(r.bytes_lost),
+                "rederived": json.dumps(dict(r.rederived)),
+                "mismatched": json.dumps(dict(r.mismatched)),
             },
         )
-        w.finish()  # type: ignore[no-untyped-call]
-    return report
+        self.w.finish()  # type: ignore[no-untyped-call]
+
+    def source(self, src: Path) -> None:
+        """Every whole record of one file."""
+        schemas: dict[int, Schema] = {}
+        topics: dict[int, str] = {}
+        for rec in _records(src, self.report):
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                topics[rec.id] = rec.topic
+                self.channel(rec, schemas.get(rec.schema_id))
+            elif isinstance(rec, Message):
+                self.message(topics[rec.channel_id], rec)
+            elif isinstance(rec, Metadata):
+                self.metadata(rec)
+            elif isinstance(rec, Attachment) and rec.name not in self.seen_attachments:
+                self.seen_attachments.add(rec.name)
+                self.w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+            if self.derives and not self.decoded_of:
+                self.decoded_of = _decoded_topics(self.derives)
+
+    def channel(self, rec: Channel, s: Schema | None) -> None:
+        if rec.topic in self.channel_ids:
+            return
+        key = (s.name, s.data) if s else ("", b"")
+        if s is not None and key not in self.schema_ids:
+            self.schema_ids[key] = self.w.register_schema(s.name, s.encoding, s.data)
+        self.channel_ids[rec.topic] = self.w.register_channel(
+            rec.topic, rec.message_encoding, self.schema_ids.get(key, 0), dict(rec.metadata)
+        )
+
+    def message(self, topic: str, rec: Message) -> None:
+        self.w.add_message(self.channel_ids[topic], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+        self.report.messages[topic] += 1
+        d = self.by_raw.get(topic)
+        if d is not None:
+            d.add_derived(d.feed(rec.data, rec.log_time), self.report)
+            d.last_host = rec.log_time
+            self.report.last_raw_ns[topic] = rec.log_time
+        elif topic in self.decoded_of:
+            self.decoded_of[topic].add_logged(topic, rec.data, self.report)
+
+    def metadata(self, rec: Metadata) -> None:
+        mkey = (rec.name, json.dumps(dict(rec.metadata), sort_keys=True))
+        if mkey not in self.seen_metadata:
+            self.seen_metadata.add(mkey)
+            self.w.add_metadata(rec.name, dict(rec.metadata))
+        if rec.name == SESSION_METADATA and not self.derives:
+            for name, d in _protocols(dict(rec.metadata)):
+                self.derives[name] = self.by_raw[d.raw_topic] = d
+
+    def rederive(self) -> None:
+        """Add what the hold had not released when the log was cut."""
+        for d in self.derives.values():
+            d.add_derived(d.flush(d.last_host), self.report)
+            for topic, left in d.derived.items():
+                if topic not in self.channel_ids:
+                    continue
+                for r in left:
+                    self.w.add_message(self.channel_ids[topic], r.log_time, r.data, r.publish_time, r.sequence)
+                    self.report.rederived[topic] += 1
 
 
 def _decoded_topics(derives: dict[str, _Derive]) -> dict[str, _Derive]:

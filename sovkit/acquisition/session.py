@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sovkit.acquisition.writer import LogWriter, WriteError
+from sovkit.acquisition.writer import LogWriter, WriteError, fsync_dir
 from sovkit.errors import LogExistsError, LogFormatError
 from sovkit.record import Record, TopicSpec
 
@@ -42,8 +42,8 @@ def manifest_path(out: Path) -> Path:
     return out.with_name(out.stem + MANIFEST_SUFFIX)
 
 
-def resolve_parts(path: str | Path) -> list[Path]:
-    """The log files of ``path``: a manifest's parts in order, or the file itself."""
+def resolve_parts(path: str | Path, *, missing_ok: bool = False) -> list[Path]:
+    """The log files of ``path``: a manifest's parts in order (``missing_ok``: also those not on disk), or the file."""
     p = Path(path)
     if not p.name.endswith(MANIFEST_SUFFIX):
         return [p]
@@ -55,7 +55,7 @@ def resolve_parts(path: str | Path) -> list[Path]:
     if not parts:
         raise LogFormatError(f"{p}: the session has no parts")
     missing = [str(q) for q in parts if not q.is_file()]
-    if missing:
+    if missing and not missing_ok:
         raise LogFormatError(f"{p}: missing parts: {', '.join(missing)}")
     return parts
 
@@ -274,7 +274,7 @@ class SessionWriter:
                 self.write_manifest(finished=False)
 
     def write_manifest(self, *, finished: bool) -> None:
-        """``<name>.session.json`` (atomically replaced)."""
+        """``<name>.session.json``: atomically replaced, durable (the file and then its directory fsynced)."""
         data = {
             "session": self.out.stem,
             "start_ns": self.start_ns,
@@ -286,8 +286,12 @@ class SessionWriter:
         }
         path = manifest_path(self.out)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
+            f.flush()
+            os.fsync(f.fileno())  # else a power cut can bring back an empty manifest
         os.replace(tmp, path)
+        fsync_dir(path.parent)
 
     @property
     def paths(self) -> list[Path]:

@@ -22,6 +22,7 @@ fsync (a slow SD card).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -48,6 +49,18 @@ class WriteError(SovError):
     """The log could not be written (disk full, file size limit, I/O error)."""
 
 
+def fsync_dir(directory: Path) -> None:
+    """Make the entries of ``directory`` durable (a new or renamed file survives a power cut)."""
+    fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        os.fsync(fd)
+    except OSError as exc:  # a file system that cannot fsync a directory: nothing more to do
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP):
+            raise
+    finally:
+        os.close(fd)
+
+
 class LogWriter:
     """Topic-level MCAP writer; ``with LogWriter(path) as w: w.register(spec); w.write(rec)``."""
 
@@ -71,6 +84,13 @@ class LogWriter:
             raise LogExistsError(f"{self.path} exists already, not overwriting.") from exc
         except OSError as exc:
             raise WriteError(f"{self.path}: cannot create log ({exc.strerror})") from exc
+        try:
+            fsync_dir(self.path.parent)  # the new file's name survives a power cut
+        except OSError as exc:
+            self._file.close()
+            with contextlib.suppress(OSError):
+                self.path.unlink()
+            raise WriteError(f"{self.path}: cannot sync its directory ({exc.strerror})") from exc
         self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=COMPRESSION[compression])
         self._mcap.start(profile=PROFILE, library=f"sovkit {__version__}")
         self._schemas: dict[str, int] = {}

@@ -11,7 +11,7 @@ from sovkit.acquisition.session import resolve_parts
 
 def run(args: argparse.Namespace) -> int:
     """Rebuild a valid, indexed log; print what was recovered and what was lost."""
-    report = recover(resolve_parts(args.log), Path(args.out), compression=args.compression)
+    report = recover(resolve_parts(args.log, missing_ok=True), Path(args.out), compression=args.compression)
     if not args.quiet:
         print(report.format())
     return 0
@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         description="Copy every whole record of LOG (a file, or a session manifest: its parts are joined) into OUT, "
         "which gets indexes and a summary; re-derive the decoded tire and GNSS messages that the drivers' stamping "
         "hold had not released from the raw topics, with the drivers' protocol code; report what came back and what "
-        "was lost. LOG is never modified.",
+        "was lost. The newest part of a session that is empty or missing (the drive ended right after a cut) is "
+        "skipped and reported. OUT appears only when it is whole. LOG is never modified.",
     )
     p.add_argument("log", help="broken log, or <name>.session.json")
     p.add_argument("--out", "-o", required=True, help="the repaired log (never overwritten)")
