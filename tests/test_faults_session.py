@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import os
 import subprocess
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -18,11 +19,15 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
+from sovkit.acquisition.config import parse_rig
+from sovkit.acquisition.recorder import SUMMARY_METADATA, Recorder
 from sovkit.acquisition.session import SessionWriter, manifest_path
+from sovkit.drivers.base import ThreadedDriver
 from sovkit.record import Record, TopicSpec
 from sovkit.tools.cli import main
+from sovkit.tools.info import log_info
 from tests.conftest import sov_cmd
-from tests.test_faults_recorder import uint32
+from tests.test_faults_recorder import RIG, SPEC, Ticker, uint32
 from tests.test_faults_writer import write_rig
 
 RECOVERY = "sov_recovery"
@@ -147,3 +152,100 @@ def test_manifest_and_new_parts_are_fsynced_with_their_directory(
         assert events[i + 1] == ("fsync", str(tmp_path)), events[i : i + 2]
     parts = len(session.parts)
     assert parts >= 3 and sum(e == ("fsync", str(tmp_path)) for e in events) >= len(writes) + parts, events
+
+
+# --- item 5: loss at stop, a stop that timed out, NTRIP failures reach the verdict ----------------------
+
+
+class Straggler(Ticker):
+    """Its thread goes on after a stop that timed out; the recorder's next stats() read waits for 3 more records."""
+
+    def stats(self) -> dict[str, float | int | str]:
+        if self.stop_timed_out:  # the recorder closed its input by now: what comes is lost at stop
+            target = self.sent + 3
+            poll(lambda: self.sent >= target, 30, "the straggling thread emitted nothing")
+        return super().stats()
+
+
+class Stuck(ThreadedDriver):
+    """Records every 10 ms; after stop its thread hangs ``hang_s`` without emitting anything."""
+
+    def __init__(self, name: str, hang_s: float) -> None:
+        super().__init__(name)
+        self.hang_s, self.sent = hang_s, 0
+
+    def describe(self) -> list[TopicSpec]:
+        return [SPEC]
+
+    def open(self) -> None:
+        pass
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.wait(0.01):
+            t = time.time_ns()
+            self.emit([Record(SPEC.topic, t, t, uint32(self.sent), self.sent)])
+            self.sent += 1
+        time.sleep(self.hang_s)
+
+    def stats(self) -> dict[str, float | int | str]:
+        return {"sent": self.sent, **self.supervision_stats()}
+
+
+def info_reasons(path: Path) -> str:
+    return "; ".join(log_info(path).reasons)
+
+
+@pytest.mark.realtime
+def test_records_lost_at_stop_make_the_drive_lost_data(tmp_path: Path) -> None:
+    d = Straggler("slow", ignore_stop_s=10.0)
+    d.stop_timeout_s = 0.2
+    out = tmp_path / "lost.mcap"
+    result = Recorder(RIG, out, drivers=[d], diagnostics_period=0.2).run(0.5)
+    assert result.summary is not None
+    assert result.exit_code == 4, result.summary.format()
+    assert any("records_lost_at_stop" in r for r in result.summary.reasons), result.summary.reasons
+    with out.open("rb") as f:
+        summary = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}[SUMMARY_METADATA]
+    assert json.loads(summary["devices"])["slow"]["records_lost_at_stop"] >= 3
+    assert "slow: records_lost_at_stop=" in info_reasons(out)
+
+
+@pytest.mark.realtime
+def test_a_stop_that_timed_out_makes_the_drive_degraded(tmp_path: Path) -> None:
+    d = Stuck("stuck", hang_s=1.0)
+    d.stop_timeout_s = 0.1
+    out = tmp_path / "stuck.mcap"
+    result = Recorder(RIG, out, drivers=[d], diagnostics_period=0.2).run(0.5)
+    assert result.summary is not None
+    assert result.exit_code == 3, result.summary.format()
+    assert any("stuck: stop_timed_out" in r for r in result.summary.reasons), result.summary.reasons
+    assert "stuck: stop_timed_out=1" in info_reasons(out)
+
+
+@pytest.mark.realtime
+def test_ntrip_failures_make_the_drive_degraded(tmp_path: Path) -> None:
+    rig = parse_rig(
+        {
+            "rig": "ntrip-test",
+            "output": {"compression": "none", "flush_seconds": 0.2},
+            "devices": {
+                "gnss": {
+                    "kind": "nmea-serial",
+                    "port": "loop://",
+                    "ntrip": {"caster": "127.0.0.1", "port": 9, "mountpoint": "M", "backoff_s": 0.1},
+                }
+            },
+        }
+    )
+    out = tmp_path / "ntrip.mcap"
+    recorder = Recorder(rig, out, diagnostics_period=0.2)
+
+    def until_an_error(status: Any) -> None:  # a refused connection (nothing listens on port 9)
+        if int(status.devices.get("gnss", {}).get("ntrip_errors", 0)):
+            recorder.request_stop("test")
+
+    result = recorder.run(30.0, on_tick=until_an_error)
+    assert result.stopped_by == "test" and result.summary is not None
+    assert result.exit_code == 3, result.summary.format()
+    assert any(r.startswith("gnss:") and "ntrip_errors" in r for r in result.summary.reasons), result.summary.reasons
+    assert "gnss: ntrip_errors=" in info_reasons(out)

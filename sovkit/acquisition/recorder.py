@@ -348,6 +348,8 @@ class Recorder:
                 str(exc) if isinstance(exc, SovError) else f"finish: {type(exc).__name__}: {exc}"
             )
             session.abort()
+        for name, lost in self.lost_at_stop.items():  # a thread that did not stop may have handed over more since
+            devices.setdefault(name, {})["records_lost_at_stop"] = lost
         summary = DriveSummary(session.topic_counts(), drops, devices, self.stopped_by, self.error)
         return RecordingResult(
             self.out,

@@ -2,9 +2,11 @@
 
 Verdicts: ``complete`` (0) when nothing was lost and no device reported a problem;
 ``degraded`` (3) when every received record is in the log but a device had gaps, CRC or
-checksum errors, reconnects or a failure, or the drive was ended early by the disk guard;
-``lost data`` (4) when the recorder itself lost something it had received (records shed
-from a full queue, a write error).
+checksum errors, reconnects or a failure, a driver thread did not stop in time
+(``stop_timed_out``), NTRIP corrections failed (``ntrip_errors``, ``ntrip_bytes_dropped``), or
+the drive was ended early by the disk guard; ``lost data`` (4) when the recorder itself lost
+something it had received (records shed from a full queue, records a driver handed over after
+the final drain: ``records_lost_at_stop``, a write error).
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ PROBLEMS = (
     "bad_dlc",
     "restarts",
 )
+END_PROBLEMS = ("stop_timed_out", "ntrip_errors", "ntrip_bytes_dropped")  # degraded; `sov info` shows them too
+LOST_AT_STOP = "records_lost_at_stop"  # lost data
 
 
 def _int(v: Any) -> int:
@@ -57,13 +61,14 @@ class DriveSummary:
             self.reasons.append(self.error)
         if lost:
             self.reasons.append(f"{lost} records shed by the writer queue")
+        lost_at_stop = sum(_int(s.get(LOST_AT_STOP)) for s in self.devices.values())
         for name, stats in self.devices.items():
-            problems = [f"{k} {stats[k]}" for k in PROBLEMS if _int(stats.get(k))]
+            problems = [f"{k} {stats[k]}" for k in (*PROBLEMS, *END_PROBLEMS, LOST_AT_STOP) if _int(stats.get(k))]
             if stats.get("failure"):
                 problems.append(f"failure: {stats['failure']}")
             if problems:
                 self.reasons.append(f"{name}: {', '.join(problems)}")
-        if self.error or lost:
+        if self.error or lost or lost_at_stop:
             self.verdict = LOST
         elif self.reasons or self.stopped_by == "disk guard":
             self.verdict = DEGRADED
@@ -87,6 +92,16 @@ class DriveSummary:
             )
         lines.append(f"verdict: {self.verdict.upper()}" + (f" ({'; '.join(self.reasons)})" if self.reasons else ""))
         return "\n".join(lines)
+
+
+def end_problems(devices: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """``<device>: <counter>=<n>`` for the stop and NTRIP counters (and loss at stop) of each device."""
+    out = []
+    for name, stats in devices.items():
+        found = [f"{k}={stats[k]}" for k in (LOST_AT_STOP, *END_PROBLEMS) if _int(stats.get(k))]
+        if found:
+            out.append(f"{name}: {', '.join(found)}")
+    return out
 
 
 def topic_problems(devices: Mapping[str, Mapping[str, Any]], topics_of: Mapping[str, str]) -> dict[str, dict[str, int]]:

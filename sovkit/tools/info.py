@@ -20,6 +20,7 @@ import numpy as np
 from sovkit.acquisition.diagnostics import TOPIC as DIAG_TOPIC
 from sovkit.acquisition.recorder import SESSION_METADATA, SUMMARY_METADATA
 from sovkit.acquisition.session import resolve_parts
+from sovkit.acquisition.summary import end_problems
 from sovkit.alignment.mcap_fast import FastLog, TopicArrays, read_topics
 from sovkit.errors import LogFormatError
 from sovkit.schemas.registry import decoder
@@ -220,6 +221,7 @@ def log_info(paths: Paths) -> LogInfo:
     info.reasons += [f"{s.device}: {s.verdict}" for s in streams if s.verdict != OK]
     if sum(info.drops.values()):
         info.reasons.append(f"{sum(info.drops.values())} records shed by the recorder's queue")
+    info.reasons += end_problems(counters)  # records lost at stop, a stop that timed out, NTRIP failures
     info.verdict = MISSING if MISSING in verdicts else (DEGRADED if info.reasons else OK)
     return info
 
