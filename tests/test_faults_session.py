@@ -20,8 +20,11 @@ import pytest
 from mcap.reader import make_reader
 
 from sovkit.acquisition.config import parse_rig
+from sovkit.acquisition.live import FoxgloveLive
+from sovkit.acquisition.online import OnlinePredictor
 from sovkit.acquisition.recorder import SUMMARY_METADATA, Recorder
 from sovkit.acquisition.session import SessionWriter, manifest_path
+from sovkit.alignment.windows import WindowParams
 from sovkit.drivers.base import ThreadedDriver
 from sovkit.record import Record, TopicSpec
 from sovkit.tools.cli import main
@@ -29,6 +32,7 @@ from sovkit.tools.info import log_info
 from tests.conftest import sov_cmd
 from tests.test_faults_recorder import RIG, SPEC, Ticker, uint32
 from tests.test_faults_writer import write_rig
+from tests.test_online_policy import Clock, StubModel
 
 RECOVERY = "sov_recovery"
 
@@ -249,3 +253,39 @@ def test_ntrip_failures_make_the_drive_degraded(tmp_path: Path) -> None:
     assert result.exit_code == 3, result.summary.format()
     assert any(r.startswith("gnss:") and "ntrip_errors" in r for r in result.summary.reasons), result.summary.reasons
     assert "gnss: ntrip_errors=" in info_reasons(out)
+
+
+# --- item 6: shutdown with a full queue and a dead consumer ---------------------------------------------
+
+
+def stops_within(stop: Callable[[], None], seconds: float = 20.0) -> bool:
+    """True when ``stop()`` returned within ``seconds`` (a hung stop stays behind in a daemon thread)."""
+    t = threading.Thread(target=stop, daemon=True)
+    t.start()
+    t.join(seconds)
+    return not t.is_alive()
+
+
+def test_online_stop_returns_when_the_align_thread_died_with_a_full_queue() -> None:
+    p = OnlinePredictor(StubModel(Clock(), 1.0), WindowParams(length=64), 0.55, "fr", "front", queue_batches=2)
+    p.start(lambda records: None)
+    p.tap([Record("/sov/labels", 1, 1, b"not a label")])  # the align thread fails on it
+    poll(lambda: bool(p.stats.failure), 30, "the align thread did not fail")
+    while not p.stats.input_shed:  # nobody takes from the queue any more: it fills
+        p.tap([Record("/sov/labels", 2, 2, b"")])
+    assert stops_within(lambda: p.stop(timeout=1.0)), "OnlinePredictor.stop() hung"
+
+
+def test_live_stop_returns_when_its_serving_thread_died_with_a_full_queue() -> None:
+    live = FoxgloveLive(port=0, queue_batches=1)
+    live.start()
+    try:
+        live.on_specs([SPEC])
+        live.on_records([Record(SPEC.topic, 1, 1, None, 0)])  # type: ignore[arg-type] # the serving thread dies on it
+        poll(lambda: not any(t.name == "sov-live" for t in threading.enumerate()), 30, "sov-live did not die")
+        while not live.stats.batches_dropped:  # nobody takes from the queue any more: it fills
+            live.on_records([Record(SPEC.topic, 2, 2, uint32(2), 1)])
+        assert stops_within(live.stop), "FoxgloveLive.stop() hung"
+    finally:
+        if live._server is not None:
+            live._server.stop()

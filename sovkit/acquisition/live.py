@@ -10,6 +10,7 @@ clients that subscribed. foxglove-sdk is imported by :meth:`FoxgloveLive.start` 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
@@ -57,6 +58,7 @@ class FoxgloveLive:
         self._server: Any = None
         self._context: Any = None
         self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
 
     def start(self) -> None:
         """Start the server (port 0: any free port, see :attr:`port`)."""
@@ -101,24 +103,39 @@ class FoxgloveLive:
             self.stats.records_dropped += len(batch)
 
     def _serve(self) -> None:
-        while True:
-            batch = self._queue.get()
-            if batch is None:
-                return
-            for r in batch:
-                channel = self._channels.get(r.topic)
-                if channel is None:
-                    self.stats.unknown_topic += 1
-                    continue
-                channel.log(r.data, log_time=r.log_time)
-            self.stats.batches_served += 1
-            self.stats.records_served += len(batch)
+        try:
+            while (batch := self._next()) is not None:
+                self._log(batch)
+        except Exception:  # the live view ends; the recording never waits for it
+            log.exception("live view failed; recording continues without it")
 
-    def stop(self) -> None:
-        """Serve what is queued, then stop the server."""
+    def _next(self) -> Sequence[Record] | None:
+        """The next batch; None at the end marker, or once stop() was called and the queue is empty."""
+        while True:
+            try:
+                return self._queue.get(timeout=0.1)
+            except queue.Empty:
+                if self._stopping.is_set():
+                    return None
+
+    def _log(self, batch: Sequence[Record]) -> None:
+        for r in batch:
+            channel = self._channels.get(r.topic)
+            if channel is None:
+                self.stats.unknown_topic += 1
+                continue
+            channel.log(r.data, log_time=r.log_time)
+        self.stats.batches_served += 1
+        self.stats.records_served += len(batch)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Serve what is queued (for at most ``timeout``), then stop the server; never waits on a full queue."""
         if self._thread is not None:
-            self._queue.put(None)  # blocking put: the recording is over
-            self._thread.join(timeout=5)
+            self._stopping.set()
+            with contextlib.suppress(queue.Full):
+                self._queue.put_nowait(None)
+            self._thread.join(timeout)
+            self._thread = None
         if self._server is not None:
             self._server.stop()
             self._server = None

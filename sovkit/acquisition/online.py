@@ -24,6 +24,7 @@ this module needs no torch.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
@@ -92,6 +93,7 @@ class OnlinePredictor:
         self._predicted: dict[int, Keyframe] = {}
         self._cond = threading.Condition()
         self._closing = False
+        self._ending = threading.Event()  # stop() was called
         self._latencies: deque[int] = deque(maxlen=50)
         self._threads: list[threading.Thread] = []
         self._seq = {"predicted": 0, "score": 0}
@@ -126,11 +128,19 @@ class OnlinePredictor:
             self.stats.input_shed += len(records)
 
     def stop(self, timeout: float = 10.0) -> None:
-        """End of the drive: the rest is aligned and scored, both threads end, the model is closed (idempotent)."""
+        """End of the drive: the rest is aligned and scored, both threads end, the model is closed (idempotent).
+
+        Never waits on the queue (a failed align thread takes nothing from it): the align thread
+        ends at the end marker or once the queue is empty; each thread is waited for ``timeout``.
+        """
         if self._threads:
-            self._in.put(None)  # the align thread drains the queue up to it
+            self._ending.set()
+            with contextlib.suppress(queue.Full):
+                self._in.put_nowait(None)
             for t in self._threads:
                 t.join(timeout)
+            if any(t.is_alive() for t in self._threads):
+                log.warning("online prediction still running %.0f s after the drive ended; not waiting", timeout)
             self._threads = []
         closers, self.closers = self.closers, []
         for close in closers:
@@ -156,6 +166,8 @@ class OnlinePredictor:
             try:
                 batch = self._in.get(timeout=0.05)
             except queue.Empty:
+                if self._ending.is_set():  # everything queued before stop() is aligned
+                    break
                 batch = ()
             if batch is None:
                 break
@@ -169,10 +181,12 @@ class OnlinePredictor:
                 log.exception("online alignment failed; prediction stops, recording continues")
                 self.stats.failure = "online alignment failed (see the log)"
                 break
-        self._realised(self.aligner.poll(final=True))
-        with self._cond:
-            self._closing = True
-            self._cond.notify_all()
+        try:
+            self._realised(self.aligner.poll(final=True))
+        finally:  # the model thread ends in any case
+            with self._cond:
+                self._closing = True
+                self._cond.notify_all()
 
     def process(self, batch: Sequence[Record]) -> None:
         """Feed a batch; pick live keyframes among its camera frames and offer them to the model."""
