@@ -289,7 +289,7 @@ class _Copy:
             newest = len(sources) > 1 and i == len(sources) - 1
             why = _skip_reason(src) if newest else ""
             if not why and not src.is_file():
-                raise LogFormatError(f"{src}: no such log (a part of the session is missing)")
+                raise LogFormatError(f"{src}: no such log" + (" (a part of the session)" if len(sources) > 1 else ""))
             try:
                 if not why:
                     self.source(src)
