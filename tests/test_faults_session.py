@@ -142,20 +142,21 @@ def test_manifest_and_new_parts_are_fsynced_with_their_directory(
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
     spec = TopicSpec("/test/x", "std_msgs/msg/Header")
-    session = SessionWriter(tmp_path / "d.mcap", 0, compression="none", split_bytes=1, grace_ns=0)
+    root = tmp_path.resolve()  # as /proc/self/fd names it
+    session = SessionWriter(root / "d.mcap", 0, compression="none", split_bytes=1, grace_ns=0)
     session.register(spec)
     for i in range(3):
         session.write_many([Record(spec.topic, i * 10**9, i * 10**9, uint32(i), i)])
         session.tick(i * 10**9 + 1)
     session.finish()
-    manifest = str(manifest_path(tmp_path / "d.mcap"))
+    manifest, directory = str(manifest_path(root / "d.mcap")), str(root)
     writes = [i for i, e in enumerate(events) if e == ("replace", manifest)]
     assert len(writes) >= 3, events
     for i in writes:  # the temporary file before the rename, the directory after it
         assert ("fsync", manifest + ".tmp") in events[max(0, i - 1) : i], events[: i + 1]
-        assert events[i + 1] == ("fsync", str(tmp_path)), events[i : i + 2]
+        assert events[i + 1] == ("fsync", directory), events[i : i + 2]
     parts = len(session.parts)
-    assert parts >= 3 and sum(e == ("fsync", str(tmp_path)) for e in events) >= len(writes) + parts, events
+    assert parts >= 3 and sum(e == ("fsync", directory) for e in events) >= len(writes) + parts, events
 
 
 # --- item 5: loss at stop, a stop that timed out, NTRIP failures reach the verdict ----------------------
