@@ -60,6 +60,16 @@ def test_frechet_distance_of_two_gaussians_closed_form() -> None:
     assert math.isnan(frechet_distance(a[:1], b))
 
 
+def test_frechet_distance_of_singular_sets_prints_nothing(capsys: pytest.CaptureFixture[str]) -> None:
+    """pytorch_fid prints a notice to stdout when the covariance product is singular; `sov evaluate --json`
+    writes JSON to stdout, so the notice goes to the log (a JSONDecodeError in test_eval_e2e once)."""
+    # rank-deficient covariances whose product has no finite square root (pytorch_fid then adds eps)
+    a = np.array([[1.0, -3.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    b = np.array([[1.0, 0.0, -1.0, -1.0], [-1.0, 0.0, 0.0, -1.0], [-2.0, 0.0, 2.0, 0.0]])
+    assert frechet_distance(a, b) == pytest.approx(10.44, abs=0.01)
+    assert capsys.readouterr().out == ""
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_precision_recall_f1_match_scikit_learn(seed: int) -> None:
     from sklearn.metrics import accuracy_score, precision_recall_fscore_support

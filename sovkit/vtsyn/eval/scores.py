@@ -8,6 +8,9 @@ sqrt of the mean of :func:`squared_error`).
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import warnings
 from collections.abc import Sequence
 
@@ -15,6 +18,8 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.vtsyn.eval.spectra import magnitude_spectrum
+
+log = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
 
@@ -58,10 +63,15 @@ def frechet_distance(real_features: npt.ArrayLike, synthetic_features: npt.Array
         warnings.simplefilter("ignore", DeprecationWarning)  # scipy's sqrtm(disp=...) inside pytorch_fid
         warnings.simplefilter("ignore", LinAlgWarning)  # rank-deficient covariances of small sets
         warnings.simplefilter("ignore", RuntimeWarning)  # sqrtm's error estimate of an all-zero product
+        said = io.StringIO()  # pytorch_fid prints its singular-product notice to stdout (`--json` must stay JSON)
         try:
-            d = calculate_frechet_distance(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False))
+            with contextlib.redirect_stdout(said):
+                d = calculate_frechet_distance(a.mean(0), np.cov(a, rowvar=False), b.mean(0), np.cov(b, rowvar=False))
         except ValueError:  # imaginary component: ill-conditioned covariances (tiny sets)
             return float("nan")
+        finally:
+            if said.getvalue().strip():
+                log.info("pytorch_fid: %s", " ".join(said.getvalue().split()))
     return float(d)
 
 
