@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 import yaml
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from sovkit.alignment.mcap_fast import read_topics
@@ -24,7 +25,8 @@ TOPICS = {"/tire/fr/accel": 1, "/camera/front/image/compressed": 2}
 
 
 def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[str, list[bytes]]]:
-    """Subscribe to TOPICS, collect payloads for ``seconds``; returns the advertised channels and the payloads."""
+    """Subscribe to TOPICS, collect payloads until the server closes (the drive ended) or for at most
+    ``seconds``; returns the advertised channels and the payloads."""
     channels: dict[str, dict[str, Any]] = {}
     got: dict[str, list[bytes]] = {t: [] for t in TOPICS}
     by_sub = {sub: topic for topic, sub in TOPICS.items()}
@@ -35,6 +37,8 @@ def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[s
                 msg = ws.recv(timeout=0.5)
             except TimeoutError:
                 continue
+            except ConnectionClosed:  # the recording ended and stopped the server
+                break
             if isinstance(msg, str):
                 op = json.loads(msg)
                 if op["op"] == "advertise":
@@ -65,7 +69,9 @@ def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> 
         assert proc.stderr is not None
         line = proc.stderr.readline()
         assert line.startswith("live view: ws://"), line
-        channels, got = _client(line.split()[2], 4.0)
+        # the whole drive (the line comes before the devices open: a fixed window after it saw only the
+        # first 0.5 s of the recording once, under load, and no camera frame in it)
+        channels, got = _client(line.split()[2], 30.0)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
