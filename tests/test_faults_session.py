@@ -25,7 +25,6 @@ from sovkit.acquisition.online import OnlinePredictor
 from sovkit.acquisition.recorder import SUMMARY_METADATA, Recorder
 from sovkit.acquisition.session import SessionWriter, manifest_path
 from sovkit.alignment.windows import WindowParams
-from sovkit.drivers.base import ThreadedDriver
 from sovkit.record import Record, TopicSpec
 from sovkit.tools.cli import main
 from sovkit.tools.info import log_info
@@ -172,28 +171,16 @@ class Straggler(Ticker):
         return super().stats()
 
 
-class Stuck(ThreadedDriver):
-    """Records every 10 ms; after stop its thread hangs ``hang_s`` without emitting anything."""
+class Stuck(Ticker):
+    """A Ticker (records every 10 ms) whose thread, after stop, hangs ``hang_s`` without emitting anything."""
 
     def __init__(self, name: str, hang_s: float) -> None:
         super().__init__(name)
-        self.hang_s, self.sent = hang_s, 0
-
-    def describe(self) -> list[TopicSpec]:
-        return [SPEC]
-
-    def open(self) -> None:
-        pass
+        self.hang_s = hang_s
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.wait(0.01):
-            t = time.time_ns()
-            self.emit([Record(SPEC.topic, t, t, uint32(self.sent), self.sent)])
-            self.sent += 1
+        super().run(stop)
         time.sleep(self.hang_s)
-
-    def stats(self) -> dict[str, float | int | str]:
-        return {"sent": self.sent, **self.supervision_stats()}
 
 
 def info_reasons(path: Path) -> str:
