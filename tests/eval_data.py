@@ -1,7 +1,7 @@
 """A small simulated dataset for the evaluation tests: four road types at one speed, train and test per road.
 
 The trainer's datasets (tests/vtsyn_data.py) drive each road at its own speed and put a whole
-drive in one split; a road-type classifier would then learn the speed (notes/physics.md §5)
+drive in one split; a road-type classifier would then learn the speed (docs/physics.md §5)
 and there would be no test windows. Here every road is driven at 8 m/s, and each road's
 stretch is split along the way: the first 55% train, 20 m excluded (windows are 19.4 m long,
 so none overlaps a test window), the rest test.

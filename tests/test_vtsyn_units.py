@@ -64,7 +64,7 @@ def test_attention_block_residual_paths() -> None:
         att.ffn[-1].bias.zero_()
         xt = x.transpose(1, 2)
         ln = att.norm(xt)
-        expected = (att.mha(ln, ln, ln, need_weights=False)[0] + xt).transpose(1, 2)  # Eq. 3, FFN adds 0
+        expected = (att.mha(ln, ln, ln, need_weights=False)[0] + xt).transpose(1, 2)  # Eq. 6, FFN adds 0
         assert torch.allclose(att(x), expected, atol=1e-6)
         att.mha.out_proj.weight.zero_()
         att.mha.out_proj.bias.zero_()
@@ -115,7 +115,7 @@ def test_schedule_matches_diffusers() -> None:
 def test_ddpm_step_matches_diffusers_fixed_large(t: int) -> None:
     import diffusers
 
-    ours = GaussianDiffusion(1000, 1e-4, 0.02, sigma="beta")  # paper Eq. 9: sigma_t^2 = 1 - alpha_t
+    ours = GaussianDiffusion(1000, 1e-4, 0.02, sigma="beta")  # paper Eq. 12: sigma_t^2 = 1 - alpha_t
     ref = diffusers.DDPMScheduler(
         num_train_timesteps=1000, beta_start=1e-4, beta_end=0.02, clip_sample=False, variance_type="fixed_large"
     )

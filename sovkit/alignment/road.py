@@ -1,7 +1,7 @@
 """The road's part of the tire signal: the raw signal minus its wheel-synchronous average.
 
 At one speed a window is dominated by what every revolution repeats: the centripetal level
-(v²/r), gravity turning once per revolution and the contact-patch pulse (notes/physics.md
+(v²/r), gravity turning once per revolution and the contact-patch pulse (docs/physics.md
 §5). With the wheel phase known (patch pulses, :mod:`sovkit.alignment.wheel`), the
 time-synchronous average (TSA) over neighbouring revolutions estimates that repeating part:
 every sample gets its revolution r and phase φ ∈ [0, 1); per revolution the samples are

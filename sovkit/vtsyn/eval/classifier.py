@@ -1,7 +1,7 @@
 """The road-type classifier (the paper's downstream task): a 1D CNN over raw windows in m/s².
 
 Its input normalisation is part of the model (buffers): each channel's mean is removed (the
-radial mean is the centripetal v²/r, notes/physics.md §5) and the rest divided by a per-channel
+radial mean is the centripetal v²/r, docs/physics.md §1) and the rest divided by a per-channel
 scale from the windows it was trained on (``normalize: dataset``) or by each window's own
 standard deviation (``window``: amplitude-free, i.e. blind to the speed). Real and synthetic
 windows go through the same path. The penultimate layer is the feature space of FID.

@@ -1,4 +1,6 @@
-"""The paper's figures of merit on arrays (numpy): RMSE (Eq. 10), freq ssim, Fréchet distance, P/R/F1.
+"""The paper's figures of merit on arrays (numpy): RMSE, freq ssim (Eq. 14), Fréchet distance, P/R/F1.
+
+The paper gives RMSE no equation number: it is the root of the mean squared error over every point.
 
 Per-window values are returned where a figure is a mean over windows, so the bootstrap
 (:mod:`sovkit.vtsyn.eval.bootstrap`) can resample them without recomputing spectra. They
@@ -25,7 +27,7 @@ Array = npt.NDArray[np.float64]
 
 
 def squared_error(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
-    """Mean squared error of each window pair [N, C, L] -> [N] (m/s²)²; Eq. 10's RMSE = sqrt(mean of these)."""
+    """Mean squared error of each window pair [N, C, L] -> [N] (m/s²)²; RMSE = sqrt(mean of these)."""
     a, b = np.asarray(real, np.float64), np.asarray(synthetic, np.float64)
     if a.shape != b.shape:
         raise ValueError(f"real {a.shape} and synthetic {b.shape} windows differ in shape")
@@ -36,7 +38,7 @@ def freq_ssim(real: npt.ArrayLike, synthetic: npt.ArrayLike) -> Array:
     """Cosine similarity of |rfft| per window pair, averaged over channels: [N, C, L] -> [N] in [0, 1].
 
     1 for identical spectra (up to a positive factor), 0 for spectra with disjoint support.
-    The paper prints ``1 - cos``; its text reads higher as better, so this is ``cos`` (docs/vtsyn.md).
+    The paper's Eq. 14 prints ``1 - cos``; its text reads higher as better, so this is ``cos`` (docs/vtsyn.md).
     Spectra are vtSyn's ``metrics.magnitude_spectrum`` (mean removed: the radial mean is the
     centripetal v²/r); the mean of these values is ``metrics.freq_similarity``.
     """

@@ -1,7 +1,7 @@
 """Distribution metrics for synthetic windows (numpy only).
 
 The paper's freq-ssim is written 1 - sum|Y||Y'| / (|Y| |Y'|) yet read as "higher is better";
-we implement it as the cosine similarity of rfft magnitudes (notes/physics.md §2). Each
+we implement it as the cosine similarity of rfft magnitudes (docs/physics.md §2). Each
 channel's mean is removed first: the radial mean is the centripetal v^2/r, which would
 otherwise dominate every spectrum and make all windows look alike.
 """
@@ -43,5 +43,5 @@ def per_road_spectral_match(real: Array, synthetic: Array, roads: Sequence[str])
 
 
 def rmse(real: Array, synthetic: Array) -> float:
-    """Pointwise RMSE (dominated by the random patch-pulse phase; see notes/physics.md §5)."""
+    """Pointwise RMSE (dominated by the random patch-pulse phase; see docs/physics.md §5)."""
     return float(np.sqrt(np.mean((np.asarray(real, np.float64) - np.asarray(synthetic, np.float64)) ** 2)))

@@ -1,4 +1,5 @@
-"""DDPM in the VAE latent: the paper's linear schedule (Eq. 5-8), ancestral sampling (Eq. 9), DDIM.
+"""DDPM in the VAE latent: the paper's linear schedule and forward process (Eq. 9), ancestral sampling
+(reverse process Eq. 10, its mean Eq. 11, the step Eq. 12), the loss (Eq. 13), DDIM.
 
 Indices are 0-based like diffusers: t = 0..T-1, beta[0] = beta_start, alpha_bar[t] = prod(1 - beta[:t+1]).
 """
@@ -59,17 +60,17 @@ class GaussianDiffusion(nn.Module):
         return v[t].reshape(-1, *([1] * (x.dim() - 1))).to(x.dtype)  # [B, 1, 1]
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Eq. 5: x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) z."""
+        """Eq. 9: x_t = sqrt(abar_t) x0 + sqrt(1 - abar_t) z."""
         abar = self._at(self.alphas_cumprod, t, x0)
         return abar.sqrt() * x0 + (1 - abar).sqrt() * noise
 
     def loss(self, eps_model: EpsFn, x0: torch.Tensor, t: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        """Eq. 8: || f_theta(c, x_t, t) - z ||^2 (the condition is bound into ``eps_model``)."""
+        """Eq. 13: || f_theta(c, x_t, t) - z ||^2 (the condition is bound into ``eps_model``)."""
         pred = eps_model(self.q_sample(x0, t, noise), t)
         return torch.mean((pred.float() - noise.float()) ** 2)
 
     def ddpm_step(self, x: torch.Tensor, eps: torch.Tensor, t: int, z: torch.Tensor) -> torch.Tensor:
-        """Eq. 9: x_{t-1} = (x_t - beta_t / sqrt(1 - abar_t) eps) / sqrt(alpha_t) + sigma_t z (no noise at t = 0)."""
+        """Eq. 12: x_{t-1} = (x_t - beta_t / sqrt(1 - abar_t) eps) / sqrt(alpha_t) + sigma_t z (no noise at t = 0)."""
         beta, alpha, abar = float(self.betas[t]), float(self.alphas[t]), float(self.alphas_cumprod[t])
         mean: torch.Tensor = (x - beta / math.sqrt(1 - abar) * eps) / math.sqrt(alpha)
         if t == 0:

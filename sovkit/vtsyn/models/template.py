@@ -1,6 +1,6 @@
 """The wheel-synchronous template: what every revolution repeats, as a function of speed and wheel phase.
 
-A window = synchronous part (centripetal level, gravity, contact-patch pulse; physics.md §5)
+A window = synchronous part (centripetal level, gravity, contact-patch pulse; docs/physics.md §5)
 + road residual. The residual is what the image can predict; the synchronous part is fitted
 here from the training windows and rendered at sampling: per speed bin, the mean revolution
 (``bins`` phase bins, divided by ``speed_gain``) and its period in window samples, drawn at a

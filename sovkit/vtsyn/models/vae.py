@@ -29,7 +29,7 @@ class ConvLayer(nn.Module):
 
 
 class SelfAttention1D(nn.Module):
-    """Paper Eq. 1-5: transpose, LayerNorm, MHA + residual, FFN + residual, transpose back."""
+    """Paper Eq. 4-8: transpose, LayerNorm, MHA + residual, FFN + residual, transpose back."""
 
     def __init__(self, channels: int, heads: int) -> None:
         super().__init__()
@@ -40,11 +40,11 @@ class SelfAttention1D(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # [B, C, L] -> [B, C, L]
-        xt = x.transpose(1, 2)  # [B, L, C]
-        ln = self.norm(xt)
-        attn = self.mha(ln, ln, ln, need_weights=False)[0] + xt  # Eq. 3
-        out = self.ffn(attn) + attn  # Eq. 4
-        y: torch.Tensor = out.transpose(1, 2)  # Eq. 5
+        xt = x.transpose(1, 2)  # [B, L, C]: Eq. 4
+        ln = self.norm(xt)  # Eq. 5
+        attn = self.mha(ln, ln, ln, need_weights=False)[0] + xt  # Eq. 6
+        out = self.ffn(attn) + attn  # Eq. 7
+        y: torch.Tensor = out.transpose(1, 2)  # Eq. 8
         return y
 
 

@@ -110,7 +110,7 @@ class DiffusionConfig:
     steps: int = 1000
     beta_start: float = 1e-4
     beta_end: float = 0.02
-    sigma: Literal["beta", "posterior"] = "beta"  # ancestral variance: beta_t (paper Eq. 9) or the posterior's
+    sigma: Literal["beta", "posterior"] = "beta"  # ancestral variance: beta_t (paper Eq. 12) or the posterior's
     cond_dropout: float = 0.1  # classifier-free guidance: share of samples trained without condition
     ema: float = 0.995
     train: OptimConfig = field(default_factory=OptimConfig)

@@ -24,7 +24,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def speed_gain(speed: npt.ArrayLike, radius: float) -> npt.NDArray[np.float32]:
-    """[B] m/s -> [B] m/s²: g + v²/r, the size of what every window carries at that speed (physics.md §5)."""
+    """[B] m/s -> [B] m/s²: g + v²/r, the size of what every window carries at that speed (docs/physics.md §4)."""
     v = np.asarray(speed, dtype=np.float32)
     return (9.81 + v * v / radius).astype(np.float32)
 

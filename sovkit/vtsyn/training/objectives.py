@@ -87,7 +87,7 @@ class LabelObjective(nn.Module):
 
 
 class DiffusionObjective(nn.Module):
-    """Stage 3: Eq. 8 on normalised VAE latents; condition dropped for a share of samples (CFG)."""
+    """Stage 3: Eq. 13 on normalised VAE latents; condition dropped for a share of samples (CFG)."""
 
     def __init__(
         self, denoiser: Denoiser, diffusion: GaussianDiffusion, cond_dropout: float, encoder: ImageEncoder | None = None
