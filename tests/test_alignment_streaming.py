@@ -81,3 +81,90 @@ def test_online_windows_equal_offline(log: Path, batch: int) -> None:
             reasons[r.reason] = reasons.get(r.reason, 0) + 1
     assert reasons == offline.rejected
     assert kept < 25 * 500  # old tactile samples were dropped on the way (25 s of drive at 500 Hz)
+
+
+class _SpeedModel:
+    """Stands in for the network: records the speed each keyframe's prediction is conditioned on."""
+
+    model_id, sampler, steps = "speed-probe", "ddim", 1
+
+    def __init__(self) -> None:
+        self.speeds: list[float] = []
+
+    def predict(self, jpeg: bytes, speed_mps: float, seed: int = 0) -> np.ndarray:
+        self.speeds.append(speed_mps)
+        return np.zeros((3, PARAMS.length), np.float32)
+
+    def score(self, predicted: np.ndarray, realised: np.ndarray) -> dict:
+        return {"freq_ssim": 1.0, "rmse": 0.0, "predicted_class": "", "realised_class": ""}
+
+
+def _live_speeds(path: Path, batch: int) -> tuple[dict[int, float], dict[int, set[int]]]:
+    """t0 -> the speed `sov record --predict` gives the model when the log's messages come as the recorder
+    receives them (by log time, ``batch`` at a time), and t0 -> the velocity stamps received by then."""
+    from sovkit.acquisition.online import OnlinePredictor
+    from sovkit.schemas.registry import decoder
+
+    s = load_streams(path)
+    model, published = _SpeedModel(), []
+    p = OnlinePredictor(model, PARAMS, lever_arm(s, PARAMS), s.wheel, s.camera, every_m=2.0)
+    p.publish = published.extend
+    records = [Record(ch.topic, m.log_time, m.publish_time, m.data, m.sequence) for ch, m in LogReader(path).messages()]
+    records.sort(key=lambda r: r.log_time)  # a simulated log holds GNSS batches up to ~1 s late in file order
+    batches = [records[i : i + batch] for i in range(0, len(records), batch)]
+    received: dict[int, set[int]] = {}
+    vel = decoder("geometry_msgs/msg/TwistWithCovarianceStamped")
+    seen: set[int] = set()
+    for b in batches:
+        for r in b:
+            if r.topic == "/gnss/velocity":
+                st = vel(r.data).header.stamp
+                seen.add(st.sec * 1_000_000_000 + st.nanosec)
+        for r in b:
+            if r.topic == f"/camera/{s.camera}/image/compressed":
+                received[r.publish_time] = set(seen)
+    p.run_offline(batches)
+    dec = decoder("sov_msgs/msg/TactilePrediction")
+    out = {}
+    for r in published:
+        if r.topic == "/vtsyn/predicted":
+            m = dec(r.data)
+            out[m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec] = float(m.speed_mps)
+    assert sorted(out.values()) == sorted(model.speeds)
+    return out, received
+
+
+@pytest.mark.parametrize("odometry", ["rtk", "fused"])
+def test_the_dataset_condition_speed_is_the_speed_live_prediction_uses(log: Path, odometry: str) -> None:
+    """Issue 29 item 3: each row's ``speed_t0_mps`` (the model's condition) is the RTK speed of the newest
+    GNSS epoch at or before the frame's exposure, the very number the live predictor conditions on for
+    that frame, whatever gives s(t); ``speed_mps`` (the mean over the window ahead) is not."""
+    from sovkit.alignment.dataset import CONDITION_SPEED, condition_speed
+
+    assert CONDITION_SPEED == "speed_t0_mps"
+    offline = align_log(log, WindowParams(length=256, odometry=odometry, keyframe_every_m=0))
+    by_t0 = {row["t0_ns"]: row for row in offline.rows}
+    live, received = _live_speeds(log, 50)
+    gnss_t = load_streams(log).gnss_t
+    common = sorted(set(live) & set(by_t0))
+    # the epoch at or before t0 had arrived with the frame (else live holds the one before: GNSS lags ~50 ms)
+    arrived = [t for t in common if int(gnss_t[np.searchsorted(gnss_t, t, side="right") - 1]) in received[t]]
+    assert len(arrived) > 20 and len(arrived) > 0.5 * len(common)
+    assert [condition_speed(by_t0[t]) for t in arrived] == [live[t] for t in arrived]  # exactly
+    assert all(by_t0[t]["speed_mps"] != live[t] for t in arrived)
+
+
+def test_speed_at_exposure_holds_the_last_epoch_and_never_looks_ahead(log: Path) -> None:
+    """On the accelerating stretch the speed at t0 is below the mean over the road ahead, braking above."""
+    offline = align_log(log, PARAMS)
+    s = load_streams(log)
+    t_cruise = int(s.gnss_t[np.argmax(s.speed > 8.9)])  # end of the 0 -> 9 m/s acceleration
+    t_brake = int(s.gnss_t[np.flatnonzero((s.gnss_t > t_cruise + 5_000_000_000) & (s.speed < 8.5))[0]])
+    accel = [r for r in offline.rows if r["t0_ns"] < t_cruise - 200_000_000]
+    brake = [r for r in offline.rows if t_brake + 200_000_000 < r["t0_ns"] and r["speed_t0_mps"] > 6.0]
+    assert len(accel) >= 3 and len(brake) >= 3
+    assert all(r["speed_t0_mps"] < r["speed_mps"] - 0.5 for r in accel)
+    assert all(r["speed_t0_mps"] > r["speed_mps"] + 0.2 for r in brake)
+    for r in offline.rows:  # the newest epoch at or before t0, held
+        i = int(np.searchsorted(s.gnss_t, r["t0_ns"], side="right")) - 1
+        assert r["speed_t0_mps"] == s.speed[i]

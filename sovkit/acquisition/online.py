@@ -6,9 +6,11 @@ batch for the online side only and counts it). Two threads of their own:
 
 * **align**: decodes the batches into a :class:`StreamingAligner` (the offline window code,
   fed incrementally). A camera frame is a live keyframe when the antenna, dead-reckoned
-  from the newest GNSS speed, moved ``every_m`` since the last one (the same picker as
-  ``sov align``). Its deadline is ``t0 + (lever + d_near) / v``: the wheel reaches the near
-  end of the road the camera saw. The keyframe goes into a one-place slot for the model; a
+  from the newest GNSS speed epoch at or before the frame, moved ``every_m`` since the last
+  one (the same picker as ``sov align``). That epoch's speed is the model's condition, the
+  dataset's ``speed_t0_mps`` (:func:`sovkit.alignment.odometry.speed_at_exposure`). Its
+  deadline is ``t0 + (lever + d_near) / v``: the wheel reaches the near end of the road the
+  camera saw. The keyframe goes into a one-place slot for the model; a
   keyframe still waiting there when the next arrives is skipped (``skipped_busy``), never
   queued. Once the wheel has crossed a predicted keyframe's road, its realised window is cut
   and goes to scoring.

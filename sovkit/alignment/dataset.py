@@ -3,7 +3,7 @@
 ```
 DATASET/
   manifest.json   format, parameters, code/schema version, every source log with its sha256
-  index.parquet   one row per pair (id, source, t0, s0, speed, road type, lighting, fix, image, split)
+  index.parquet   one row per pair (id, source, t0, s0, speeds, road type, lighting, fix, image, split)
   images/<log stem>-<sha12>/<t0_ns>.jpg   the camera's JPEG bytes, copied, never re-encoded
   tactile.npy     float32 [N, 3, L] (radial, tangential, lateral) on the distance grid
 ```
@@ -31,12 +31,17 @@ import numpy.typing as npt
 from sovkit.errors import SovError
 
 FORMAT = "sovkit-paired/1"
-SCHEMA_VERSION = 2  # 2: sources keyed by sha256 with their path; generations (see store.py)
+SCHEMA_VERSION = 3  # 2: sources keyed by sha256 with their path; generations (see store.py); 3: speed_t0_mps
 CHANNELS = ("radial", "tangential", "lateral")
 COLUMNS = (
-    "id", "source", "source_sha256", "t0_ns", "t1_ns", "t2_ns", "s0_m", "speed_mps", "samples",
+    "id", "source", "source_sha256", "t0_ns", "t1_ns", "t2_ns", "s0_m", "speed_t0_mps", "speed_mps", "samples",
     "road_type", "lighting", "fix_quality", "odometry", "image", "segment", "split",
 )  # fmt: skip
+# speed_t0_mps: RTK speed at the frame's exposure t0 (odometry.speed_at_exposure), what live prediction
+#   has; the model's speed condition.
+# speed_mps: mean speed over [t1, t2], the road the wheel crosses after the frame: future
+#   information, for statistics and checks, never a model input.
+CONDITION_SPEED = "speed_t0_mps"
 
 
 def row_schema() -> Any:
@@ -46,7 +51,7 @@ def row_schema() -> Any:
     i64, f64, text = pa.int64(), pa.float64(), pa.string()
     types = {
         "source": text, "source_sha256": text, "t0_ns": i64, "t1_ns": i64, "t2_ns": i64, "s0_m": f64,
-        "speed_mps": f64, "samples": i64, "road_type": text, "lighting": text, "fix_quality": i64,
+        "speed_t0_mps": f64, "speed_mps": f64, "samples": i64, "road_type": text, "lighting": text, "fix_quality": i64,
         "odometry": text, "image": text, "segment": i64,
     }  # fmt: skip
     return pa.schema([(c, types[c]) for c in COLUMNS if c in types])
@@ -54,6 +59,20 @@ def row_schema() -> Any:
 
 class DatasetError(SovError):
     """A dataset directory is missing, damaged or was built with other parameters."""
+
+
+def condition_speed(row: dict[str, Any]) -> float:
+    """The speed a model is conditioned on for an index row: ``speed_t0_mps``, known at the frame.
+
+    Raises :class:`DatasetError` for rows of datasets aligned before schema 3, which lack it.
+    """
+    value = row.get(CONDITION_SPEED)
+    if value is None:
+        raise DatasetError(
+            f"index row has no {CONDITION_SPEED!r} (the RTK speed at the frame, schema {SCHEMA_VERSION}): "
+            "the dataset was aligned by an older sovkit; re-run `sov align` on its logs"
+        )
+    return float(value)
 
 
 def sha256_file(path: str | Path, block: int = 1 << 20) -> str:

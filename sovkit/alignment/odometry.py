@@ -91,6 +91,22 @@ def trapezoid(t_ns: I64, v: F64, s_start: float = 0.0) -> F64:
     return np.cumsum(np.concatenate(([s_start], 0.5 * (v[1:] + v[:-1]) * dt)))
 
 
+def speed_at_exposure(t_ns: I64, v: F64, t0_ns: npt.ArrayLike) -> F64:
+    """The model's speed condition: ``v`` of the newest speed epoch at or before each exposure ``t0_ns``.
+
+    A zero-order hold of the RTK odometry's signed speed (``t_ns`` ascending, as in
+    :meth:`Odometry.from_speed`): no interpolation toward the next epoch, nothing after t0,
+    so a live stream (:meth:`sovkit.alignment.streaming.StreamingAligner.distance_ahead`)
+    has it as soon as that epoch has arrived. NaN where no epoch precedes t0.
+    """
+    t0 = np.asarray(t0_ns, dtype=np.int64)
+    i = np.searchsorted(np.asarray(t_ns, dtype=np.int64), t0, side="right") - 1
+    vv = np.asarray(v, dtype=np.float64)
+    if not len(vv):
+        return np.full(t0.shape, np.nan)
+    return np.where(i >= 0, vv[np.maximum(i, 0)], np.nan)
+
+
 @dataclass
 class Odometry:
     """s(t) at the GNSS antenna: times (ns) and distances (m) at the speed samples."""

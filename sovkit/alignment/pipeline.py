@@ -22,7 +22,7 @@ import numpy.typing as npt
 
 from sovkit.alignment.dataset import LogPairs, row_schema, sha256_file
 from sovkit.alignment.labels import LabelRow, labels_for
-from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84
+from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84, speed_at_exposure
 from sovkit.alignment.road import road_channel
 from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
@@ -51,6 +51,7 @@ class LogOdometry:
     bridged: list[tuple[int, int]]
     info: dict[str, Any]
     wheel: WheelResult | None = None  # pulses and revolutions (also when the check fell back)
+    rtk: Odometry | None = None  # the RTK speed odometry (gives every row's speed_t0_mps, whatever gives s(t))
 
 
 def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
@@ -61,7 +62,7 @@ def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
         enu = enu_from_wgs84(streams.fix_lla[:, 0], streams.fix_lla[:, 1], streams.fix_lla[:, 2])
         info = drift_report(rtk, Odometry.from_positions(streams.fix_t, enu))
     if params.odometry == "rtk" and params.channels == "raw":
-        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"})
+        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"}, rtk=rtk)
     has_q = len(streams.quality_t) > 0
     wheel = wheel_odometry(
         streams.tactile_t,
@@ -77,10 +78,10 @@ def log_odometry(streams: Streams, params: WindowParams) -> LogOdometry:
     )
     info.update(wheel.info)
     if params.odometry == "rtk":  # the wheel only for the road channel's phase
-        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"}, wheel)
+        return LogOdometry(rtk, "rtk", [], {**info, "mode": "rtk"}, wheel, rtk)
     if wheel.odo is None:
-        return LogOdometry(rtk, "rtk", [], info, wheel)
-    return LogOdometry(wheel.odo, params.odometry, wheel.bridged, info, wheel)
+        return LogOdometry(rtk, "rtk", [], info, wheel, rtk)
+    return LogOdometry(wheel.odo, params.odometry, wheel.bridged, info, wheel, rtk)
 
 
 def align_streams(
@@ -157,7 +158,9 @@ class LogAligner:
                     if k >= last:
                         break
             rows = []
-            for w in res.windows:
+            rtk = self.odo.rtk if self.odo.rtk is not None else self.odo.odo
+            v_t0 = speed_at_exposure(rtk.t_ns, rtk.v_mps, [w.t0_ns for w in res.windows]).tolist()
+            for w, speed_t0 in zip(res.windows, v_t0, strict=True):
                 road_type, light = s.label_at([w.t0_ns])[0]
                 rows.append(
                     {
@@ -167,7 +170,8 @@ class LogAligner:
                         "t1_ns": w.t1_ns,
                         "t2_ns": w.t2_ns,
                         "s0_m": w.s0_m,
-                        "speed_mps": w.speed_mps,
+                        "speed_t0_mps": speed_t0,  # the model's condition: known at the frame
+                        "speed_mps": w.speed_mps,  # mean over the road ahead: never a model input
                         "samples": w.samples,
                         "road_type": road_type,
                         "lighting": light,

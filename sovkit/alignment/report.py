@@ -70,9 +70,10 @@ def plot_pairs(ds: PairedDataset, out: Path, count: int = 12, seed: int = 0) -> 
         fig, axes = plt.subplots(len(chunk), 3, figsize=(15, 3.2 * len(chunk)), squeeze=False)
         for ax_row, i in zip(axes, chunk, strict=True):
             item = ds[i]
+            v_t0 = item.get("speed_t0_mps", float("nan"))  # nan: a dataset aligned before schema 3
             ax_row[0].imshow(Image.open(io.BytesIO(item["image"])))
             ax_row[0].set_title(
-                f"#{item['id']} {item['road_type']}/{item['lighting']} {item['speed_mps']:.1f} m/s", fontsize=9
+                f"#{item['id']} {item['road_type']}/{item['lighting']} {v_t0:.1f} m/s at t0", fontsize=9
             )
             ax_row[0].axis("off")
             tac = item["tactile"]

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.alignment.odometry import Odometry, SpeedSign, trapezoid
+from sovkit.alignment.odometry import Odometry, SpeedSign, speed_at_exposure, trapezoid
 from sovkit.alignment.streams import labels_at
 from sovkit.alignment.windows import FILTER_MARGIN_M, KeyframePicker, Window, WindowParams, cut_windows
 
@@ -152,10 +152,20 @@ class StreamingAligner:
         return Odometry(t, sv[:, 0].copy(), sv[:, 1].copy())
 
     def distance_ahead(self, t_ns: int) -> tuple[float, float]:
-        """(s, v) at ``t_ns`` extrapolated from the newest speed sample (dead reckoning), for live keyframes."""
+        """(s, v) at a frame's exposure ``t_ns``, for live keyframes.
+
+        v is :func:`speed_at_exposure`, the speed of the newest epoch at or before ``t_ns`` among
+        those received (what ``sov align`` writes as ``speed_t0_mps`` once that epoch is in);
+        s is dead-reckoned from that epoch. Before any epoch at or before ``t_ns``: v = 0 (not
+        known) and s extrapolated back from the oldest one.
+        """
         if self._t_last is None:
             return 0.0, 0.0
-        return self._s_last + self._v_last * (t_ns - self._t_last) / 1e9, self._v_last
+        t, sv = self.speed.arrays()
+        v = float(speed_at_exposure(t, sv[:, 1], t_ns))
+        i = max(int(np.searchsorted(t, t_ns, side="right")) - 1, 0)  # the epoch v is from (else the oldest)
+        known = np.isfinite(v)
+        return float(sv[i, 0] + (v if known else sv[i, 1]) * (t_ns - int(t[i])) / 1e9), v if known else 0.0
 
     # output -------------------------------------------------------------------------------
 

@@ -87,7 +87,7 @@ class Window:
     s0_m: float
     t1_ns: int
     t2_ns: int
-    speed_mps: float  # mean over [t1, t2]
+    speed_mps: float  # mean over [t1, t2]: the road ahead of the frame, never a model input
     samples: int  # tactile samples inside
     data: npt.NDArray[np.float32]  # [3, L]
     odometry: str = "rtk"  # what gave s(t) here: rtk, fused, or wheel (bridging a GNSS outage)

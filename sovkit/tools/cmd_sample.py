@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
                 "this model uses the keyframe speed (condition.speed / data.speed_norm): give --speed M/S"
             )
         paths = [Path(p) for p in args.images]
-        rows = [{"image": str(p), "speed_mps": args.speed or 0.0} for p in paths]
+        v = args.speed or 0.0  # the speed at the frame (speed_t0_mps, the condition; speed_mps as before)
+        rows = [{"image": str(p), "speed_t0_mps": v, "speed_mps": v} for p in paths]
     else:
         ds = PairedDataset(args.dataset, args.split)
         js = ds.indices[: args.limit] if args.limit else ds.indices
