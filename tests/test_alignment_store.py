@@ -296,3 +296,32 @@ def test_a_schema_1_dataset_is_converted_and_keeps_its_pairs(short_logs: list[Pa
     assert got == rows_before and np.array_equal(np.asarray(after.tactile)[kept], tactile_before)
     assert all((old / after.rows[i]["image"]).read_bytes()[:2] == b"\xff\xd8" for i in kept)
     assert {r["source"] for r in after.rows} == {a.name, b.name}
+
+
+def test_a_dataset_without_speed_t0_says_to_align_again(short_logs: list[Path], tmp_path: Path) -> None:
+    """Issue 29 item 3: rows of a schema-2 dataset have no ``speed_t0_mps`` (the model's speed condition):
+    asking for it says to re-run `sov align`, and extending the dataset never mixes such rows with new ones."""
+    from sovkit.alignment.dataset import DatasetError, condition_speed
+
+    a, b, _ = short_logs
+    ds = tmp_path / "ds"
+    align_logs([a], ds, WindowParams(), SplitParams())
+    gen = ds / os.readlink(ds / "current")  # make it what a schema-2 `sov align` left
+    pq.write_table(pq.read_table(gen / "index.parquet").drop_columns(["speed_t0_mps"]), gen / "index.parquet")
+    manifest = json.loads((gen / "manifest.json").read_text())
+    (gen / "manifest.json").write_text(json.dumps({**manifest, "schema_version": 2}))
+    old = PairedDataset(ds)
+    assert len(old) > 10 and "speed_t0_mps" not in old[0]
+    with pytest.raises(DatasetError, match=r"'speed_t0_mps'.*re-run `sov align`"):
+        condition_speed(old[0])
+    before = snapshot(ds)
+    with pytest.raises(DatasetError, match=rf"no speed_t0_mps.*re-run `sov align` with all its logs.*{a.name}"):
+        align_logs([b], ds, WindowParams(), SplitParams())
+    assert snapshot(ds) == before  # nothing aligned into it, nothing mixed
+    summary = align_logs([a, b], ds, WindowParams(), SplitParams())
+    assert summary["skipped"] == [] and sorted(summary["aligned"]) == sorted(str(p.resolve()) for p in (a, b))
+    new = PairedDataset(ds)
+    assert new.manifest["schema_version"] == 3 and {r["source"] for r in new.rows} == {a.name, b.name}
+    speeds = [condition_speed(r) for r in new.rows]
+    assert all(np.isfinite(speeds)) and min(speeds) >= WindowParams().min_speed
+    assert align_logs([a, b], ds, WindowParams(), SplitParams())["skipped"] == [str(a), str(b)]

@@ -20,7 +20,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from sovkit.alignment.dataset import SplitParams, sha256_file
+from sovkit.alignment.dataset import CONDITION_SPEED, SCHEMA_VERSION, DatasetError, SplitParams, sha256_file
 from sovkit.alignment.labels import LabelRow
 from sovkit.alignment.pipeline import stage_log
 from sovkit.alignment.store import DatasetWriter, Staged, image_dir
@@ -107,6 +107,21 @@ def _dask(
             cluster.close()
 
 
+def _check_stale(writer: DatasetWriter, tasks: Sequence[Task]) -> None:
+    """A dataset aligned before this schema is extended only when all its logs are aligned again."""
+    if not writer.stale:
+        return
+    given = {sha for _, sha in tasks} | {str(p) for p, _ in tasks}
+    src = writer.manifest["sources"]
+    missing = {k for k in writer.stale if k not in given and src[k].get("path", "") not in given}
+    if missing:
+        names = ", ".join(writer.stale_names(missing))
+        raise DatasetError(
+            f"{writer.root}: aligned by an older sovkit (its rows have no {CONDITION_SPEED}, schema < "
+            f"{SCHEMA_VERSION}); re-run `sov align` with all its logs, including {names}, or into a new dataset"
+        )
+
+
 def align_logs(
     logs: Sequence[str | Path],
     out: str | Path,
@@ -140,18 +155,25 @@ def align_logs(
             else:
                 tasks.append((p.resolve(), sha))
             seen.add(sha)
+        _check_stale(writer, tasks)
         results = (
             _dask(tasks, str(root), params, labels, scheduler)
             if scheduler
             else _local(tasks, str(root), params, labels, workers)
         )
+        held: list[Staged] = []  # re-aligning an older schema: one commit, so old and new rows never mix
         for staged in results:
             if staged.error:
                 failed[staged.path] = staged.error
+            elif writer.stale:
+                held.append(staged)
             else:
                 added += writer.commit([staged])
                 aligned.append(staged.path)
             if progress:
                 progress(staged.name)
+        if held:
+            added += writer.commit(held)
+            aligned += [s.path for s in held]
         pairs = int(writer.manifest["pairs"])
     return {"added_pairs": added, "aligned": aligned, "skipped": skipped, "failed": failed, "pairs": pairs}

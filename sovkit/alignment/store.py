@@ -42,6 +42,7 @@ from sovkit import __version__
 from sovkit.alignment.dataset import (
     CHANNELS,
     COLUMNS,
+    CONDITION_SPEED,
     FORMAT,
     SCHEMA_VERSION,
     DatasetError,
@@ -124,6 +125,7 @@ class DatasetWriter:
         self.length = length
         self.splits = splits
         self.manifest: dict[str, Any] = {}
+        self.stale: set[str] = set()  # sources whose rows lack columns of this schema (speed_t0_mps)
         self._lock_fd: int | None = None
 
     # opening --------------------------------------------------------------------------
@@ -180,11 +182,25 @@ class DatasetWriter:
                 have = self.manifest["length"]
                 raise DatasetError(f"{self.root}: windows have {have} points, asked for {self.length}")
             self._link_top()
+            self.stale = self._stale_sources(gen)
         gens = self.root / ".gen"
         for d in gens.iterdir() if gens.exists() else ():
             if gen is None or d.resolve() != gen.resolve():
                 shutil.rmtree(d, ignore_errors=True)
         self._collect_images(set())
+
+    def _stale_sources(self, gen: Path) -> set[str]:
+        """All sources, when the index lacks ``speed_t0_mps`` (aligned before schema 3): they must be aligned again."""
+        import pyarrow.parquet as pq
+
+        if CONDITION_SPEED in pq.read_schema(gen / "index.parquet").names:
+            return set()
+        return set(self.manifest.get("sources", {}))
+
+    def stale_names(self, keys: set[str] | None = None) -> list[str]:
+        """Path (or name) of the stale sources (or of ``keys``), for messages."""
+        src = self.manifest.get("sources", {})
+        return sorted(src[k].get("path") or src[k].get("name", k) for k in (self.stale if keys is None else keys))
 
     def _new_manifest(self) -> dict[str, Any]:
         return {
@@ -241,7 +257,7 @@ class DatasetWriter:
     def up_to_date(self, sha: str) -> bool:
         """True if the log with this content is in the dataset, aligned with these parameters."""
         src = self.manifest["sources"].get(sha)
-        return bool(src and src["params_hash"] == params_hash(self.params))
+        return bool(src and sha not in self.stale and src["params_hash"] == params_hash(self.params))
 
     def commit(self, batch: Sequence[Staged]) -> int:
         """Publish a new generation with the staged logs (replacing older versions of them)."""
@@ -254,6 +270,14 @@ class DatasetWriter:
         replaced = {k: v for k, v in sources.items() if k in new or (v.get("path") in paths and v.get("path"))}
         for k in replaced:
             del sources[k]
+        kept_stale = self.stale & set(sources)
+        if kept_stale:  # their rows have no speed_t0_mps: never mixed with rows that have it
+            names = ", ".join(self.stale_names(kept_stale))
+            raise DatasetError(
+                f"{self.root}: {len(kept_stale)} logs were aligned by an older sovkit (no {CONDITION_SPEED} "
+                f"column, schema < {SCHEMA_VERSION}): {names}; re-run `sov align` with all of them "
+                "(they are aligned again) or into a new dataset"
+            )
         for s in batch:
             sources[s.sha256] = {
                 "name": s.name,
@@ -343,6 +367,7 @@ class DatasetWriter:
         seq = int(gen.name) + 1 if gen is not None and gen.name.isdigit() else 1
         self._publish(tmp, seq)
         self.manifest = manifest
+        self.stale -= set(new) | set(replaced)
         if gen is not None and gen.exists():
             shutil.rmtree(gen, ignore_errors=True)
         for s in batch:
