@@ -240,3 +240,49 @@ def test_driver_and_registry_satisfy_the_driver_protocol() -> None:
     sentences = [decoder("nmea_msgs/msg/Sentence")(r.data) for r in records if r.topic == "/gnss/nmea"]
     assert [(s.sentence[:11], s.header.frame_id) for s in sentences] == [("$PCAS02,50*", "gnss")]
     assert driver.stats()["commands_sent"] == 1 and driver.stats()["sentences"] == 1
+
+
+def timer_threads(name: str) -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name == f"sov-{name}-timer" and t.is_alive()]
+
+
+def wait_for(condition: Any, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
+        time.sleep(0.01)
+
+
+@pytest.mark.realtime
+def test_each_crash_and_restart_ends_the_old_housekeeping_thread(tmp_path: Path) -> None:
+    """Issue 30 item 7: 5 crashes of the driver thread left 6 housekeeping threads running."""
+    from sovkit.drivers.gnss.config import NmeaSerialConfig
+    from sovkit.drivers.gnss.serial import NmeaSerialDriver
+
+    fake = FakeGnss(tmp_path / "gnss", rate=20.0)
+    feeder = threading.Thread(target=fake.run, args=(120.0,), daemon=True)
+    feeder.start()
+    wait_for(fake.pty.link.exists, 20, "the fake's pty")
+    cfg = NmeaSerialConfig(kind="nmea-serial", port=str(fake.pty.link), init_delay_s=0.0, hold_seconds=0.0)
+    driver = NmeaSerialDriver("crashy", cfg)
+    driver.restart_backoff = (0.01, 0.05)
+    crashes_left = [5]
+    after: list[Any] = []
+
+    def emit(records: Any) -> None:  # the recorder's side raises for the first 5 chunks read
+        if crashes_left[0] and any(r.topic == "/gnss/raw" for r in records):
+            crashes_left[0] -= 1
+            raise RuntimeError("sink failed")
+        after.extend(records)
+
+    driver.open()
+    driver.start(emit)
+    try:
+        wait_for(lambda: driver.restarts == 5 and any(r.topic == "/gnss/raw" for r in after), 60, "5 restarts")
+        assert driver.crashes == 5
+        assert len(timer_threads("crashy")) == 1, f"{len(timer_threads('crashy'))} housekeeping threads"
+    finally:
+        driver.stop()
+        fake.stop()
+        feeder.join(20)
+    wait_for(lambda: not timer_threads("crashy"), 10, "the housekeeping thread to end after stop")

@@ -62,14 +62,22 @@ class NmeaSerialDriver(ThreadedDriver):
             return True
 
     def run(self, stop: threading.Event) -> None:
-        """Read, decode, emit; reconnect on unplug; NTRIP alongside; flush at the end."""
-        timer = threading.Thread(target=self._housekeeping, args=(stop,), name=f"sov-{self.name}-timer", daemon=True)
+        """Read, decode, emit; reconnect on unplug; NTRIP alongside; flush at the end.
+
+        The housekeeping thread belongs to this call: it ends when ``run`` does, by a stop or
+        by a crash (the supervisor's next ``run`` starts a fresh one).
+        """
+        done = threading.Event()  # this run is over (``stop`` is set only at the end of the recording)
+        timer = threading.Thread(
+            target=self._housekeeping, args=(stop, done), name=f"sov-{self.name}-timer", daemon=True
+        )
         timer.start()
         if self.ntrip is not None:
             self.ntrip.start()
         try:
             self.link.run(self._on_data, stop)
         finally:
+            done.set()
             if self.ntrip is not None:
                 self.ntrip.stop()
             timer.join(timeout=2.0)
@@ -104,9 +112,9 @@ class NmeaSerialDriver(ThreadedDriver):
             if self.config.init_delay_s:
                 self._stop.wait(self.config.init_delay_s)
 
-    def _housekeeping(self, stop: threading.Event) -> None:
-        """Resend init commands after a reconnect; close epochs on silence; release held ones."""
-        while not stop.wait(HOUSEKEEPING_S):
+    def _housekeeping(self, stop: threading.Event, done: threading.Event) -> None:
+        """Resend init commands after a reconnect; close epochs on silence; release held ones (until ``done``)."""
+        while not done.wait(HOUSEKEEPING_S) and not stop.is_set():
             if self.commands and self.link.port is not None and self.link.reconnects != self._commands_for:
                 self._send_init()
             with self._lock:
