@@ -347,3 +347,110 @@ def test_chunked_decoder_gives_the_payload_for_any_split(payloads: list[bytes], 
     decoder_ = ChunkedDecoder()
     out = b"".join(decoder_.feed(stream[a:b]) for a, b in zip([0, *points], [*points, len(stream)], strict=True))
     assert out == b"".join(payloads) and decoder_.done
+
+
+class SessionCaster(socketserver.ThreadingTCPServer):
+    """A v1 caster that numbers its sessions and streams 4-byte frames (0xD3, session, index) every 20 ms.
+
+    ``overlaps`` lists the sessions whose request came while an earlier session's connection
+    was still open at the caster (two sessions at once).
+    """
+
+    daemon_threads = True
+    allow_reuse_address = True
+
+    def __init__(self) -> None:
+        super().__init__(("127.0.0.1", 0), SessionHandler)
+        self.lock = threading.Lock()
+        self.sessions = 0
+        self.open: dict[int, socket.socket] = {}
+        self.overlaps: list[int] = []
+
+    @property
+    def port(self) -> int:
+        return int(self.server_address[1])
+
+    def still_open(self) -> list[int]:
+        out = []
+        for n, sock in self.open.items():
+            try:
+                if sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT):
+                    out.append(n)
+            except BlockingIOError:
+                out.append(n)  # nothing to read and no end of file: the client still holds it
+            except OSError:
+                pass
+        return out
+
+
+class SessionHandler(socketserver.BaseRequestHandler):
+    def handle(self) -> None:
+        server: SessionCaster = self.server  # type: ignore[assignment]
+        sock: socket.socket = self.request
+        buf = b""
+        while b"\r\n\r\n" not in buf:
+            data = sock.recv(4096)
+            if not data:
+                return
+            buf += data
+        with server.lock:
+            server.sessions += 1
+            n = server.sessions
+            if server.still_open():
+                server.overlaps.append(n)
+            server.open[n] = sock
+        try:
+            sock.sendall(b"ICY 200 OK\r\n")
+            for index in range(10_000):
+                sock.sendall(bytes([0xD3, n]) + index.to_bytes(2, "big"))
+                time.sleep(0.02)
+        except OSError:
+            pass
+        finally:
+            with server.lock:
+                del server.open[n]
+
+
+@pytest.mark.realtime
+def test_start_while_the_stopped_session_is_still_alive_opens_no_second_session() -> None:
+    """Issue 30 item 7: a stop that timed out, then start(): two caster sessions whose bytes interleave."""
+    caster = SessionCaster()
+    threading.Thread(target=caster.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
+    received = bytearray()
+    blocked, release = threading.Event(), threading.Event()
+
+    def write(data: bytes) -> bool:  # the receiver's port stalls on the first corrections
+        if not blocked.is_set():
+            blocked.set()
+            assert release.wait(60)
+        received.extend(data)
+        return True
+
+    cfg = NtripConfig(caster="127.0.0.1", port=caster.port, mountpoint=MOUNT, version=1, send_gga="never",
+                      timeout_s=10.0, backoff_s=0.05)  # fmt: skip
+    client = NtripClient(cfg, write=write, gga=lambda: None)
+    client.stop_timeout_s = 0.5
+    try:
+        client.start()
+        assert blocked.wait(20), "no corrections arrived"
+        client.stop()  # times out: the session's thread is inside write()
+        client.start()  # while that thread is alive
+        release.set()
+        deadline = time.monotonic() + 30
+        while sum(1 for i in range(0, len(received) - 3, 4) if received[i + 1] != 1) < 20:
+            assert time.monotonic() < deadline, f"session 2 sent nothing in 30 s ({len(received)} bytes)"
+            time.sleep(0.02)
+        client.stop()
+    finally:
+        release.set()
+        client.stop()
+        caster.shutdown()
+        caster.server_close()
+    assert caster.overlaps == [], f"sessions {caster.overlaps} were opened while an earlier one was open"
+    frames = [(received[i], received[i + 1], int.from_bytes(received[i + 2 : i + 4], "big"))
+              for i in range(0, len(received) - len(received) % 4, 4)]  # fmt: skip
+    assert {f[0] for f in frames} == {0xD3} and len(received) % 4 == 0, "frames of two sessions interleaved"
+    order = [(s, i) for _, s, i in frames]
+    assert order == sorted(order), "a frame of the stopped session came after the new session's"
+    for session in {s for s, _ in order}:
+        assert [i for s, i in order if s == session] == list(range(sum(1 for s, _ in order if s == session)))

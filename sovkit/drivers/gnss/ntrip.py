@@ -20,7 +20,7 @@ import os
 import socket
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -133,8 +133,24 @@ class ChunkedDecoder:
         return bytes(out)
 
 
+class _Session:
+    """One :meth:`NtripClient.start` .. :meth:`NtripClient.stop`: its stop flag, its socket, the threads before it."""
+
+    def __init__(self, before: list[threading.Thread]) -> None:
+        self.stop = threading.Event()
+        self.sock: socket.socket | None = None
+        self.before = before  # earlier sessions' threads still running: this one connects after they end
+
+
 class NtripClient:
-    """Stream corrections from a caster into ``write`` until :meth:`stop`."""
+    """Stream corrections from a caster into ``write`` until :meth:`stop`.
+
+    One session at a time: a session that :meth:`stop` could not wait for (its thread blocked
+    in a connect or in ``write``) keeps its own stop flag set, writes nothing more and
+    closes its socket; a :meth:`start` meanwhile connects only once that thread has ended.
+    """
+
+    stop_timeout_s = 5.0
 
     def __init__(
         self,
@@ -153,22 +169,39 @@ class NtripClient:
         self.needs_gga: bool | None = {"always": True, "never": False}.get(config.send_gga)
         self.bytes = self.bytes_dropped = self.connects = self.errors = self.gga_sent = 0
         self._window: deque[tuple[int, int]] = deque()
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()  # the rate window; a session's socket against stop()
+        self._session: _Session | None = None
+        self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
-        """Connect in a background thread."""
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"sov-{self.name}-ntrip", daemon=True)
-        self._thread.start()
+        """Connect in a background thread (after any earlier session's thread has ended)."""
+        self._end_session()  # a start without a stop ends the running session too
+        before = [t for t in self._threads if t.is_alive()]
+        if before:
+            log.warning("%s: an earlier NTRIP session is still ending; the new one connects after it", self.name)
+        self._session = session = _Session(before)
+        thread = threading.Thread(target=self._run, args=(session,), name=f"sov-{self.name}-ntrip", daemon=True)
+        self._threads = [*before, thread]
+        thread.start()
 
     def stop(self) -> None:
-        """Disconnect and wait for the thread."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+        """Disconnect and wait for the thread (``stop_timeout_s``)."""
+        self._end_session()
+        if self._threads:
+            self._threads[-1].join(timeout=self.stop_timeout_s)
+            if self._threads[-1].is_alive():
+                log.warning("%s: NTRIP thread still running %.1f s after stop", self.name, self.stop_timeout_s)
         self.state = "stopped"
+
+    def _end_session(self) -> None:
+        session = self._session
+        if session is None:
+            return
+        session.stop.set()
+        with self._lock:
+            if session.sock is not None:
+                with contextlib.suppress(OSError):  # wakes a recv blocked on it
+                    session.sock.shutdown(socket.SHUT_RDWR)
 
     def bytes_per_s(self) -> float:
         """Correction rate over the last 5 s."""
@@ -195,31 +228,52 @@ class NtripClient:
 
     # internals -----------------------------------------------------------------------
 
-    def _run(self) -> None:
+    def _run(self, session: _Session) -> None:
+        for thread in session.before:
+            self.state = "waiting"  # for the earlier session to end
+            while thread.is_alive():
+                if session.stop.wait(0.05):
+                    return
         cfg = self.config
         delay = cfg.backoff_s
-        while not self._stop.is_set():
+        while not session.stop.is_set():
             received = self.bytes
             try:
                 if self.needs_gga is None:
-                    self.needs_gga = self._sourcetable_wants_gga()
-                self._stream()
+                    wants = self._sourcetable_wants_gga(session)
+                    if session.stop.is_set():
+                        break
+                    self.needs_gga = wants
+                self._stream(session)
             except (NtripError, OSError) as exc:
+                if session.stop.is_set():
+                    break  # the socket was shut down by stop()
                 self.errors += 1
                 self.last_error = str(exc) or type(exc).__name__
                 log.warning("%s: NTRIP %s:%d/%s: %s", self.name, cfg.caster, cfg.port, cfg.mountpoint, self.last_error)
-            if self._stop.is_set():
+            if session.stop.is_set():
                 break
             if self.bytes > received:
                 delay = cfg.backoff_s  # it worked for a while: start the backoff again
             self.state = "backoff"
-            self._stop.wait(delay)
+            session.stop.wait(delay)
             delay = min(delay * 2, cfg.backoff_max_s)
 
-    def _connect(self) -> socket.socket:
+    @contextlib.contextmanager
+    def _connect(self, session: _Session) -> Iterator[socket.socket | None]:
+        """The session's connection to the caster; None if the session was stopped meanwhile."""
         cfg = self.config
         self.state = "connecting"
-        return socket.create_connection((cfg.caster, cfg.port), timeout=cfg.timeout_s)
+        with socket.create_connection((cfg.caster, cfg.port), timeout=cfg.timeout_s) as sock:
+            with self._lock:
+                stopped = session.stop.is_set()  # during the connect: leave before a byte is sent
+                if not stopped:
+                    session.sock = sock  # stop() shuts it down
+            try:
+                yield None if stopped else sock
+            finally:
+                with self._lock:
+                    session.sock = None
 
     def _request(self, path: str, gga: bytes | None) -> bytes:
         cfg = self.config
@@ -275,18 +329,21 @@ class NtripClient:
         finally:
             sock.settimeout(old)
 
-    def _sourcetable_wants_gga(self) -> bool:
+    def _sourcetable_wants_gga(self, session: _Session) -> bool:
         """The mountpoint's sourcetable ``nmea`` flag; True when the table cannot be read."""
         cfg = self.config
         try:
-            with self._connect() as sock:
+            with self._connect(session) as sock:
+                if sock is None:
+                    return True
                 sock.sendall(self._request("", None))
                 status, body = self._read_head(sock)
                 chunks = [body]
                 while b"ENDSOURCETABLE" not in b"".join(chunks)[-64:] and (data := sock.recv(65536)):
                     chunks.append(data)
         except OSError as exc:
-            log.warning("%s: cannot read the sourcetable of %s: %s; sending GGA", self.name, cfg.caster, exc)
+            if not session.stop.is_set():
+                log.warning("%s: cannot read the sourcetable of %s: %s; sending GGA", self.name, cfg.caster, exc)
             return True
         text = b"".join(chunks).decode("latin-1")
         if "chunked" in " ".join(status).lower():
@@ -298,12 +355,16 @@ class NtripClient:
             return True
         return len(entry) > 10 and entry[10].strip() == "1"
 
-    def _stream(self) -> None:
+    def _stream(self, session: _Session) -> None:
         cfg = self.config
         gga = self.gga() if self.needs_gga else None
-        with self._connect() as sock:
+        with self._connect(session) as sock:
+            if sock is None:
+                return
             sock.sendall(self._request(cfg.mountpoint, gga))
             status, body = self._read_head(sock)
+            if session.stop.is_set():
+                return
             chunked = self._check(status)
             self.connects += 1
             self.state = "streaming"
@@ -311,10 +372,10 @@ class NtripClient:
             if gga:
                 self.gga_sent += 1
             decoder = ChunkedDecoder() if chunked else None
-            self._deliver(decoder.feed(body) if decoder else body)
+            self._deliver(decoder.feed(body) if decoder else body, session)
             last_data = now_ns()
             sock.settimeout(0.25)
-            while not self._stop.is_set():
+            while not session.stop.is_set():
                 t = now_ns()
                 if self.needs_gga and (last_gga is None or t - last_gga >= cfg.gga_interval_s * 1e9):
                     position = self.gga()
@@ -331,7 +392,7 @@ class NtripClient:
                 if not data:
                     raise NtripError("caster closed the connection")
                 last_data = now_ns()
-                self._deliver(decoder.feed(data) if decoder else data)
+                self._deliver(decoder.feed(data) if decoder else data, session)
                 if decoder is not None and decoder.done:
                     raise NtripError("caster ended the stream")
 
@@ -349,9 +410,9 @@ class NtripClient:
             raise NtripError(f"caster answered {line!r}")
         return "chunked" in headers.get("transfer-encoding", "").lower()
 
-    def _deliver(self, payload: bytes) -> None:
-        if not payload:
-            return
+    def _deliver(self, payload: bytes, session: _Session) -> None:
+        if not payload or session.stop.is_set():
+            return  # a stopped session writes nothing more
         n = len(payload)
         self.bytes += n
         with self._lock:
