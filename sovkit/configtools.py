@@ -19,10 +19,9 @@ from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_
 
 import yaml
 
-from sovkit.errors import ConfigError
+from sovkit.errors import REDACTED, ConfigError
 
 T = TypeVar("T")
-REDACTED = "<redacted>"
 _MARK = "sovkit_hidden"  # dataclass field metadata key of secret fields
 
 
@@ -178,6 +177,26 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, list | tuple):
         return [to_dict(v) for v in obj]
     return obj
+
+
+def env_fields(obj: Any, path: str = "") -> list[tuple[str, str]]:
+    """``(field path, variable)`` of every set ``*_env`` field (names an environment variable) in a config tree."""
+    out: list[tuple[str, str]] = []
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            sub, value = f"{path}.{f.name}" if path else f.name, getattr(obj, f.name)
+            if f.name.endswith("_env") and isinstance(value, str):
+                if value:
+                    out.append((sub, value))
+            else:
+                out.extend(env_fields(value, sub))
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            out.extend(env_fields(v, f"{path}.{k}" if path else str(k)))
+    elif isinstance(obj, list | tuple):
+        for i, v in enumerate(obj):
+            out.extend(env_fields(v, f"{path}[{i}]"))
+    return out
 
 
 def secret_values(obj: Any) -> list[str]:

@@ -63,6 +63,44 @@ def test_bad_rig_is_one_line_and_exit_1(tmp_path: Path) -> None:
     ]
 
 
+def gnss_with(ntrip: Any) -> dict[str, Any]:
+    return {"kind": "nmea-serial", "port": "loop://", "ntrip": ntrip}
+
+
+def test_missing_ntrip_password_env_refuses_to_start_in_one_line(tmp_path: Path) -> None:
+    """Issue 30 item 8: the variable was found missing only inside the NTRIP thread; the drive recorded, exit 0."""
+    rig = tmp_path / "rig.yaml"
+    ntrip = {"caster": "127.0.0.1", "port": 9, "mountpoint": "M", "user": "me", "password_env": "SOV_NO_SUCH_VAR"}
+    rig.write_text(yaml.safe_dump({"rig": "x", "devices": {"gnss": gnss_with(ntrip)}}))
+    env = {k: v for k, v in os.environ.items() if k != "SOV_NO_SUCH_VAR"}
+    args = sov_cmd("record", str(rig), "--out", str(tmp_path / "a.mcap"), "--duration", "1")
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=60, env=env)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "SOV_NO_SUCH_VAR" in lines[0] and "devices.gnss.ntrip.password_env" in lines[0], lines
+    assert list(tmp_path.iterdir()) == [rig], "a log was created"
+
+
+@pytest.mark.parametrize(
+    "devices",
+    [
+        {"gnss": gnss_with("ntrip://me:hunter2@caster/MP")},
+        [gnss_with({"caster": "c", "mountpoint": "M", "password": "hunter2"})],
+        {"gnss": gnss_with({"caster": "c", "mountpoint": "ntrip://me:hunter2@c/M"})},
+        {"gnss": gnss_with({"caster": "c", "mountpoint": "M", "port": "x", "password": "hunter2"})},
+    ],
+    ids=["ntrip-url", "devices-list", "mountpoint-url", "bad-port"],
+)
+def test_config_errors_never_print_a_password(tmp_path: Path, devices: Any) -> None:
+    """Issue 30 item 8: a ConfigError printed the raw value, password and all."""
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({"rig": "x", "devices": devices}))
+    proc = run_sov("record", str(rig), "--out", str(tmp_path / "a.mcap"), "--duration", "1")
+    assert proc.returncode == 1 and "sov record: error:" in proc.stderr
+    assert "hunter2" not in proc.stderr and "hunter2" not in proc.stdout, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 def test_unplugged_device_at_start_is_a_clear_error(tmp_path: Path) -> None:
     rig = tmp_path / "rig.yaml"
     rig.write_text(yaml.safe_dump(tire_rig(tmp_path / "no-such-tty", 500)))

@@ -87,3 +87,56 @@ def test_load_rig_names_the_file(tmp_path: Path) -> None:
 def test_packaged_rigs_are_valid(name: str) -> None:
     rig, text = load_rig(packaged_rig(name))
     assert rig.devices and text
+
+
+SECRET = "hunter2"  # noqa: S105 - the tests' own password
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        f"rig: x\ndevices: {{g: {{kind: nmea-serial, port: 'loop://', ntrip: 'ntrip://me:{SECRET}@caster/MP'}}}}\n",
+        f"rig: x\ndevices:\n  - {{kind: nmea-serial, port: 'loop://', ntrip: {{caster: c, password: {SECRET}}}}}\n",
+        f"rig: x\ndevices: {{g: {{kind: nmea-serial, port: 'loop://', ntrip: {{caster: c, password: {SECRET}}}\n",
+        f"rig: x\ndevices: {{g: {{kind: nmea-serial, port: 'loop://', api_token: {SECRET}, secret_key: {SECRET}}}}}\n",
+        f"rig: [{{password: {SECRET}}}]\ndevices: {{}}\n",
+    ],
+    ids=["ntrip-url", "devices-list", "bad-yaml", "unknown-keys", "top-list"],
+)
+def test_config_errors_redact_credentials(tmp_path: Path, text: str) -> None:
+    """Issue 30 item 8: a ConfigError printed the raw value (URL userinfo, a password key's value)."""
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_rig(rig)
+    assert SECRET not in str(err.value), str(err.value)
+
+
+def test_redaction_keeps_field_paths_and_variable_names() -> None:
+    from sovkit.errors import redact_credentials
+
+    assert redact_credentials("ntrip.password: expected a string") == "ntrip.password: expected a string"
+    assert redact_credentials("{'password_env': 'NTRIP_PW', 'password': 'x'}") == (
+        "{'password_env': 'NTRIP_PW', 'password': '<redacted>'}"
+    )
+    assert redact_credentials("got 'ntrip://me:p@ss@caster:2101/MP'") == "got 'ntrip://me:<redacted>@caster:2101/MP'"
+    assert redact_credentials("http://host/x?token=abc&n=1") == "http://host/x?token=<redacted>&n=1"
+
+
+def test_a_missing_password_env_stops_the_recorder_before_the_log(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 30 item 8: it was found only inside the NTRIP thread, after the drive had started."""
+    from sovkit.acquisition.recorder import Recorder
+
+    monkeypatch.delenv("SOV_TEST_UNSET_PW", raising=False)
+    ntrip = {"caster": "127.0.0.1", "port": 9, "mountpoint": "M", "user": "u", "password_env": "SOV_TEST_UNSET_PW"}
+    rig = parse_rig({"rig": "r", "devices": {"gnss": {"kind": "nmea-serial", "port": "loop://", "ntrip": ntrip}}})
+    with pytest.raises(
+        ConfigError, match=r"^devices\.gnss\.ntrip\.password_env: environment variable SOV_TEST_UNSET_PW"
+    ):
+        Recorder(rig, tmp_path / "x.mcap").run(0.5)
+    assert not (tmp_path / "x.mcap").exists()
+    monkeypatch.setenv("SOV_TEST_UNSET_PW", "pw")
+    Recorder(rig, tmp_path / "x.mcap").run(0.3)  # set: it records
+    assert (tmp_path / "x.mcap").exists()

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-from sovkit.configtools import build, read_yaml
+from sovkit.configtools import build, env_fields, read_yaml
 from sovkit.drivers.registry import DEVICE_KINDS, config_class
 from sovkit.errors import ConfigError
 
@@ -141,6 +142,17 @@ def load_rig(path: str | Path) -> tuple[RigConfig, str]:
         return parse_rig(data, str(p)), text
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from exc
+
+
+def check_environment(rig: RigConfig) -> None:
+    """ConfigError naming the first ``*_env`` variable of the rig (``ntrip.password_env``) that is not set.
+
+    Checked before a recording starts: found later, inside the NTRIP thread, it meant a
+    whole drive without corrections.
+    """
+    for path, variable in env_fields(rig):
+        if variable not in os.environ:
+            raise ConfigError(f"{path}: environment variable {variable} is not set (export it before recording)")
 
 
 def packaged_rig(name: str) -> Path:

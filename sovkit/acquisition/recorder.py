@@ -25,7 +25,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING, Any
 
-from sovkit.acquisition.config import RigConfig
+from sovkit.acquisition.config import RigConfig, check_environment
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.guard import DiskGuard, DiskState, FreeSpace, statvfs_free
@@ -167,6 +167,7 @@ class Recorder:
         listener: RecordListener | None = None,
         online: OnlinePredictor | None = None,
     ) -> None:
+        check_environment(rig)  # a missing password_env: refuse now, not a drive without corrections
         self.rig = rig
         self.online = online  # live prediction and scoring (``--predict``): gets every batch, publishes its own
         self.out = Path(out)

@@ -11,7 +11,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from sovkit.acquisition.config import RigConfig, load_rig
+from sovkit.acquisition.config import RigConfig, check_environment, load_rig
 from sovkit.acquisition.recorder import Recorder, RecordingResult, Status
 from sovkit.acquisition.recover import unfinished_logs
 from sovkit.acquisition.session import manifest_path
@@ -114,6 +114,7 @@ def online_predictor(args: argparse.Namespace, rig: RigConfig) -> OnlinePredicto
 def run(args: argparse.Namespace) -> int:
     """Record until the duration passes, Ctrl-C / SIGTERM, the disk guard or a write error."""
     rig, text = load_rig(args.rig)
+    check_environment(rig)  # before the live view or a recovery offer (the Recorder checks again)
     out = Path(args.out) if args.out else Path(rig.output.directory) / default_name(rig.rig)
     offer_recovery(out.parent if str(out.parent) else Path("."))
     live = None
