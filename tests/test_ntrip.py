@@ -454,3 +454,77 @@ def test_start_while_the_stopped_session_is_still_alive_opens_no_second_session(
     assert order == sorted(order), "a frame of the stopped session came after the new session's"
     for session in {s for s, _ in order}:
         assert [i for s, i in order if s == session] == list(range(sum(1 for s, _ in order if s == session)))
+
+
+class EndlessTableCaster(socketserver.ThreadingTCPServer):
+    """Answers the sourcetable request with STR lines and never ENDSOURCETABLE (up to ``cap`` bytes, then silence)."""
+
+    daemon_threads = True
+    allow_reuse_address = True
+
+    def __init__(self, cap: int) -> None:
+        super().__init__(("127.0.0.1", 0), EndlessTableHandler)
+        self.cap = cap
+        self.table_sent = 0  # sourcetable bytes sent when the client hung up
+        self.table_closed = threading.Event()
+        self.mount_requests = 0
+
+    @property
+    def port(self) -> int:
+        return int(self.server_address[1])
+
+
+class EndlessTableHandler(socketserver.BaseRequestHandler):
+    def handle(self) -> None:
+        server: EndlessTableCaster = self.server  # type: ignore[assignment]
+        sock: socket.socket = self.request
+        buf = b""
+        while b"\r\n\r\n" not in buf:
+            data = sock.recv(4096)
+            if not data:
+                return
+            buf += data
+        if not buf.startswith(b"GET / "):
+            server.mount_requests += 1
+            sock.sendall(b"ICY 200 OK\r\n")
+            while sock.recv(4096):
+                pass
+            return
+        block = b"".join(b"STR;M%05d;x;RTCM 3.2;;2;GPS;SOV;CHN;0;0;1;0;sov;none;B;N;0;\r\n" % i for i in range(1000))
+        sent = 0
+        try:
+            sock.sendall(b"SOURCETABLE 200 OK\r\nContent-Type: text/plain\r\n\r\n")
+            while sent < server.cap:
+                sock.sendall(block)
+                sent += len(block)
+            while sock.recv(4096):
+                pass
+        except OSError:
+            pass
+        finally:
+            server.table_sent = sent
+            server.table_closed.set()
+
+
+@pytest.mark.realtime
+def test_an_endless_sourcetable_is_cut_off_counted_and_logged(caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 30 item 12: the sourcetable was read until ENDSOURCETABLE, however long."""
+    caster = EndlessTableCaster(cap=24 << 20)
+    threading.Thread(target=caster.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
+    cfg = NtripConfig(caster="127.0.0.1", port=caster.port, mountpoint=MOUNT, timeout_s=2.0, backoff_s=0.05)
+    client = NtripClient(cfg, write=lambda _: True, gga=lambda: GGA)
+    try:
+        client.start()
+        assert caster.table_closed.wait(60), "the client never hung up on the sourcetable"
+        deadline = time.monotonic() + 30
+        while not caster.mount_requests:
+            assert time.monotonic() < deadline, "no mountpoint request after the sourcetable"
+            time.sleep(0.02)
+    finally:
+        client.stop()
+        caster.shutdown()
+        caster.server_close()
+    assert caster.table_sent < 12 << 20, f"{caster.table_sent} bytes of sourcetable were read"
+    assert client.stats().get("ntrip_sourcetable_rejected") == 1
+    assert client.needs_gga is True  # as for a table that cannot be read
+    assert any("sourcetable" in r.getMessage() and "longer than" in r.getMessage() for r in caplog.records)

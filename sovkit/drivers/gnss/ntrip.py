@@ -32,6 +32,7 @@ from sovkit.timebase import now_ns
 log = logging.getLogger(__name__)
 RATE_WINDOW_NS = 5_000_000_000
 MAX_HEADER = 16384
+MAX_SOURCETABLE = 4 << 20  # bytes; large public casters send ~0.5 MB
 ICY_OK = b"ICY 200 OK\r\n"  # NTRIP v1; some casters send header lines after it, most send data at once
 
 
@@ -168,6 +169,7 @@ class NtripClient:
         self.last_error = ""
         self.needs_gga: bool | None = {"always": True, "never": False}.get(config.send_gga)
         self.bytes = self.bytes_dropped = self.connects = self.errors = self.gga_sent = 0
+        self.sourcetable_rejected = 0  # sourcetables longer than MAX_SOURCETABLE (not read further)
         self._window: deque[tuple[int, int]] = deque()
         self._lock = threading.Lock()  # the rate window; a session's socket against stop()
         self._session: _Session | None = None
@@ -223,6 +225,7 @@ class NtripClient:
             "ntrip_errors": self.errors,
             "ntrip_gga_sent": self.gga_sent,
             "ntrip_bytes_dropped": self.bytes_dropped,
+            "ntrip_sourcetable_rejected": self.sourcetable_rejected,
             "ntrip_last_error": self.last_error,
         }
 
@@ -330,7 +333,11 @@ class NtripClient:
             sock.settimeout(old)
 
     def _sourcetable_wants_gga(self, session: _Session) -> bool:
-        """The mountpoint's sourcetable ``nmea`` flag; True when the table cannot be read."""
+        """The mountpoint's sourcetable ``nmea`` flag; True when the table cannot be read.
+
+        At most ``MAX_SOURCETABLE`` bytes are read: a longer table (a peer that never ends
+        it) is counted in ``sourcetable_rejected``, logged and treated as unreadable.
+        """
         cfg = self.config
         try:
             with self._connect(session) as sock:
@@ -338,17 +345,24 @@ class NtripClient:
                     return True
                 sock.sendall(self._request("", None))
                 status, body = self._read_head(sock)
-                chunks = [body]
-                while b"ENDSOURCETABLE" not in b"".join(chunks)[-64:] and (data := sock.recv(65536)):
-                    chunks.append(data)
+                table = bytearray(body)
+                while b"ENDSOURCETABLE" not in table[-65600:] and (data := sock.recv(65536)):
+                    table += data
+                    if len(table) > MAX_SOURCETABLE:
+                        self.sourcetable_rejected += 1
+                        log.warning(
+                            "%s: the sourcetable of %s is longer than %d bytes; not read further; sending GGA",
+                            self.name, cfg.caster, MAX_SOURCETABLE,
+                        )  # fmt: skip
+                        return True
         except OSError as exc:
             if not session.stop.is_set():
                 log.warning("%s: cannot read the sourcetable of %s: %s; sending GGA", self.name, cfg.caster, exc)
             return True
-        text = b"".join(chunks).decode("latin-1")
+        text = table.decode("latin-1")
         if "chunked" in " ".join(status).lower():
             with contextlib.suppress(NtripError):
-                text = ChunkedDecoder().feed(b"".join(chunks)).decode("latin-1")
+                text = ChunkedDecoder().feed(bytes(table)).decode("latin-1")
         entry = parse_sourcetable(text).get(cfg.mountpoint)
         if entry is None:
             log.warning("%s: %s is not in the sourcetable of %s; sending GGA", self.name, cfg.mountpoint, cfg.caster)
