@@ -251,3 +251,55 @@ def test_a_rig_with_interface_slcan_reads_with_the_chunked_bus_and_batches_buffe
     finally:
         link.close()
         adapter.close()
+
+
+@pytest.mark.realtime
+def test_bytes_without_a_line_end_are_rejected_counted_and_do_not_grow_the_buffer(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Issue 30 item 12: the line buffer grew with every byte until a line end (8 MiB here)."""
+    import tracemalloc
+
+    adapter = SlcanAdapter(tmp_path / "ttyACM0")
+    adapter.open()
+    stop = threading.Event()
+    frame = can.Message(arbitration_id=0x375, is_extended_id=False, data=bytes(range(8)))
+    garbage = b"t" + b"7" * (8 << 20)  # starts like a frame, never ends
+    stream = garbage + b"\r" + lawicel_line(frame)  # made before tracemalloc starts
+
+    def serve() -> None:
+        while not adapter.ready() and not stop.is_set():
+            adapter.poll()
+            time.sleep(0.001)
+        view = memoryview(stream)
+        while view and not stop.is_set():
+            n = adapter.pty.write_some(view)
+            view = view[n:]
+            if not n:
+                time.sleep(0.0005)
+
+    link = CanLink(interface="slcan", channel=str(tmp_path / "ttyACM0"), name="tire_fr", options=SLCAN_OPTIONS)
+    link.open()
+    bus = link.bus
+    assert isinstance(bus, SlcanBus)
+    server = threading.Thread(target=serve, daemon=True)
+    tracemalloc.start()
+    try:
+        server.start()
+        got = None
+        deadline = time.monotonic() + 60
+        while got is None:
+            assert time.monotonic() < deadline, "the frame after the endless line never arrived"
+            got = bus.recv(1.0)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+        stop.set()
+        server.join(10)
+        link.close()
+        adapter.close()
+    assert got.equals(frame, timestamp_delta=None, check_channel=False)  # the line after it is whole
+    assert peak < 2 << 20, f"{peak / 2**20:.1f} MiB allocated while reading"
+    assert bus.rejected_lines == 1 and bus.rejected_bytes == len(garbage) + 1
+    assert link.rejected_lines == 1  # kept after close (the tire-can driver's stats: rejected_lines)
+    assert any("no line end" in r.getMessage() for r in caplog.records)

@@ -144,6 +144,7 @@ class CanLink(LinkHealth):
         self.frames = 0
         self.recoveries = 0  # reopened after a bus-off error frame
         self.recv_errors = 0  # interface failed to parse a frame (garbage on the adapter link)
+        self._rejected_lines_before = 0  # slcan lines without an end in time, on buses closed since
 
     @property
     def where(self) -> str:
@@ -173,9 +174,17 @@ class CanLink(LinkHealth):
         except (NotImplementedError, can.CanError, OSError, ValueError):
             self._fd = None
 
+    @property
+    def rejected_lines(self) -> int:
+        """slcan lines dropped for having no line end within ``MAX_LINE`` bytes, over every reopen."""
+        bus = self.bus
+        return self._rejected_lines_before + (bus.rejected_lines if isinstance(bus, SlcanBus) else 0)
+
     def close(self) -> None:
         """Shut the bus down if open."""
         bus, self.bus, self._fd = self.bus, None, None
+        if isinstance(bus, SlcanBus):
+            self._rejected_lines_before += bus.rejected_lines
         if bus is not None:
             try:
                 bus.shutdown()

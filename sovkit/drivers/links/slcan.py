@@ -8,18 +8,31 @@ takes about half a core and a loaded in-car computer falls behind the adapter (s
 Upstream made the same change (hardbyte/python-can#2028, merged February 2026, not yet in a
 release); this subclass only replaces ``_read`` and keeps everything else of python-can's bus
 (commands, parsing, errors).
+
+The line buffer is bounded: a line longer than ``MAX_LINE`` (the longest slcan line, an
+extended FD frame with a timestamp, is 143 bytes), or bytes that never end a line, are
+dropped up to the next line end, counted (``rejected_lines``, ``rejected_bytes``) and
+logged; python-can's own read kept them all and parsed the start of such a line as a frame.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
 
+log = logging.getLogger(__name__)
+MAX_LINE = 256  # bytes, terminator included
+
 
 class SlcanBus(slcanBus):  # type: ignore[misc]
     """``interface: slcan``: python-can's bus with a chunked read (see the module docstring)."""
+
+    rejected_lines = 0  # lines over MAX_LINE (or without an end) dropped
+    rejected_bytes = 0
+    _skipping = False  # inside a rejected line: drop up to the next line end
 
     def _read(self, timeout: float | None) -> str | None:
         """The next line up to and including its terminator, or None after ``timeout`` seconds."""
@@ -44,13 +57,32 @@ class SlcanBus(slcanBus):  # type: ignore[misc]
         """A complete line is buffered already (a ``select`` on the port would not wake for it)."""
         return any(t in self._buffer for t in (b"\r", b"\a"))
 
-    @staticmethod
-    def _take_line(buf: bytearray) -> str | None:
-        """Cut the first line off ``buf``: \\r ends a frame or an OK, BEL an error answer."""
-        ends = [i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0]
-        if not ends:
-            return None
-        end = min(ends) + 1
-        line = buf[:end].decode("ascii", "replace")
-        del buf[:end]
-        return line
+    def _take_line(self, buf: bytearray) -> str | None:
+        """Cut the first line off ``buf``: \\r ends a frame or an OK, BEL an error answer.
+
+        Lines over ``MAX_LINE`` bytes are dropped (see the module docstring), so ``buf``
+        never holds more than ``MAX_LINE`` bytes plus one read.
+        """
+        while True:
+            ends = [i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0]
+            end = min(ends) + 1 if ends else 0
+            if self._skipping:
+                self.rejected_bytes += end or len(buf)
+                del buf[: end or len(buf)]
+                self._skipping = not end
+                if not end:
+                    return None
+                continue
+            if end and end <= MAX_LINE:
+                line = buf[:end].decode("ascii", "replace")
+                del buf[:end]
+                return line
+            if not end and len(buf) <= MAX_LINE:
+                return None
+            self.rejected_lines += 1
+            if self.rejected_lines <= 3 or self.rejected_lines % 1000 == 0:
+                log.warning(
+                    "slcan %s: no line end within %d bytes (%r...); dropped to the next line end (rejected line %d)",
+                    self.channel_info, MAX_LINE, bytes(buf[:16]), self.rejected_lines,
+                )  # fmt: skip
+            self._skipping = True

@@ -145,6 +145,10 @@ class TireCanDriver(ThreadedDriver):
         """Protocol counters plus link counters."""
         with self._lock:
             out = self.protocol.stats()
-        out.update(self.link.link_stats(recoveries=self.link.recoveries, recv_errors=self.link.recv_errors))
+        link = self.link
+        extra = {"recoveries": link.recoveries, "recv_errors": link.recv_errors}
+        if link.interface == "slcan":
+            extra["rejected_lines"] = link.rejected_lines
+        out.update(link.link_stats(**extra))
         out.update(self.supervision_stats())
         return out
