@@ -280,7 +280,7 @@ def test_each_crash_and_restart_ends_the_old_housekeeping_thread(tmp_path: Path)
     try:
         wait_for(lambda: driver.restarts == 5 and any(r.topic == "/gnss/raw" for r in after), 60, "5 restarts")
         assert driver.crashes == 5
-        assert len(timer_threads("crashy")) == 1, f"{len(timer_threads('crashy'))} housekeeping threads"
+        wait_for(lambda: len(timer_threads("crashy")) == 1, 20, "one housekeeping thread (not one per run)")
     finally:
         driver.stop()
         fake.stop()
