@@ -29,9 +29,10 @@ from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
 from sovkit.vtsyn.models.vae import TactileVAE
-from sovkit.vtsyn.training.config import TrainerConfig, load_config
+from sovkit.vtsyn.training.config import DataConfig, TrainerConfig, load_config
 from sovkit.vtsyn.training.data import PairBatches, make_loader
 from sovkit.vtsyn.training.objectives import Denoiser
+from sovkit.vtsyn.training.transform import TactileTransform
 
 OUT = Path(__file__).parent / "out"
 LENGTH = {"tiny": 256, "paper": 1024}
@@ -142,8 +143,10 @@ def window_rates(ds: Path) -> dict[str, float]:
     """Tactile batches/s of PairBatches per ``data.target``: the whole window (signal) vs the road residual
     (road.npy when the dataset has it, else window minus its own synchronous average)."""
     out = {}
-    for residual in (False, True):
-        pb = PairBatches(ds, None, tactile=True, images=False, residual=residual)
+    for target in ("signal", "residual"):
+        residual = target == "residual"
+        transform = TactileTransform.fit(DataConfig(target=target), PairedDataset(ds, None))  # type: ignore[arg-type]
+        pb = PairBatches(ds, None, tactile=True, images=False, transform=transform)
         loader = make_loader(pb, len(pb), 32, shuffle=False, workers=0)
         t0, n = time.perf_counter(), 0
         for batch in loader:

@@ -35,10 +35,12 @@ def run(args: argparse.Namespace) -> int:
     device = pick_device(args.device)
     results = evaluate_runs(args.runs, args.dataset, split=args.split, out=args.out, classifier=args.classifier,
                             config=args.config, resamples=args.bootstrap, seed=args.seed, device=device,
-                            figures=not args.no_figures, quiet=args.quiet)  # fmt: skip
+                            figures=not args.no_figures, quiet=args.quiet, sampler=args.sampler, steps=args.steps,
+                            eta=args.eta, simple=not args.no_simple, block_m=args.block_m)  # fmt: skip
     print(json.dumps(results, indent=2) if args.json else as_text(results))
     if args.out and not args.json:
-        print(f"{args.out}: results.json, table2.md, table3.md, report.md" + ("" if args.no_figures else ", figures"))
+        print(f"{args.out}: results.json, table2.md, table3.md, table3_tstr.md, report.md"
+              + ("" if args.no_figures else ", figures"))  # fmt: skip
     return 0
 
 
@@ -48,11 +50,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "evaluate",
         help="score generators (vtSyn, CGAN, CVAE, DiffWave runs or samples folders): the paper's Tables II-III",
         description="For each RUN (a `sov train` run directory or a samples folder), synthesise windows for "
-        "DATASET's --split and train split, then report per road type and for all roads: RMSE (m/s²), FID on "
-        "the penultimate features of a road-type CNN trained on real windows, freq ssim (cosine similarity of "
-        "|rfft|), and accuracy/precision/recall/F1 of a CNN trained on the synthetic train windows and tested "
-        "on the real --split windows; each with a 95% bootstrap interval. --out gets results.json, table2.md, "
-        "table3.md, PNG figures, report.md, the samples and the classifiers' runs.",
+        "DATASET's --split and train split, then report per road type and for all roads (Table II): RMSE (m/s² "
+        "and the paper's normalised units), FID on the penultimate features of a road-type CNN trained on real "
+        "windows, freq ssim (cosine similarity of |rfft|); and Table III by the paper's protocol (that CNN, "
+        "trained on real windows, classifies each model's synthetic --split windows: accuracy/precision/recall/"
+        "F1) and by the other one (a CNN trained on each model's synthetic train windows classifies the real "
+        "ones: table3_tstr). Beside the RUNs: the simple baselines nearest-neighbour retrieval, per-road-type "
+        "mean window and vtSyn with shuffled image conditions (--no-simple: without). Each figure has a 95% "
+        "interval resampling the dataset's split units (road segments or drives; --block-m: stretches of "
+        "road). --out gets results.json, table2.md, table3.md, table3_tstr.md, PNG figures, report.md, the "
+        "samples and the classifiers' runs.",
     )
     p.add_argument(
         "paths", nargs="*", metavar="PATH", help="RUN [RUN ...] DATASET: runs or samples folders, then the dataset"
@@ -70,6 +77,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--device", choices=["cpu", "cuda"], help="default: cuda when available")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--sampler", choices=["ddpm", "ddim"], help="vtSyn runs: sample with this instead of the run's "
+                   "config (ddpm: ancestral, all T steps, the paper's Eq. 12)")  # fmt: skip
+    p.add_argument("--steps", type=int, help="vtSyn runs: DDIM steps (default: the run's config)")
+    p.add_argument("--eta", type=float, help="vtSyn runs: DDIM eta (0 deterministic, 1 stochastic)")
+    p.add_argument("--no-simple", action="store_true", help="without the simple baselines (nearest-neighbour, "
+                   "class-mean, vtsyn-shuffled)")  # fmt: skip
+    p.add_argument("--block-m", type=float, metavar="M", help="resample stretches of M metres of each drive instead "
+                   "of the dataset's split units (for a split with few drives)")  # fmt: skip
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
     p.set_defaults(func=_split_paths)
 

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     eta = sc.eta if args.eta is None else args.eta
     real = None
     if args.images:
-        if (syn.cfg.condition.speed or syn.wheel_radius is not None) and args.speed is None:
+        if (syn.cfg.condition.speed or syn.transform.wheel_radius is not None) and args.speed is None:
             raise ConfigError(
                 "this model uses the keyframe speed (condition.speed / data.speed_norm): give --speed M/S"
             )

@@ -38,7 +38,9 @@ def set_threads(n: int) -> None:
 
 
 def speed_tensor(rows: Sequence[dict[str, Any]]) -> Any:
-    """The keyframe speeds (m/s) of dataset rows as a float tensor [N]."""
+    """The condition speeds (m/s: at each keyframe's exposure) of dataset rows as a float tensor [N]."""
     import torch
 
-    return torch.tensor([float(r["speed_mps"]) for r in rows])
+    from sovkit.vtsyn.training.transform import speeds_of
+
+    return torch.from_numpy(speeds_of(rows))

@@ -17,6 +17,7 @@ from sovkit.vtsyn.errors import CheckpointError
 from sovkit.vtsyn.models.condition import ImageEncoder
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.data import decode_image, images_to_tensor
+from sovkit.vtsyn.training.transform import TactileTransform
 
 
 def finished_state(run: Path, stage: str, device: torch.device) -> dict[str, object]:
@@ -45,7 +46,7 @@ class BaselineSynth:
     cfg: ModelsConfig
     encoder: ImageEncoder
     model: nn.Module
-    scale: npt.NDArray[np.float32]
+    transform: TactileTransform
     length: int
     device: torch.device
 
@@ -62,8 +63,8 @@ class BaselineSynth:
         model.load_state_dict(state["model"]["model"])  # type: ignore[index]
         encoder = ImageEncoder(cfg.condition.dim)
         encoder.load_state_dict(cond["model"]["encoder"])  # type: ignore[index]
-        scale = np.asarray(extra["scale"], dtype=np.float32)
-        return cls(kind, cfg, encoder.to(dev).eval(), model.to(dev).eval(), scale, length, dev)
+        transform = TactileTransform.from_state(extra)
+        return cls(kind, cfg, encoder.to(dev).eval(), model.to(dev).eval(), transform, length, dev)
 
     @torch.no_grad()
     def features(self, images: Sequence[str | Path], batch: int = 64) -> torch.Tensor:
@@ -90,5 +91,6 @@ class BaselineSynth:
             else:
                 sched = diffwave.schedule(self.cfg.diffwave).to(self.device)
                 x = diffwave.generate(self.model, sched, f, v, length=self.length, generator=gen)  # type: ignore[arg-type]
-            out.append(x.float().cpu().numpy() * self.scale[None, :, None])
+            rng = np.random.default_rng([seed, i])  # the template's wheel phase (target: residual)
+            out.append(self.transform.from_model(x.float().cpu().numpy(), v.cpu().numpy(), rng))
         return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 3, self.length), np.float32)

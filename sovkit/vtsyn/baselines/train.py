@@ -23,11 +23,12 @@ from sovkit.vtsyn.baselines.config import KINDS, ModelsConfig, load_models_confi
 from sovkit.vtsyn.errors import CheckpointError, TrainingError
 from sovkit.vtsyn.eval.classifier import ArrayBatches, ClassifierObjective, RoadCNN, fit_scale
 from sovkit.vtsyn.training import checkpoint as ckpt
-from sovkit.vtsyn.training.data import PairBatches, make_loader, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.training.data import PairBatches, make_loader, steps_per_epoch
 from sovkit.vtsyn.training.distributed import Context, make_context, shutdown
 from sovkit.vtsyn.training.loop import FitResult, fit
 from sovkit.vtsyn.training.rundir import Run
 from sovkit.vtsyn.training.stages import Job
+from sovkit.vtsyn.training.transform import TactileTransform
 
 
 def open_run(cfg: ModelsConfig, dataset: Path, out: str | Path, kind: str, quiet: bool) -> tuple[Run, Context]:
@@ -78,6 +79,15 @@ def fit_classifier(windows: npt.NDArray[np.float32], labels: list[str], classes:
     fit_arrays("classifier", ClassifierObjective(model), tensors, cfg=cfg, run=run, ctx=ctx,
                save={"classifier": model}, extra=extra, resume=resume, quiet=quiet)  # fmt: skip
     return model.eval()
+
+
+def generator_tensors(cfg: ModelsConfig, dataset: Path) -> tuple[TactileTransform, dict[str, torch.Tensor]]:
+    """The data transform fitted on the train split and every train pair through it: ``tactile`` [N, 3, L]
+    in the models' units and ``speed`` [N] m/s (dataset order), exactly what vtSyn's VAE stage reads."""
+    transform = TactileTransform.fit(cfg.data, PairedDataset(dataset, cfg.data.train_split))
+    ds = PairBatches(dataset, cfg.data.train_split, transform=transform)
+    batch = ds[list(range(len(ds)))]
+    return transform, {"tactile": batch["tactile"], "speed": batch["speed"]}
 
 
 def condition_stage(cfg: ModelsConfig, dataset: Path, run: Run, ctx: Context, *, condition_from: str | None,
@@ -151,20 +161,15 @@ def train_model(kind: str, dataset: str | Path, config: str, out: str | Path, *,
 
         encoder = ImageEncoder(cfg.condition.dim).to(ctx.device)
         encoder.load_state_dict(state["model"]["encoder"])
-        scale = tactile_scale(base.tactile, base.indices, cfg.data.scale_percentile)
-        d = cfg.data
-        ds = PairBatches(root, split, scale=scale, crop_top=d.crop_top, image_size=d.image_size)
-        feats = encode_features(encoder, ds, ctx.device, quiet)
-        x = torch.from_numpy(
-            np.asarray(base.tactile[np.asarray(base.indices, np.int64)], np.float32) / scale[None, :, None]
-        )
-        length = int(x.shape[2])
-        speed = torch.tensor([float(ds.row(i)["speed_mps"]) for i in range(len(ds))], dtype=torch.float32)
+        transform, tensors = generator_tensors(cfg, root)
+        ds = PairBatches(root, split, transform=transform, crop_top=cfg.data.crop_top, image_size=cfg.data.image_size)
+        tensors["feature"] = encode_features(encoder, ds, ctx.device, quiet)
+        length = int(tensors["tactile"].shape[2])
         torch.manual_seed(cfg.seed)
         _, objective, save = build_generator(kind, cfg, length)
-        run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
-        extra = {"scale": [float(s) for s in scale], "length": length, "kind": kind}
-        tensors = {"tactile": x, "feature": feats, "speed": speed}
+        run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in transform.scale), strict=True)), length=length,
+                   target=transform.target)  # fmt: skip
+        extra = {**transform.state(), "length": length, "kind": kind}
         fit_arrays(kind, objective, tensors, cfg=cfg, run=run, ctx=ctx, save=save, extra=extra, resume=resume,
                    quiet=quiet)  # fmt: skip
         return run.info()

@@ -17,7 +17,7 @@ from sovkit.vtsyn.eval.bootstrap import bootstrap, half_sampling, mean_of, root_
 from sovkit.vtsyn.eval.scores import classification_scores, confusion, frechet_distance, freq_ssim, squared_error
 
 ALL = "all"
-TABLE2_METRICS = ("rmse", "fid", "freq_ssim")
+TABLE2_METRICS = ("rmse", "rmse_norm", "fid", "freq_ssim")
 TABLE3_METRICS = ("accuracy", "precision", "recall", "f1", "precision_macro", "recall_macro", "f1_macro")
 
 
@@ -30,13 +30,18 @@ def road_groups(roads: Sequence[str]) -> dict[str, npt.NDArray[np.int64]]:
 
 def table_two(real: npt.NDArray[np.float32], synthetic: npt.NDArray[np.float32], real_features: npt.NDArray[np.float32],
               synthetic_features: npt.NDArray[np.float32], roads: Sequence[str], *, resamples: int = 200,
-              seed: int = 0, units: npt.ArrayLike | None = None) -> dict[str, dict[str, dict[str, Any]]]:  # fmt: skip
+              seed: int = 0, units: npt.ArrayLike | None = None,
+              scale: npt.ArrayLike | None = None) -> dict[str, dict[str, dict[str, Any]]]:  # fmt: skip
     """{road: {metric: Estimate dict}} for windows paired by image (row i of both arrays).
 
     RMSE and freq ssim: cluster bootstrap over ``units`` (one id per row; None: per window);
     FID: half-sampling of the units, centred on the full-set FID (duplicates would inflate it).
+    ``scale`` [3] (m/s² per unit, :func:`sovkit.vtsyn.eval.evaluate.normalised_scale`) adds
+    ``rmse_norm``: the RMSE of both windows divided by it per channel (the paper's units).
     """
     se, fs = squared_error(real, synthetic), freq_ssim(real, synthetic)
+    div = None if scale is None else np.asarray(scale, np.float64)[None, :, None]
+    se_n = None if div is None else squared_error(real / div, synthetic / div)
     unit = None if units is None else np.asarray(units)
     if unit is not None and unit.shape != (len(se),):
         raise ValueError(f"units has shape {unit.shape}, expected ({len(se)},): one unit id per window")
@@ -53,6 +58,8 @@ def table_two(real: npt.NDArray[np.float32], synthetic: npt.NDArray[np.float32],
             "fid": half_sampling(fid, len(idx), **kw).as_dict(),
             "freq_ssim": bootstrap(mean_of(fs[idx]), len(idx), **kw).as_dict(),
         }
+        if se_n is not None:
+            out[road]["rmse_norm"] = bootstrap(root_mean_of(se_n[idx]), len(idx), **kw).as_dict()
     return out
 
 

@@ -61,28 +61,46 @@ def run_kind(run: Path) -> str:
     return kind
 
 
-def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: str = "cpu") -> Samples:
-    """Windows the run's model makes for every pair of ``split`` (from the pair's image and speed)."""
+def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: str = "cpu",
+               sampler: str | None = None, steps: int | None = None, eta: float | None = None,
+               shuffle: npt.NDArray[np.int64] | None = None) -> Samples:  # fmt: skip
+    """Windows the run's model makes for every pair of ``split`` (from the pair's image and condition speed).
+
+    ``sampler``/``steps``/``eta`` override a vtSyn run's ``sample`` section (DDPM runs all T steps);
+    ``shuffle`` (a permutation of the split's pairs) gives pair i the image condition of pair
+    ``shuffle[i]`` and keeps its own speed: the shuffled-condition control.
+    """
     import torch
+
+    from sovkit.vtsyn.training.transform import speeds_of
 
     kind = run_kind(run)
     ds = PairedDataset(dataset, split)
     rows = [ds.rows[j] for j in ds.indices]
     paths = [dataset / r["image"] for r in rows]
-    speed = torch.tensor([float(r["speed_mps"]) for r in rows], dtype=torch.float32)
+    speed = torch.from_numpy(speeds_of(rows))
     if kind == "vtsyn":
         from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 
         syn = Synthesizer.from_run(run, device)
         sc = syn.cfg.sample
-        w = syn.generate(syn.features(paths), speed, sampler=sc.sampler, steps=sc.steps, guidance=sc.guidance,
-                         eta=sc.eta, seed=seed)  # fmt: skip
-        meta = {"model": f"vtsyn:{syn.cfg.name}", "sampler": sc.sampler, "steps": sc.steps, "guidance": sc.guidance}
+        sampler = sampler or sc.sampler
+        steps = syn.diffusion.steps if sampler == "ddpm" else int(steps or sc.steps)
+        eta = sc.eta if eta is None else eta
+        feats = syn.features(paths)
+        if shuffle is not None:
+            feats = feats[torch.from_numpy(shuffle)]
+        w = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=sc.guidance, eta=eta, seed=seed)
+        meta = {"model": f"vtsyn:{syn.cfg.name}", "sampler": sampler, "steps": steps, "guidance": sc.guidance,
+                "eta": eta}  # fmt: skip
     else:
         from sovkit.vtsyn.baselines.generate import BaselineSynth
 
         b = BaselineSynth.from_run(run, kind, device)
-        w = b.generate(b.features(paths), speed, seed=seed)
+        feats = b.features(paths)
+        if shuffle is not None:
+            feats = feats[torch.from_numpy(shuffle)]
+        w = b.generate(feats, speed, seed=seed)
         steps = b.cfg.diffwave.steps if kind == "diffwave" else 1
         meta = {"model": f"{kind}:{b.cfg.name}", "sampler": "ddpm" if kind == "diffwave" else "direct", "steps": steps}
     return Samples(w, [{**r, **meta} for r in rows])

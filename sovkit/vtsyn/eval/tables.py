@@ -6,7 +6,8 @@ from typing import Any
 
 from sovkit.vtsyn.eval.compute import ALL, TABLE3_METRICS
 
-LABELS = {"rmse": "RMSE (m/s²) ↓", "fid": "FID ↓", "freq_ssim": "freq ssim ↑"}
+LABELS = {"rmse": "RMSE (m/s²) ↓", "rmse_norm": "RMSE (normalised) ↓", "fid": "FID ↓", "freq_ssim": "freq ssim ↑"}
+HEADER3 = ["accuracy", "precision", "recall", "F1", "precision (macro)", "recall (macro)", "F1 (macro)"]
 
 
 def cell(e: dict[str, Any] | None) -> str:
@@ -38,36 +39,43 @@ def table_two_markdown(results: dict[str, Any]) -> str:
     return _md(["metric", "model", *roads], rows)
 
 
+def _three(rows: list[tuple[str, dict[str, Any] | None]], first: str) -> str:
+    return _md([first, *HEADER3], [[name, *(cell(t.get(k)) for k in TABLE3_METRICS)] for name, t in rows if t])
+
+
 def table_three_markdown(results: dict[str, Any]) -> str:
-    """Rows: the classifier trained on real windows (reference), then one per model's synthetic windows."""
-    rows = []
-    entries = [("real (reference)", results["real_classifier"])] + [
-        (name, m["table3"]) for name, m in results["models"].items() if m.get("table3")
-    ]
-    for name, t in entries:
-        rows.append([name, *(cell(t.get(k)) for k in TABLE3_METRICS)])
-    header = [
-        "trained on",
-        "accuracy",
-        "precision",
-        "recall",
-        "F1",
-        "precision (macro)",
-        "recall (macro)",
-        "F1 (macro)",
-    ]
-    return _md(header, rows)
+    """The paper's protocol: the CNN trained on real windows classifies each model's synthetic windows."""
+    rows = [("real (ceiling)", results["real_classifier"])]
+    rows += [(name, m.get("table3")) for name, m in results["models"].items()]
+    return _three(rows, "windows classified")
+
+
+def table_three_tstr_markdown(results: dict[str, Any]) -> str:
+    """Train on synthetic, test on real: a CNN trained on each model's synthetic train windows."""
+    rows = [("real (reference)", results["real_classifier"])]
+    rows += [(name, m.get("table3_tstr")) for name, m in results["models"].items()]
+    return _three(rows, "CNN trained on")
+
+
+def interval_note(results: dict[str, Any]) -> str:
+    iv = results.get("intervals") or {}
+    return (f"95% intervals resampling {iv.get('units', '?')} {iv.get('unit', 'units')} "
+            f"({results['resamples']} resamples)")  # fmt: skip
 
 
 def as_text(results: dict[str, Any]) -> str:
-    """Both tables for the terminal."""
+    """The three tables for the terminal."""
     r = results["real_classifier"]
+    chance = f"chance {r['chance_rate']:.3f}, majority class {r['majority_rate']:.3f}"
     return (
-        f"Table II ({results['split']} split, {results['n_windows']} windows; 95% bootstrap intervals)\n"
+        f"Table II ({results['split']} split, {results['n_windows']} windows; {interval_note(results)})\n"
         + table_two_markdown(results)
-        + "\n\nTable III (road-type CNN trained on each model's synthetic train windows, tested on real "
-        + f"{results['split']} windows; weighted = support-weighted; chance {r['chance_rate']:.3f}, "
-        + f"majority class {r['majority_rate']:.3f})\n"
+        + "\n\nTable III, the paper's protocol (road-type CNN trained on real train windows, classifying each "
+        + f"model's synthetic {results['split']} windows by their images' road types; weighted = "
+        + f"support-weighted; {chance})\n"
         + table_three_markdown(results)
+        + "\n\nTable III, train on synthetic / test on real (a CNN trained on each model's synthetic train "
+        + f"windows, classifying the real {results['split']} windows)\n"
+        + table_three_tstr_markdown(results)
         + "\n"
     )

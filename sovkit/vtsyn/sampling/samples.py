@@ -11,7 +11,19 @@ import numpy.typing as npt
 
 from sovkit.alignment.dataset import CHANNELS
 
-COLUMNS = ("id", "road_type", "lighting", "split", "model", "sampler", "steps", "guidance", "image", "speed_mps")
+COLUMNS = (
+    "id",
+    "road_type",
+    "lighting",
+    "split",
+    "model",
+    "sampler",
+    "steps",
+    "guidance",
+    "image",
+    "speed_t0_mps",
+    "speed_mps",
+)
 
 
 def write_samples(
@@ -40,7 +52,8 @@ def write_samples(
         "steps": [steps] * len(rows),
         "guidance": [guidance] * len(rows),
         "image": [str(r.get("image", "")) for r in rows],
-        "speed_mps": [float(r.get("speed_mps", np.nan)) for r in rows],
+        "speed_t0_mps": [float(r.get("speed_t0_mps", np.nan)) for r in rows],  # the model's speed input
+        "speed_mps": [float(r.get("speed_mps", np.nan)) for r in rows],  # future-window mean, not an input
     }
     pq.write_table(pa.table(table), out / "samples.parquet")
 

@@ -18,8 +18,9 @@ from sovkit.vtsyn.models.texture import Texture
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.config import TrainerConfig, parse_config
-from sovkit.vtsyn.training.data import decode_image, images_to_tensor, speed_gain
+from sovkit.vtsyn.training.data import decode_image, images_to_tensor
 from sovkit.vtsyn.training.objectives import Denoiser
+from sovkit.vtsyn.training.transform import TactileTransform
 
 
 @dataclass
@@ -31,13 +32,11 @@ class Synthesizer:
     encoder: ImageEncoder
     denoiser: Denoiser
     diffusion: GaussianDiffusion
-    scale: npt.NDArray[np.float32]  # [3] m/s² per unit of the VAE's [-1, 1]
+    transform: TactileTransform  # m/s² <-> the VAE's units (scale, speed gain, template)
     latent_mean: torch.Tensor  # [Cz] per-channel normalisation of the latents
     latent_std: torch.Tensor  # [Cz]
     length: int
-    wheel_radius: float | None  # windows were also divided by speed_gain(v, r)
     device: torch.device
-    template: SyncTemplate | None = None  # set: the model generates the road residual, the template is added
     texture: Texture | None = None  # set: the decoder's dropped road texture is drawn and added
 
     @classmethod
@@ -66,13 +65,11 @@ class Synthesizer:
             encoder.eval(),
             denoiser.eval(),
             GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev),
-            np.asarray(diff["extra"]["scale"], dtype=np.float32),
+            TactileTransform.from_state(diff["extra"]),
             torch.tensor(diff["extra"]["latent_mean"], device=dev),
             torch.tensor(diff["extra"]["latent_std"], device=dev),
             int(diff["extra"]["length"]),
-            diff["extra"].get("wheel_radius"),
             dev,
-            None if diff["extra"].get("template") is None else SyncTemplate.from_state(diff["extra"]["template"]),
             None if diff["extra"].get("texture") is None else Texture.from_state(diff["extra"]["texture"]),
         )
 
@@ -125,16 +122,17 @@ class Synthesizer:
             rng = np.random.default_rng([seed, i])  # wheel phase and texture phases: no image shows them
             if self.texture is not None:
                 x_np = x_np + self.texture.render(f.double().cpu().numpy(), vv, x_np.shape[-1], rng)
-            w = self.from_model(x_np, vv)  # [b, 3, L] m/s²
-            if self.template is not None:
-                w += self.template.render(vv, self.speed_factor(vv), w.shape[-1], rng)
-            out.append(w)
+            out.append(self.transform.from_model(x_np, vv, rng))  # [b, 3, L] m/s²
         return np.concatenate(out).astype(np.float32)
 
     @property
     def target(self) -> str:
         """What the model generates: ``signal`` (the whole window, the paper) or ``residual``."""
-        return "signal" if self.template is None else "residual"
+        return self.transform.target
+
+    @property
+    def template(self) -> SyncTemplate | None:
+        return self.transform.template
 
     @torch.no_grad()
     def reconstruct(
@@ -143,24 +141,16 @@ class Synthesizer:
         """m/s² windows [N, 3, L] through the VAE (latent mean) and back to m/s²."""
         sync = np.zeros_like(windows)
         if self.template is not None:  # the VAE sees the residual; the true synchronous part is added back
-            sync, windows = split_sync(windows, road)
-        x = torch.from_numpy(self.to_model(windows, speed)).to(self.device)
-        return self.from_model(self.vae.decoder(self.vae.encoder(x)[0]).float().cpu().numpy(), speed) + sync
+            sync = split_sync(windows, road)[0]
+        x = torch.from_numpy(self.transform.to_model(windows, speed, road)).to(self.device)
+        out = self.vae.decoder(self.vae.encoder(x)[0]).float().cpu().numpy()
+        back: npt.NDArray[np.float32] = (out * self.transform.gain(speed)).astype(np.float32) + sync
+        return back
 
     def speed_factor(self, speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
         """[N]: speed_gain of these speeds (ones without speed normalisation)."""
-        if self.wheel_radius is None:
-            return np.ones(len(np.atleast_1d(speed)), np.float32)
-        return speed_gain(np.atleast_1d(speed), self.wheel_radius)
+        return self.transform.speed_factor(speed)
 
     def gain(self, speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
         """[N, 3, 1] factor between the model's [-1, 1] and m/s² for windows at these speeds."""
-        return self.speed_factor(speed)[:, None, None] * self.scale[None, :, None]
-
-    def to_model(self, windows: npt.NDArray[np.float32], speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
-        """m/s² windows [N, 3, L] -> the VAE's input scale."""
-        return (windows / self.gain(speed)).astype(np.float32)
-
-    def from_model(self, x: npt.NDArray[np.float32], speed: npt.ArrayLike) -> npt.NDArray[np.float32]:
-        """VAE output [N, 3, L] -> m/s²."""
-        return (x * self.gain(speed)).astype(np.float32)
+        return self.transform.gain(speed)

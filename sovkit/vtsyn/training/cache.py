@@ -17,7 +17,7 @@ class CachedPairs(Dataset[dict[str, torch.Tensor]]):
 
     def __init__(self, base: PairBatches, tensors: dict[str, torch.Tensor], images: bool) -> None:
         self.base, self.tensors, self.images = base, tensors, images
-        self.speed = torch.tensor([float(base.row(i)["speed_mps"]) for i in range(len(base))])
+        self.speed = torch.from_numpy(base.speeds())
 
     def __len__(self) -> int:
         return len(self.base)

@@ -13,7 +13,7 @@ from typing import Literal, TypeVar
 from sovkit.configtools import build, read_yaml, to_dict
 from sovkit.errors import ConfigError
 
-PACKAGED = ("tiny", "paper")
+PACKAGED = ("tiny", "small", "paper", "paper-exact")
 C = TypeVar("C")
 
 

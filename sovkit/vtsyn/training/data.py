@@ -17,42 +17,12 @@ import torch
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from sovkit.alignment.dataset import PairedDataset
-from sovkit.vtsyn.models.template import pick, split_sync
+from sovkit.vtsyn.training.transform import TactileTransform, speed_gain, speeds_of
+
+__all__ = ["PairBatches", "TactileTransform", "decode_image", "make_loader", "speed_gain", "speeds_of"]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-def speed_gain(speed: npt.ArrayLike, radius: float) -> npt.NDArray[np.float32]:
-    """[B] m/s -> [B] m/s²: g + v²/r, the size of what every window carries at that speed (docs/physics.md §4)."""
-    v = np.asarray(speed, dtype=np.float32)
-    return (9.81 + v * v / radius).astype(np.float32)
-
-
-def tactile_scale(
-    tactile: npt.NDArray[np.float32],
-    indices: Sequence[int],
-    percentile: float,
-    gains: npt.NDArray[np.float32] | None = None,
-    *,
-    residual: bool = False,
-    road: npt.NDArray[np.float32] | None = None,
-) -> npt.NDArray[np.float32]:
-    """Per-channel scale [3]: the ``percentile`` of |a| (/ gain) over (at most 2,000 evenly spaced) train windows.
-
-    With ``residual``, of the road residual (``road`` rows if given, else window - its synchronous average).
-    """
-    idx = np.asarray(indices, dtype=np.int64)
-    k = pick(len(idx))
-    order = np.argsort(idx[k])
-    a = np.asarray(tactile[idx[k][order]], dtype=np.float32)  # [n, 3, L]
-    if residual:
-        a = split_sync(a, None if road is None else np.asarray(road[idx[k][order]], dtype=np.float32))[1]
-    a = np.abs(a)
-    if gains is not None:
-        a /= np.asarray(gains, dtype=np.float32)[k][order][:, None, None]
-    scale = np.percentile(a.transpose(1, 0, 2).reshape(3, -1), percentile, axis=1)
-    return np.asarray(np.maximum(scale, 1e-6), dtype=np.float32)
 
 
 def decode_image(path: str | Path | IO[bytes], crop_top: float, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
@@ -80,10 +50,10 @@ def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
 class PairBatches(Dataset[dict[str, torch.Tensor]]):
     """``ds[[i, j, ...]]`` -> one batch dict; use with :func:`make_loader` (batch_size=None).
 
-    Windows (their road residual with ``residual``) are divided by ``scale`` and, with ``wheel_radius``, by speed_gain.
-
-    Keys: ``index`` [B] (dataset ids), ``speed`` [B] m/s, and on request ``tactile`` [B, 3, L]
-    divided by ``scale``, ``image`` [B, 3, H, W], ``label`` [B] (road_type x lighting class, -1 if unknown).
+    Keys: ``index`` [B] (dataset ids), ``position`` [B], ``speed`` [B] m/s (the condition speed,
+    :func:`speeds_of`), and on request ``tactile`` [B, 3, L] in the models' units
+    (``transform.to_model``; raw m/s² without a transform), ``image`` [B, 3, H, W] and
+    ``label`` [B] (road_type x lighting class, -1 if unknown).
     """
 
     def __init__(
@@ -91,29 +61,19 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
         root: str | Path,
         split: str | None,
         *,
-        scale: npt.NDArray[np.float32] | None = None,
+        transform: TactileTransform | None = None,
         tactile: bool = True,
         images: bool = False,
         crop_top: float = 0.4,
         image_size: tuple[int, int] = (64, 64),
         classes: Sequence[str] = (),
-        wheel_radius: float | None = None,
-        residual: bool = False,
     ) -> None:
         self.base = PairedDataset(root, split)
-        self.residual = residual  # windows minus their wheel-synchronous part (road.npy when aligned with it)
         self.root = Path(root)
-        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)[None, :, None]
+        self.transform = transform
         self.tactile, self.images = tactile, images
         self.crop_top, self.image_size = crop_top, image_size
         self.classes = {c: i for i, c in enumerate(classes)}
-        self.wheel_radius = wheel_radius  # not None: windows are also divided by speed_gain
-
-    def gains(self) -> npt.NDArray[np.float32] | None:
-        """speed_gain of every pair in this split (None without speed normalisation)."""
-        if self.wheel_radius is None:
-            return None
-        return speed_gain([self.row(i)["speed_mps"] for i in range(len(self))], self.wheel_radius)
 
     def __len__(self) -> int:
         return len(self.base)
@@ -121,24 +81,30 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
     def row(self, i: int) -> dict[str, Any]:
         return self.base.rows[self.base.indices[i]]
 
+    def speeds(self) -> npt.NDArray[np.float32]:
+        """The condition speed of every pair of this split [N] (dataset order)."""
+        return speeds_of([self.row(i) for i in range(len(self))])
+
     def __getitem__(self, items: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
         rows = [self.row(i) for i in items]
         j = np.asarray([self.base.indices[i] for i in items], dtype=np.int64)
+        speed = speeds_of(rows)
         out = {
             "index": torch.from_numpy(np.asarray([r["id"] for r in rows], dtype=np.int64)),
             "position": torch.as_tensor(list(items), dtype=torch.long),
-            "speed": torch.tensor([float(r["speed_mps"]) for r in rows], dtype=torch.float32),
+            "speed": torch.from_numpy(speed),
         }
         if self.tactile:
             order = np.argsort(j)  # memmap reads in file order
             win = np.empty((len(j), *self.base.tactile.shape[1:]), dtype=np.float32)
             win[order] = self.base.tactile[j[order]]
-            if self.residual:
-                road = self.base.road
-                win = split_sync(win, None if road is None else np.asarray(road[j[order]])[np.argsort(order)])[1]
-            if self.wheel_radius is not None:
-                win /= speed_gain([r["speed_mps"] for r in rows], self.wheel_radius)[:, None, None]
-            out["tactile"] = torch.from_numpy(win / self.scale if self.scale is not None else win)
+            if self.transform is not None:
+                road = None
+                if self.transform.template is not None and self.base.road is not None:
+                    road = np.empty_like(win)
+                    road[order] = self.base.road[j[order]]
+                win = self.transform.to_model(win, speed, road)
+            out["tactile"] = torch.from_numpy(win)
         if self.images:
             imgs = np.stack([decode_image(self.root / r["image"], self.crop_top, self.image_size) for r in rows])
             out["image"] = images_to_tensor(imgs)

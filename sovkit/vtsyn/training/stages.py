@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from torch import nn
 from torch.utils.data import Dataset
 
@@ -14,17 +13,17 @@ from sovkit.errors import ConfigError
 from sovkit.vtsyn.errors import TrainingError
 from sovkit.vtsyn.models.condition import ImageEncoder, LabelHead, load_backbone
 from sovkit.vtsyn.models.diffusion import GaussianDiffusion
-from sovkit.vtsyn.models.template import SyncTemplate
 from sovkit.vtsyn.models.texture import Texture, edges
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.cache import CachedPairs, encode_all
 from sovkit.vtsyn.training.config import OptimConfig, TrainerConfig
-from sovkit.vtsyn.training.data import PairBatches, label_of, make_loader, speed_gain, steps_per_epoch, tactile_scale
+from sovkit.vtsyn.training.data import PairBatches, label_of, make_loader, steps_per_epoch
 from sovkit.vtsyn.training.distributed import Context
 from sovkit.vtsyn.training.loop import EMA, FitResult, fit
 from sovkit.vtsyn.training.objectives import DiffusionObjective, LabelObjective, VaeObjective, build_denoiser
 from sovkit.vtsyn.training.rundir import Run
+from sovkit.vtsyn.training.transform import TactileTransform
 
 STAGES = ("vae", "condition", "diffusion")
 
@@ -94,28 +93,26 @@ class Job:
     def finished(self, stage: str) -> dict[str, Any]:
         return ckpt.load_finished(self.run.root, stage, self.manifest_sha)
 
-    def vae(self) -> FitResult:
-        cfg, split = self.cfg, self.cfg.data.train_split
+    def vae_data(self) -> tuple[TactileTransform, PairBatches]:
+        """The data transform fitted on the train split and the VAE stage's pairs through it."""
+        split = self.cfg.data.train_split
         base = PairedDataset(self.dataset, split)
         if not len(base):
             raise TrainingError(f"{self.dataset}: no pairs in split {split!r}")
-        radius = cfg.data.wheel_radius_m if cfg.data.speed_norm else None
-        gains = None if radius is None else speed_gain([base.rows[j]["speed_mps"] for j in base.indices], radius)
-        residual = cfg.data.target == "residual"
-        pct = cfg.data.scale_percentile
-        scale = tactile_scale(base.tactile, base.indices, pct, gains, residual=residual, road=base.road)
-        template = None
-        if residual:
-            speeds = [base.rows[j]["speed_mps"] for j in base.indices]
-            g = np.ones(len(speeds), np.float32) if gains is None else gains
-            template = SyncTemplate.fit_dataset(base.tactile, base.road, base.indices, speeds, g).state()
+        transform = TactileTransform.fit(self.cfg.data, base)
+        return transform, PairBatches(self.dataset, split, transform=transform)
+
+    def vae(self) -> FitResult:
+        cfg = self.cfg
+        transform, ds = self.vae_data()
+        base = ds.base
         vae = TactileVAE(cfg.vae)
         length = int(base.tactile.shape[2])
         if length % vae.factor:
             raise ConfigError(f"vae: window length {length} is not divisible by the VAE's downsampling {vae.factor}")
-        self.run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in scale), strict=True)), length=length)
-        ds = PairBatches(self.dataset, split, scale=scale, wheel_radius=radius, residual=residual)
-        extra = {"scale": [float(s) for s in scale], "length": length, "wheel_radius": radius, "template": template}
+        self.run.update(tactile_scale=dict(zip(CHANNELS, (float(s) for s in transform.scale), strict=True)),
+                        length=length)  # fmt: skip
+        extra = {**transform.state(), "length": length}
         return self.fit(
             "vae",
             VaeObjective(vae),
@@ -164,20 +161,19 @@ class Job:
         encoder = ImageEncoder(cfg.condition.dim).to(dev)
         encoder.load_state_dict(cond_state["model"]["encoder"])
         finetune = cfg.condition.mode == "finetune"
-        scale = np.asarray(vae_state["extra"]["scale"], dtype=np.float32)
+        transform = TactileTransform.from_state(vae_state["extra"])
         ds = PairBatches(
             self.dataset,
             d.train_split,
-            scale=scale,
+            transform=transform,
             images=True,
             crop_top=d.crop_top,
             image_size=d.image_size,
-            wheel_radius=vae_state["extra"]["wheel_radius"],
-            residual=vae_state["extra"].get("template") is not None,
         )
-        cuts = edges(int(vae_state["extra"]["length"])) if ds.residual and not finetune else None
+        residual = transform.template is not None
+        cuts = edges(int(vae_state["extra"]["length"])) if residual and not finetune else None
         latents, features, errors = encode_all(vae, None if finetune else encoder.eval(), ds, d.workers, dev, cuts=cuts)
-        speeds = [float(ds.row(i)["speed_mps"]) for i in range(len(ds))]
+        speeds = ds.speeds()
         texture = None if cuts is None else Texture.fit(features.double().numpy(), speeds, errors, cuts).state()
         mean, std = latents.mean(dim=(0, 2)), latents.std(dim=(0, 2)).clamp_min(1e-6)  # [Cz] each
         self.ctx.say(f"diffusion: {len(ds)} latents {tuple(latents.shape[1:])}, std {std.mean():.3g}")
@@ -192,10 +188,8 @@ class Job:
         extra = {
             "latent_mean": mean.tolist(),
             "latent_std": std.tolist(),
-            "scale": [float(s) for s in scale],
+            **transform.state(),
             "length": vae_state["extra"]["length"],
-            "wheel_radius": vae_state["extra"]["wheel_radius"],
-            "template": vae_state["extra"].get("template"),
             "texture": texture,
         }
         ema = EMA(denoiser, dc.ema).to(dev)

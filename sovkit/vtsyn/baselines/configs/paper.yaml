@@ -3,7 +3,7 @@
 # DiffWave: its base model (64 residual channels, 30 layers, dilation cycle 10, T = 50, beta 1e-4..0.05).
 name: paper
 seed: 0
-data: {workers: 4, scale_percentile: 99.5, crop_top: 0.4, image_size: [224, 224]}
+data: {workers: 4, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, target: residual, crop_top: 0.4, image_size: [224, 224]}
 condition:
   dim: 256
   weights: null

@@ -4,7 +4,7 @@
 name: tiny
 seed: 0
 threads: 1  # on a shared 2-core machine two OpenMP threads can be 10x slower than one
-data: {workers: 0, scale_percentile: 99.5, crop_top: 0.4, image_size: [48, 64]}
+data: {workers: 0, scale_percentile: 99.5, speed_norm: true, wheel_radius_m: 0.30, target: residual, crop_top: 0.4, image_size: [48, 64]}
 condition:
   dim: 256
   weights: null
