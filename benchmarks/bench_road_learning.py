@@ -32,6 +32,7 @@ from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.eval.bands import BandClassifier, band_power
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 from sovkit.vtsyn.training.config import load_config
+from sovkit.vtsyn.training.transform import speeds_of
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests.eval_data: the per-road split
 F = npt.NDArray[np.float64]
@@ -167,7 +168,7 @@ def main() -> None:
     real = np.asarray(te.tactile[te.indices], dtype=np.float32)
     road_te = None if te.road is None else np.asarray(te.road[te.indices], dtype=np.float32)
     roads, roads_tr = [str(r["road_type"]) for r in rows], [str(r["road_type"]) for r in trows]
-    speed = torch.tensor([float(r["speed_mps"]) for r in rows])  # type: ignore[arg-type]
+    speed = torch.from_numpy(speeds_of(rows))  # the condition speed (at each keyframe's exposure)
     clf = BandClassifier(real_tr, roads_tr)
     feats = syn.features([ds / str(r["image"]) for r in rows])
     feats_tr = syn.features([ds / str(r["image"]) for r in trows])

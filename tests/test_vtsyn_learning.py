@@ -20,6 +20,7 @@ from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.eval.spectra import per_road_spectral_match
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 from sovkit.vtsyn.training.api import train
+from sovkit.vtsyn.training.transform import speeds_of
 from tests.conftest import sov_cmd
 from tests.vtsyn_data import make_datasets
 
@@ -73,7 +74,7 @@ def test_tiny_learns_against_controls(tiny_run: Path, drives: dict[str, Path]) -
     assert len(set(roads)) >= 3
 
     # 1. VAE: reconstruction error per channel well below the data's own spread (m/s²)
-    speeds = np.asarray([r["speed_mps"] for r in rows], dtype=np.float32)
+    speeds = speeds_of(rows)  # the condition speed
     recon = syn.reconstruct(real, speeds)  # residual target: the VAE sees window - its synchronous part
     rmse = np.sqrt(((recon - real) ** 2).mean(axis=(0, 2)))
     std = real.std(axis=(0, 2))
@@ -89,7 +90,7 @@ def test_tiny_learns_against_controls(tiny_run: Path, drives: dict[str, Path]) -
 
     # 3. conditioning carries information: the same model, same noise, conditions shuffled
     feats = syn.features([drives["heldout"] / r["image"] for r in rows])
-    speed = torch.tensor([float(r["speed_mps"]) for r in rows])
+    speed = torch.from_numpy(speeds_of(rows))
     perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(0))
     cond = syn.generate(feats, speed, seed=1)
     shuffled = syn.generate(feats[perm], speed[perm], seed=1)

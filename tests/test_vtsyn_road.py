@@ -19,6 +19,7 @@ import torch
 from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.eval.bands import BandClassifier, band_power
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+from sovkit.vtsyn.training.transform import speeds_of
 from tests.conftest import sov_cmd
 from tests.eval_data import resplit
 from tests.vtsyn_data import _run
@@ -65,7 +66,7 @@ def road_figures(run: Path, ds: Path) -> dict[str, Any]:
     clf = BandClassifier(np.asarray(tr.tactile[tr.indices]), [r["road_type"] for r in trows])
     real, roads = np.asarray(te.tactile[te.indices]), [r["road_type"] for r in rows]
     feats = syn.features([ds / r["image"] for r in rows])
-    speed = torch.tensor([float(r["speed_mps"]) for r in rows])
+    speed = torch.from_numpy(speeds_of(rows))
     perm = torch.randperm(len(rows), generator=torch.Generator().manual_seed(0))
     views = {"real": real, "cond": syn.generate(feats, speed, seed=1),
              "shuffled": syn.generate(feats[perm], speed[perm], seed=1)}  # fmt: skip

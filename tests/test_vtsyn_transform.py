@@ -95,3 +95,24 @@ def test_the_transform_round_trips_and_uses_the_condition_speed(dataset: Path) -
     x = signal.to_model(w, v)
     np.testing.assert_allclose(signal.from_model(x, v, np.random.default_rng(0)), w, rtol=1e-5, atol=1e-4)
     assert TactileTransform.from_state(t.state()).state() == t.state()
+
+
+@pytest.mark.parametrize("name", ["tiny", "small", "paper", "paper-exact"])
+def test_packaged_vtsyn_and_baseline_configs_share_the_data_transform(name: str) -> None:
+    vt, _ = load_config(name)
+    models, _ = load_models_config(name)
+    assert replace(vt.data, workers=0) == replace(models.data, workers=0)
+    assert (vt.condition.dim, vt.condition.speed) == (models.condition.dim, models.condition.speed)
+
+
+def test_paper_exact_switches_every_deviation_to_the_papers_choice() -> None:
+    from sovkit.tools.cmd_align import load_params
+
+    cfg, _ = load_config("paper-exact")
+    paper, _ = load_config("paper")
+    assert not cfg.data.speed_norm and cfg.data.target == "signal" and not cfg.condition.speed
+    assert (cfg.sample.sampler, cfg.diffusion.sigma, cfg.diffusion.steps) == ("ddpm", "beta", 1000)
+    assert (cfg.vae, cfg.unet) == (paper.vae, paper.unet)  # the sizes stay the paper config's
+    window, _ = load_params("paper-exact", {})
+    assert (window.reference, window.odometry, window.keyframe_every_m) == ("wheel", "rtk", 0.0)
+    assert (window.d_near, window.d_far) == (0.6, 20.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from importlib import resources
 from pathlib import Path
 
 import yaml
@@ -20,6 +21,9 @@ from sovkit.errors import ConfigError
 def load_params(path: str | None, overrides: dict[str, object]) -> tuple[WindowParams, SplitParams]:
     """Alignment and split parameters from an optional YAML file plus command-line overrides."""
     data: dict[str, object] = {}
+    packaged = Path(str(resources.files("sovkit.alignment") / "configs" / f"{path}.yaml")) if path else None
+    if packaged is not None and packaged.is_file() and not Path(path or "").exists():
+        path = str(packaged)  # a packaged alignment config by name (paper-exact)
     if path:
         try:
             data = yaml.safe_load(Path(path).read_text()) or {}
@@ -90,7 +94,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="run one task per log on a Dask cluster: tcp://HOST:8786 (logs and --out on storage the workers "
         "share at the same paths) or local:N (a local cluster of N worker processes); needs the 'cluster' extra",
     )
-    p.add_argument("--config", help="YAML with 'window' (alignment) and 'split' sections")
+    p.add_argument("--config", help="YAML with 'window' (alignment) and 'split' sections, or a packaged one by name: "
+                   "paper-exact (the paper's: reference at the wheel, RTK odometry, every frame)")  # fmt: skip
     p.add_argument("--length", type=int, help="points per window (default 1024)")
     p.add_argument("--keyframe-every", type=float, help="metres between keyframes; 0 = every frame (default 2)")
     p.add_argument("--d-near", type=float, help="visible range start, m (default 0.6)")
