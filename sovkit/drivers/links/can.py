@@ -4,7 +4,9 @@ Any python-can interface works (socketcan, slcan, pcan, kvaser, vector, virtual,
 udp_multicast, ...); config files and environment variables of python-can are ignored,
 so the rig file alone decides. A receive error (adapter unplugged, interface down) closes
 the bus and reopens it with backoff; a bus-off error frame reopens it at once, which
-re-initialises the controller on adapters such as slcan, pcan and kvaser.
+re-initialises the controller on adapters such as slcan, pcan and kvaser, unless the bus
+failed within ``healthy_s`` of opening (a controller that goes bus-off again at once):
+then the reopen waits, doubling, like a failed open (see :mod:`.health`).
 
 Receive time: for buses with a file descriptor the link waits in ``select`` and stamps
 the first frame of each wake-up with the wake-up time, before python-can parses it. ``slcan``
@@ -128,8 +130,9 @@ class CanLink(LinkHealth):
         poll: float = 0.05,
         backoff: tuple[float, float] = (0.05, 2.0),
         max_batch: int = 256,
+        healthy_s: float = 1.0,
     ) -> None:
-        super().__init__(name, backoff)
+        super().__init__(name, backoff, healthy_s)
         self.interface = interface
         self.channel = channel
         self.bitrate = bitrate
@@ -168,6 +171,7 @@ class CanLink(LinkHealth):
             hint = GS_USB_HINT if self.interface == "gs_usb" else ""
             raise DeviceError(f"{self.name}: cannot open CAN bus {self.where}: {exc}{hint}") from exc
         self.bus = bus
+        self._opened()
         try:  # virtual and some vendor buses have no file descriptor: then recv(timeout) waits
             fd = bus.fileno()
             self._fd = fd if isinstance(fd, int) and fd >= 0 else None
@@ -207,6 +211,7 @@ class CanLink(LinkHealth):
             except can.CanOperationError as exc:
                 self.disconnects += 1
                 self._event(f"lost {self.where}: {exc}")
+                self._lost()
                 self.close()
                 continue
             except Exception as exc:  # an interface's parser choked on garbage
@@ -217,16 +222,19 @@ class CanLink(LinkHealth):
                 if consecutive_errors >= 100:
                     self.disconnects += 1
                     self._event(f"{self.where} keeps failing ({exc}); reopening")
+                    self._lost()
                     self.close()
                     consecutive_errors = 0
                 continue
             consecutive_errors = 0
             if batch:
                 self.frames += len(batch)
+                self._delivered = True
                 on_batch(batch)
                 if any(m.is_error_frame and m.arbitration_id & CAN_ERR_BUSOFF for m, _ in batch):
                     self.recoveries += 1
                     self._event(f"bus-off on {self.where}; reopening the bus")
+                    self._lost()
                     self.close()
             elif on_idle is not None:
                 on_idle(now_ns())

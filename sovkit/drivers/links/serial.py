@@ -10,6 +10,12 @@ from typing import Any
 
 import serial
 
+try:
+    import termios
+
+    OPEN_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, ValueError, termios.error)
+except ImportError:  # not POSIX
+    OPEN_ERRORS = (serial.SerialException, OSError, ValueError)
 from sovkit.drivers.links.health import LinkHealth
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
@@ -22,7 +28,8 @@ class SerialLink(LinkHealth):
 
     ``loop://``, ``spy://``, ``socket://`` and plain device paths all work. Reads never wait
     for a fixed count: one blocking byte (up to ``read_timeout``) then whatever is
-    waiting, so the host receive time is taken as soon as data is there.
+    waiting, so the host receive time is taken as soon as data is there. A port that
+    fails within ``healthy_s`` of opening is reopened with backoff (see :mod:`.health`).
     """
 
     def __init__(
@@ -33,8 +40,9 @@ class SerialLink(LinkHealth):
         name: str,
         read_timeout: float = 0.05,
         backoff: tuple[float, float] = (0.05, 2.0),
+        healthy_s: float = 1.0,
     ) -> None:
-        super().__init__(name, backoff)
+        super().__init__(name, backoff, healthy_s)
         self.url = url
         self.baud = baud
         self.read_timeout = read_timeout
@@ -45,8 +53,9 @@ class SerialLink(LinkHealth):
         """Open the port or raise DeviceError naming it."""
         try:
             self.port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=self.read_timeout)
-        except (serial.SerialException, OSError, ValueError) as exc:
+        except OPEN_ERRORS as exc:  # termios.error: a tty that hangs up while pyserial sets it up (EIO)
             raise DeviceError(f"{self.name}: cannot open {self.url}: {exc}") from exc
+        self._opened()
 
     def write(self, data: bytes) -> None:
         """Send bytes to the device (commands, corrections); ignored while unplugged."""
@@ -77,10 +86,12 @@ class SerialLink(LinkHealth):
             except (serial.SerialException, OSError) as exc:
                 self.disconnects += 1
                 self._event(f"disconnected from {self.url}: {exc}")
+                self._lost()
                 self.close()
                 continue
             if data:
                 host = now_ns()
+                self._delivered = True
                 self.bytes_read += len(data)
                 on_data(data, host)
 

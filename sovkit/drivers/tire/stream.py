@@ -28,6 +28,8 @@ from sovkit.record import Record, TopicSpec
 from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
 from sovkit.schemas.imu import ImuCodec
 
+MAX_GAP_LOG = 1000  # newest gaps kept in ``gap_log``; ``gap_log_dropped`` counts the older ones
+
 
 @dataclass(slots=True)
 class _Pending:
@@ -73,7 +75,8 @@ class TireSampleStream:
         # the last late frame (counts, host ns, period ns), until the next frame tells whether
         # it was stale or the first frame after a device restart
         self._late_held: tuple[npt.NDArray[np.int16] | npt.NDArray[np.float64], int, float] | None = None
-        self.gap_log: list[tuple[int, int]] = []  # (host ns, samples lost)
+        self.gap_log: deque[tuple[int, int]] = deque(maxlen=MAX_GAP_LOG)  # (host ns, samples lost), newest
+        self.gap_log_dropped = 0  # older gaps no longer in gap_log (``gaps`` counts them all)
 
     def describe(self) -> TopicSpec:
         """The accel topic."""
@@ -152,6 +155,8 @@ class TireSampleStream:
                 self.gaps += 1
                 self.samples_lost += lost
                 self._index += lost
+                if len(self.gap_log) == MAX_GAP_LOG:
+                    self.gap_log_dropped += 1
                 self.gap_log.append((host_ns, lost))
         self._last_dev_ns = obs.device_ns
         self._last_period_ns = period_ns
