@@ -109,7 +109,12 @@ def test_sigkill_then_recover_brings_back_raw_and_the_held_tire_samples(tmp_path
     out = tmp_path / "killed.mcap"
     try:
         proc = subprocess.Popen(sov_cmd("record", str(rig), "--out", str(out), "-q"))
-        time.sleep(8.0)
+        # the drive lasts 6 s from its first flushed chunk: a loaded machine may take seconds to start
+        # the recorder, and a fixed 8 s from the launch then left no log at all, or a drive of 2 s
+        deadline = time.monotonic() + 120
+        while not (out.exists() and out.stat().st_size > 20_000) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(6.0)
         kill_ns = time.time_ns()
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
@@ -127,7 +132,11 @@ def test_sigkill_then_recover_brings_back_raw_and_the_held_tire_samples(tmp_path
         msgs.setdefault(ch.topic, []).append(m)
     assert r.contents.has_footer
     meta = r.contents.metadata["sov_recovery"]
-    assert json.loads(meta["mismatched"]) == {}  # re-derivation reproduced every logged decoded message
+    # re-derivation reproduced every logged tire sample. GNSS raw chunks are decoded right now (the
+    # codec for an empty frame_id read nothing of them before): a few of its epochs differ, since
+    # the driver's timer also releases epochs (NmeaProtocol.poll), which the raw chunks do not record
+    mismatched = json.loads(meta["mismatched"])
+    assert not {t: n for t, n in mismatched.items() if t.startswith("/tire/")}, mismatched
     # raw data up to flush_seconds (0.5 s) before the kill is there: the log's raw ends within it
     # (host times: the realtime anchor is the kill clock's)
     last_raw = max(m.log_time for m in msgs["/tire/fr/raw"])

@@ -7,9 +7,14 @@ without a summary; the cut tail is where it stops), copies schemas, channels, me
 metadata and attachments into a new file with ``mcap``'s :class:`Writer` (which writes the
 indexes and the summary), and re-derives the decoded tire and GNSS messages that the
 drivers still held (their stamping hold) from the raw topics with the drivers' own
-protocol code, built from the log's ``sov_session`` device configs. Every re-derived
-message that the broken log did contain is compared byte for byte with it, so the report
-says whether the re-derivation reproduces the recorder exactly. The broken file is only read.
+protocol code, built from the log's ``sov_session`` device configs. A re-derived message
+is paired with the logged one by identity (log time and sequence: the host receive time of
+its raw chunk and the device's sample or epoch counter), not by count: what the log holds
+is compared byte for byte (the report says whether the re-derivation reproduces the
+recorder exactly), and what it lacks is added, both the hold the crash cut off and records
+the recorder shed mid-drive; none is added twice. Every chunk's CRC is checked with
+``mcap``'s own chunk reader: a corrupt chunk is counted and left out, never copied. The
+broken file is only read.
 """
 
 from __future__ import annotations
@@ -17,14 +22,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import Writer as McapWriter
 
 from sovkit import __version__
@@ -38,6 +43,7 @@ from sovkit.record import Record
 RECOVERY_METADATA = "sov_recovery"
 MAGIC = b"\x89MCAP0\r\n"
 Feed = Callable[[bytes, int], list[Record]]
+Key = tuple[int, int]  # (log time, sequence): a decoded message's identity
 
 
 def unfinished_logs(directory: Path, limit: int = 2000) -> list[Path]:
@@ -69,26 +75,27 @@ class _Derive:
     flush: Callable[[int], list[Record]]
     raw_topic: str
     last_host: int = 0
-    derived: dict[str, deque[Record]] = field(default_factory=dict)
-    logged: dict[str, deque[bytes]] = field(default_factory=dict)
+    derived: dict[str, dict[Key, Record]] = field(default_factory=dict)  # re-derived, not (yet) seen in the log
+    logged: dict[str, dict[Key, bytes]] = field(default_factory=dict)  # in the log, not (yet) re-derived
 
     def add_derived(self, records: list[Record], report: RecoveryReport) -> None:
         for r in records:
             if r.topic == self.raw_topic:
                 continue
-            self.derived.setdefault(r.topic, deque()).append(r)
-            self._pair(r.topic, report)
+            key = (r.log_time, r.sequence)
+            data = self.logged.get(r.topic, {}).pop(key, None)
+            if data is None:
+                self.derived.setdefault(r.topic, {})[key] = r
+            else:
+                report.compare(r.topic, r.data, data)
 
-    def add_logged(self, topic: str, data: bytes, report: RecoveryReport) -> None:
-        self.logged.setdefault(topic, deque()).append(data)
-        self._pair(topic, report)
-
-    def _pair(self, topic: str, report: RecoveryReport) -> None:
-        d, g = self.derived.get(topic), self.logged.get(topic)
-        while d and g:
-            report.compared[topic] += 1
-            if d.popleft().data != g.popleft():
-                report.mismatched[topic] += 1
+    def add_logged(self, topic: str, rec: Message, report: RecoveryReport) -> None:
+        key = (rec.log_time, rec.sequence)
+        r = self.derived.get(topic, {}).pop(key, None)
+        if r is None:
+            self.logged.setdefault(topic, {})[key] = rec.data
+        else:
+            report.compare(topic, r.data, rec.data)
 
 
 def _protocols(session: dict[str, str]) -> list[tuple[str, _Derive]]:
@@ -102,25 +109,29 @@ def _protocols(session: dict[str, str]) -> list[tuple[str, _Derive]]:
             continue
         if kind == "tire-serial":
             from sovkit.drivers.tire.serial import TireSerialProtocol
-            from sovkit.schemas.raw import RawChunkCodec
 
             ps = TireSerialProtocol(config)
-            codec = RawChunkCodec("")
-            out.append((name, _Derive(_chunks(ps.feed, codec.decode), ps.flush, ps.raw_topic)))
+            out.append((name, _Derive(_chunks(ps.feed), ps.flush, ps.raw_topic)))
         elif kind == "nmea-serial" and config.log_raw:
             from sovkit.drivers.gnss.nmea import NmeaProtocol
-            from sovkit.schemas.raw import RawChunkCodec
 
             pn = NmeaProtocol(config)
-            out.append((name, _Derive(_chunks(pn.feed, RawChunkCodec("").decode), pn.flush, pn.raw_topic)))
+            out.append((name, _Derive(_chunks(pn.feed), pn.flush, pn.raw_topic)))
         elif kind == "tire-can":
             out.append((name, _can(config)))
     return out
 
 
-def _chunks(feed: Feed, decode: Callable[[bytes], tuple[int, bytes]]) -> Feed:
+def _chunks(feed: Feed) -> Feed:
+    """Feed the bytes of each raw chunk message at its stamp.
+
+    The frame_id is read from each message (a codec built for another frame_id reads its
+    length field as data: 4 bytes in front of every tire chunk, nothing of a GNSS one).
+    """
+    from sovkit.schemas.raw import decode_chunk
+
     def f(message: bytes, _log_time: int) -> list[Record]:
-        host, data = decode(message)
+        host, data = decode_chunk(message)
         return feed(data, host)
 
     return f
@@ -169,10 +180,18 @@ class RecoveryReport:
     rederived: Counter[str] = field(default_factory=Counter)  # re-derived from raw and added, per topic
     compared: Counter[str] = field(default_factory=Counter)
     mismatched: Counter[str] = field(default_factory=Counter)
+    unmatched: Counter[str] = field(default_factory=Counter)  # logged decoded messages the re-derivation never made
+    corrupt_chunks: list[str] = field(default_factory=list)  # '<source>: chunk at <offset>: why', left out
     truncated: list[str] = field(default_factory=list)  # per source: where it was cut ('' when complete)
     skipped: list[str] = field(default_factory=list)  # '<part>: why' for a newest part with nothing to read
     bytes_lost: int = 0  # bytes after the last whole record
     last_raw_ns: dict[str, int] = field(default_factory=dict)
+
+    def compare(self, topic: str, derived: bytes, logged: bytes) -> None:
+        """A re-derived message and the logged one of the same identity."""
+        self.compared[topic] += 1
+        if derived != logged:
+            self.mismatched[topic] += 1
 
     def format(self) -> str:
         """Human-readable report."""
@@ -181,6 +200,10 @@ class RecoveryReport:
             lines.append(f"  {src}: " + (f"cut short ({cut})" if cut else "complete"))
         for skipped in self.skipped:
             lines.append(f"  skipped {skipped} (the newest part: the drive ended right after a cut)")
+        for bad in self.corrupt_chunks:
+            lines.append(f"  corrupt chunk left out: {bad}")
+        if self.unmatched:
+            lines.append(f"  logged decoded messages not re-derived: {dict(self.unmatched)}")
         lines.append(f"{'topic':<36} {'kept':>9} {'re-derived':>11} {'checked':>8} {'differ':>7}")
         for t in sorted(set(self.messages) | set(self.rederived)):
             lines.append(
@@ -195,10 +218,12 @@ class RecoveryReport:
 
 
 def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
+    """Every whole record of ``path`` in file order; a chunk whose CRC (or content) is bad is counted and skipped."""
     with path.open("rb") as f:
-        it = iter(StreamReader(f, validate_crcs=False).records)
+        it = iter(StreamReader(f, emit_chunks=True, validate_crcs=False).records)
         good = 0
         while True:
+            at = f.tell()
             try:
                 rec = next(it)
             except StopIteration:
@@ -214,7 +239,15 @@ def _records(path: Path, report: RecoveryReport) -> Iterator[Any]:
             if isinstance(rec, Footer):
                 report.truncated.append("")
                 return
-            yield rec
+            if isinstance(rec, Chunk):
+                try:
+                    inner = breakup_chunk(rec, validate_crc=True)  # mcap's own check of the chunk's CRC
+                except Exception as exc:  # CRC mismatch, or a corrupt compressed stream
+                    report.corrupt_chunks.append(f"{path}: chunk near byte {at}: {type(exc).__name__}: {exc}")
+                    continue
+                yield from inner
+            else:
+                yield rec
 
 
 def recover(sources: list[Path], out: Path, *, compression: str = "zstd") -> RecoveryReport:
@@ -311,6 +344,8 @@ class _Copy:
                 "bytes_lost": str(r.bytes_lost),
                 "rederived": json.dumps(dict(r.rederived)),
                 "mismatched": json.dumps(dict(r.mismatched)),
+                "unmatched": json.dumps(dict(r.unmatched)),
+                "corrupt_chunks": str(len(r.corrupt_chunks)),
             },
         )
         self.w.finish()  # type: ignore[no-untyped-call]
@@ -354,7 +389,7 @@ class _Copy:
             d.last_host = rec.log_time
             self.report.last_raw_ns[topic] = rec.log_time
         elif topic in self.decoded_of:
-            self.decoded_of[topic].add_logged(topic, rec.data, self.report)
+            self.decoded_of[topic].add_logged(topic, rec, self.report)
 
     def metadata(self, rec: Metadata) -> None:
         mkey = (rec.name, json.dumps(dict(rec.metadata), sort_keys=True))
@@ -372,9 +407,12 @@ class _Copy:
             for topic, left in d.derived.items():
                 if topic not in self.channel_ids:
                     continue
-                for r in left:
+                for r in left.values():
                     self.w.add_message(self.channel_ids[topic], r.log_time, r.data, r.publish_time, r.sequence)
                     self.report.rederived[topic] += 1
+            for topic, left_logged in d.logged.items():
+                if left_logged:
+                    self.report.unmatched[topic] += len(left_logged)
 
 
 def _decoded_topics(derives: dict[str, _Derive]) -> dict[str, _Derive]:

@@ -7,6 +7,18 @@ import struct
 SCHEMA = "sov_msgs/msg/RawChunk"
 
 
+_STAMP = struct.Struct("<4siII")  # CDR header, sec, nanosec, frame_id length
+
+
+def decode_chunk(message: bytes) -> tuple[int, bytes]:
+    """(stamp ns, data) of a RawChunk message with any ``frame_id`` (read from the message itself)."""
+    _, sec, nsec, fid_len = _STAMP.unpack_from(message)
+    body = 12 + fid_len
+    at = _STAMP.size + fid_len + (-body) % 4
+    (n,) = struct.unpack_from("<I", message, at)
+    return sec * 1_000_000_000 + nsec, message[at + 4 : at + 4 + n]
+
+
 class RawChunkCodec:
     """Encode/decode raw link chunks with a fixed ``frame_id``; byte-identical to the generic encoder."""
 
