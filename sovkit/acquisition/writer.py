@@ -6,6 +6,9 @@ closes a chunk and fsyncs when the oldest unflushed durable record (raw bytes, s
 much, and everything before it stays readable (``sov info`` reads truncated logs). After
 a write error (ENOSPC, EFBIG, EIO) the file is cut back to the end of the last chunk that
 was written whole, so it is a clean prefix that every reader and ``sov recover`` accept.
+The cut drops every chunk finalised since the last fsync too: ``topic_counts`` and
+``messages`` then go back to what they were at that fsync (what the file holds), and
+``cut_back`` says, per topic, what was handed to the writer since and is gone.
 
 The margin kept before ``flush_seconds`` is a decaying estimate of the flush time (the
 slowest recent flush, halved at every later flush) plus 50 ms, at most half of
@@ -108,6 +111,9 @@ class LogWriter:
         self.final_size = 0
         self.messages = 0
         self.topic_counts: dict[str, int] = {}
+        self._flushed_counts: dict[str, int] = {}  # topic_counts at the last fsync
+        self._flushed_messages = 0
+        self.cut_back: dict[str, int] = {}  # after a failure: records handed over since the last fsync, gone
         self.finished = False
         self.failed: str = ""
 
@@ -152,6 +158,7 @@ class LogWriter:
         except KeyError as exc:
             raise SchemaError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
         except OSError as exc:
+            self.messages += n
             self._fail(exc)
         self.messages += n
         if self.write_delay:
@@ -194,6 +201,8 @@ class LogWriter:
             self.flushed_offset = self._file.tell()
         except OSError as exc:
             self._fail(exc)
+        self._flushed_counts = dict(self.topic_counts)
+        self._flushed_messages = self.messages
         self.unflushed_since = None
         self.flushes += 1
         took = time.perf_counter() - t
@@ -231,13 +240,19 @@ class LogWriter:
         ) from exc
 
     def _close_clean(self) -> None:
-        """After a failure: close, and cut the file back to the last whole chunk."""
+        """After a failure: close, cut the file back to the last fsync, and count only what it still holds."""
         self.finished = True
         with contextlib.suppress(OSError):
             self._file.close()
         with contextlib.suppress(OSError):
             if self.path.stat().st_size > self.flushed_offset:
                 os.truncate(self.path, self.flushed_offset)
+        flushed = self._flushed_counts
+        for topic, n in self.topic_counts.items():
+            if n > flushed.get(topic, 0):
+                self.cut_back[topic] = self.cut_back.get(topic, 0) + n - flushed.get(topic, 0)
+        self.topic_counts = dict(flushed)
+        self.messages = self._flushed_messages
 
     # end ------------------------------------------------------------------------------
 
