@@ -201,7 +201,8 @@ def test_demo_runs_with_only_the_demo_extra(tmp_path: Path) -> None:
         assert "train and test splits" in proc.stdout and not (out / "evaluation").exists()
         return
     report = (out / "evaluation" / "report.md").read_text()
-    assert "Table II" in report and "Table III" in report
+    assert "Table II" in report and "Table III: the paper's protocol" in report
+    assert "train on synthetic, test on real" in report  # both Table III protocols
     for model in ("vtsyn", "cgan", "cvae", "diffwave"):
         assert model in report.lower(), model
     linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
@@ -210,7 +211,9 @@ def test_demo_runs_with_only_the_demo_extra(tmp_path: Path) -> None:
         png = out / "evaluation" / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000, name
     results = json.loads((out / "evaluation" / "results.json").read_text())
-    assert len(results["models"]) == 4 and all("table2" in m and "table3" in m for m in results["models"].values())
+    assert list(results["models"]) == ["vtsyn", "cgan", "cvae", "diffwave", *results["simple"]]
+    assert results["simple"] == ["class-mean", "nearest-neighbour", "vtsyn-shuffled"]
+    assert all("table2" in m and "table3" in m and "table3_tstr" in m for m in results["models"].values())
 
 
 def _one_line(proc: subprocess.CompletedProcess[str], command: str, dist: str, extra: str) -> None:
