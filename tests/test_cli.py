@@ -274,10 +274,16 @@ def test_fill_disk_fills_the_disk_whatever_is_already_used(small_fs: Path) -> No
 
 
 @pytest.mark.realtime
-def test_disk_full_on_a_real_file_system_is_one_line_exit_4_and_a_readable_log(
+def test_disk_full_on_a_real_file_system_is_exit_4_and_a_readable_log(
     tmp_path: Path, fake_tire: Any, small_fs: Path
 ) -> None:
-    """Another writer fills the small disk at once, between two guard checks: the next chunk gets ENOSPC."""
+    """Another writer fills the small disk at once, between two guard checks.
+
+    Either the writer's next chunk gets ENOSPC (one line, the file cut back to its last whole
+    chunk, ``sov recover`` makes it whole), or the guard reads the full disk first: what no
+    longer fits is shed and the reserve file holds the room for the footer and the summary.
+    Both lost data: exit 4.
+    """
     fake = fake_tire("--rate", "3200")
     rig = tmp_path / "rig.yaml"
     data = tire_rig(fake.link, 3200)
@@ -296,13 +302,19 @@ def test_disk_full_on_a_real_file_system_is_one_line_exit_4_and_a_readable_log(
     fill_disk(small_fs / "filler")
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 4, stderr
-    lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("sov record: ") and "No space left" in lines[0], stderr
-    # the guard may see the full disk at its 1 s check before the writer's next chunk fails
-    assert "LOST DATA" in stdout and ("stopped by write error" in stdout or "stopped by disk guard" in stdout), stdout
+    assert "LOST DATA" in stdout, stdout
     reader = LogReader(out)
     n = sum(1 for ch, _ in reader.messages() if ch.topic == "/tire/fr/raw")
-    assert n > 10 and not reader.contents.has_footer
+    assert n > 10
+    if "stopped by disk guard" in stdout:
+        assert not stderr.strip(), stderr
+        assert reader.contents.has_footer and "sov_session_summary" in reader.contents.metadata
+        print("MARGIN disk_full branch=guard")
+        return
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sov record: ") and "No space left" in lines[0], stderr
+    assert "stopped by write error" in stdout and not reader.contents.has_footer, stdout
+    print("MARGIN disk_full branch=write_error")
     (small_fs / "filler").unlink()
     fixed = tmp_path / "fixed.mcap"
     res = run_sov("recover", str(out), "--out", str(fixed))

@@ -28,12 +28,12 @@ from typing import TYPE_CHECKING, Any
 from sovkit.acquisition.config import RigConfig, check_environment
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
-from sovkit.acquisition.guard import DiskGuard, DiskState, FreeSpace, statvfs_free
+from sovkit.acquisition.guard import RESERVE_BYTES, DiskGuard, DiskState, FreeSpace, Reserve, statvfs_free
 from sovkit.acquisition.labels import SPEC as LABEL_SPEC
 from sovkit.acquisition.labels import label_record
 from sovkit.acquisition.live import RecordListener
 from sovkit.acquisition.metadata import SESSION_METADATA, SUMMARY_METADATA, session_metadata, summary_metadata
-from sovkit.acquisition.queue import KEEP, RecordQueue
+from sovkit.acquisition.queue import CAMERA, DECODED, KEEP, RecordQueue, size_of
 from sovkit.acquisition.session import SessionWriter
 from sovkit.acquisition.summary import DriveSummary
 from sovkit.acquisition.writer import LogWriter, WriteError
@@ -192,6 +192,7 @@ class Recorder:
         self.error = ""
         self._on_tick: Callable[[Status], None] | None = None
         self.session: SessionWriter | None = None
+        self.reserve: Reserve | None = None  # room for the end of the log, released just before the summary
         self.start_ns = 0
         self.label = {"road_type": rig.labels.road_type, "lighting": rig.labels.lighting, "text": ""}
         self._label_seq = 0
@@ -247,6 +248,8 @@ class Recorder:
         try:
             return self._run(duration, on_tick)
         finally:
+            if self.reserve is not None:
+                self.reserve.release()
             for old_signum, handler in old.items():
                 signal.signal(old_signum, handler)
 
@@ -291,6 +294,8 @@ class Recorder:
             for d in self.drivers:
                 d.stop()
             raise
+        self.reserve = Reserve(self.out.parent, self.out.stem, o.chunk_size + RESERVE_BYTES)
+        self.guard.check(now_ns(), session.bytes_written, 0)  # the first reading: the writer's estimate starts here
         writer = threading.Thread(target=self._write_loop, name="sov-writer", daemon=True)
         writer.start()
         if self.label["road_type"] or self.label["lighting"]:
@@ -342,6 +347,7 @@ class Recorder:
             self._count_undrained()
         devices = self._stats(now_ns(), check_disk=False)
         drops = self.queue.drops()
+        self.reserve.release()  # its room is for the open chunk, the indexes and the summary
         try:  # also after a writer failure: parts that can still be written get the summary
             session.finish([(SUMMARY_METADATA, summary_metadata(start, now_ns(), self.stopped_by, devices, drops))])
         except Exception as exc:  # the drive's result is still reported
@@ -403,9 +409,13 @@ class Recorder:
                 if batch:
                     q.unaccept(batch)
             elif batch:
+                batch = self._fit(batch)
                 try:
                     session.write_many(batch)
-                    session.tick(now_ns())
+                    t = now_ns()
+                    session.tick(t)
+                    if self.guard.note(t, session.bytes_written, q.bytes):
+                        self.request_stop("disk guard")
                 except Exception as exc:  # any writer failure ends the drive, reported
                     self._write_failed(exc, batch)
                     continue
@@ -422,6 +432,22 @@ class Recorder:
                     self._write_failed(exc, [])
             if q.closed and q.empty():
                 return
+
+    def _fit(self, batch: list[Record]) -> list[Record]:
+        """What of ``batch`` still fits on the disk by the guard's estimate: camera frames shed first, then decoded."""
+        guard = self.guard
+        if guard.fits(size_of(batch)):
+            return batch
+        self.request_stop("disk guard")
+        kept = batch
+        for cls in (CAMERA, DECODED, KEEP):
+            kept = [r for r in kept if self.queue.class_of(r.topic) < cls]
+            if guard.fits(size_of(kept)):
+                break
+        ids = {id(r) for r in kept}
+        shed = [r for r in batch if id(r) not in ids]
+        self.queue.unaccept(shed)  # counted as dropped: the disk is full, not the queue
+        return kept
 
     def _write_failed(self, exc: Exception, batch: Sequence[Record]) -> None:
         """Nothing more is written; what was taken and what is queued is counted as lost (exit 4)."""
