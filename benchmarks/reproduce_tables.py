@@ -8,10 +8,11 @@ size (``sovkit/vtsyn/configs/small.yaml``, ``baselines/configs/small.yaml``), an
 ``sov evaluate`` with the simple baselines (intervals resample 60 m stretches of the test
 drives). Writes OUT/evaluation/{report.md, results.json, table*.md, figures} and
 OUT/reproduction.md (the tables, which models beat which with non-overlapping intervals, wall
-times). Each stage is skipped when its output exists, so a rerun continues.
+times, and with ``diagnose`` where along the chain vtSyn loses the road). Each stage is skipped
+when its output exists, so a rerun continues.
 
 Run: python benchmarks/reproduce_tables.py [--out DIR] [--drives 8] [--road-m 120] [--config small]
-     [--jobs 2] [--stages data,train,evaluate]
+     [--jobs 2] [--stages data,train,evaluate,diagnose]
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from typing import Any
 
 ROADS = ("asphalt", "cement", "brick", "dirt", "gravel", "muddy")
 SPEEDS = (8.0, 10.0, 7.0, 11.0, 9.0, 12.0, 8.5, 9.5, 10.5, 7.5)  # cruise speed of drive k (m/s)
-TEST_DRIVES = (2, 5)  # one by day (even), one by night (odd); speeds 7 and 12... see held_out()
 SCENARIO = """scenario: reproduce-{k}
 seed: {seed}
 route:
@@ -132,6 +132,57 @@ def evaluate(out: Path, ds: Path, config: str, log: Path) -> float:
                "--threads", "2", "-q", log=log)  # fmt: skip
 
 
+def diagnose(out: Path, ds_root: Path, seed: int = 0) -> dict[str, Any]:
+    """Where vtSyn loses the road: the real-trained CNN's accuracy on the real test windows after each
+    part of the chain (VAE reconstruction, samples with DDIM 50 / DDPM 1000, guidance 2), and the condition
+    encoder's own road accuracy (nearest centroid on its features, train -> test)."""
+    import numpy as np
+    import torch
+
+    from sovkit.alignment.dataset import PairedDataset
+    from sovkit.vtsyn.eval.classifier import apply
+    from sovkit.vtsyn.eval.downstream import load_classifier
+    from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+    from sovkit.vtsyn.training.transform import speeds_of
+
+    path = out / "diagnose.json"
+    if path.exists():
+        return dict(json.loads(path.read_text()))
+    torch.set_num_threads(2)
+    clf, classes = load_classifier(out / "runs" / "clf")
+    syn = Synthesizer.from_run(out / "runs" / "vtsyn")
+    te, tr = PairedDataset(ds_root, "test"), PairedDataset(ds_root, "train")
+    rows, trows = [te.rows[j] for j in te.indices], [tr.rows[j] for j in tr.indices]
+    real = np.asarray(te.tactile[np.asarray(te.indices)], np.float32)
+    road = None if te.road is None else np.asarray(te.road[np.asarray(te.indices)], np.float32)
+    y = np.asarray([classes.index(r["road_type"]) for r in rows])
+    v = speeds_of(rows)
+
+    def acc(w: np.ndarray) -> float:
+        return round(float((apply(clf, w)[0] == y).mean()), 4)
+
+    f_te = syn.features([ds_root / str(r["image"]) for r in rows])
+    f_tr = syn.features([ds_root / str(r["image"]) for r in trows]).numpy()
+    lab_tr = np.asarray([r["road_type"] for r in trows])
+    mu, sd = f_tr.mean(0), f_tr.std(0) + 1e-6
+    cen = np.stack([((f_tr - mu) / sd)[lab_tr == c].mean(0) for c in classes])
+    near = (((f_te.numpy() - mu) / sd)[:, None] - cen[None]) ** 2
+    out_d: dict[str, Any] = {
+        "real windows": acc(real),
+        "VAE reconstruction (latent mean, true template)": acc(syn.reconstruct(real, v, road)),
+        "condition encoder, nearest centroid on its features": round(float((near.sum(-1).argmin(1) == y).mean()), 4),
+    }
+    speed = torch.from_numpy(v)
+    t0 = time.perf_counter()
+    for name, kw in (("samples, DDIM 50 eta 1 (the config)", {}),
+                     ("samples, DDIM 50 eta 1, guidance 2", {"guidance": 2.0}),
+                     ("samples, DDPM 1000 (Eq. 12)", {"sampler": "ddpm", "steps": 1000})):  # fmt: skip
+        out_d[name] = acc(syn.generate(f_te, speed, seed=seed, **kw))
+        print(f"  {name}: {out_d[name]} ({time.perf_counter() - t0:.0f} s)", flush=True)
+    path.write_text(json.dumps(out_d, indent=2))
+    return out_d
+
+
 def verdicts(results: dict[str, Any]) -> list[str]:
     """Which model beats which with non-overlapping 95% intervals, per figure (all roads)."""
     better = {"rmse": -1, "rmse_norm": -1, "fid": -1, "freq_ssim": 1}
@@ -158,7 +209,8 @@ def _pairs(metric: str, est: dict[str, dict[str, Any]], sign: int) -> list[str]:
     return out
 
 
-def report(out: Path, results: dict[str, Any], times: dict[str, float], args: argparse.Namespace) -> Path:
+def report(out: Path, results: dict[str, Any], times: dict[str, float], args: argparse.Namespace,
+           diag: dict[str, Any] | None = None) -> Path:
     from sovkit.alignment.dataset import PairedDataset
     from sovkit.vtsyn.eval.tables import table_three_markdown, table_three_tstr_markdown, table_two_markdown
 
@@ -195,6 +247,11 @@ def report(out: Path, results: dict[str, Any], times: dict[str, float], args: ar
         *(verdicts(results) or ["- none: every pair of intervals overlaps"]),
         "",
     ]
+    if diag:
+        text += ["## Where vtSyn loses the road", "",
+                 "Accuracy of the CNN trained on real windows (chance 1/6) on the test split, along the chain:", "",
+                 "| windows | accuracy |", "|---|---|",
+                 *(f"| {k} | {v:.3f} |" for k, v in diag.items()), ""]  # fmt: skip
     path = out / "reproduction.md"
     path.write_text("\n".join(text))
     return path
@@ -207,7 +264,7 @@ def main() -> int:
     ap.add_argument("--road-m", type=float, default=120.0)
     ap.add_argument("--config", default="small")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--stages", default="data,train,evaluate")
+    ap.add_argument("--stages", default="data,train,evaluate,diagnose")
     args = ap.parse_args()
     stages = set(args.stages.split(","))
     args.out.mkdir(parents=True, exist_ok=True)
@@ -230,7 +287,8 @@ def main() -> int:
         times["evaluate"] = times.get("evaluate", 0.0) + dt
         timing_file.write_text(json.dumps(times))
         results = json.loads((args.out / "evaluation" / "results.json").read_text())
-        path = report(args.out, results, times, args)
+        diag = diagnose(args.out, ds) if "diagnose" in stages else None
+        path = report(args.out, results, times, args, diag)
         print(path.read_text())
     print(f"this invocation: {(time.perf_counter() - t0) / 60:.1f} min; all stages: "
           f"{sum(times.values()) / 60:.1f} min")  # fmt: skip
