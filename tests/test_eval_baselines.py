@@ -77,5 +77,5 @@ def test_models_config_errors_name_the_field(tmp_path: Path) -> None:
     bad.write_text("cgan: {noise_dim: many}\n")
     with pytest.raises(ConfigError, match=r"cgan\.noise_dim"):
         load_models_config(str(bad))
-    with pytest.raises(ConfigError, match="packaged configs: tiny, paper"):
+    with pytest.raises(ConfigError, match="packaged configs: tiny, small, paper, paper-exact"):
         load_models_config("nope")

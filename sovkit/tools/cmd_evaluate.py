@@ -69,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--split", default="test", help="split to evaluate on (default test)")
     p.add_argument("--classifier", metavar="CLF", help="a `sov train classifier` run for FID features "
                    "(default: train one on the real train windows into --out)")  # fmt: skip
-    p.add_argument("--config", "-c", default="tiny", help="classifier config: tiny | paper | YAML (default tiny)")
+    p.add_argument("--config", "-c", default="tiny", help="tiny|small|paper|paper-exact|YAML")
     p.add_argument("--out", "-o", help="output directory (results.json, tables, figures, report.md)")
     p.add_argument("--json", action="store_true", help="print results as JSON instead of tables")
     p.add_argument("--bootstrap", type=int, default=200, metavar="N", help="bootstrap resamples (default 200; 0 = off)")

@@ -1,4 +1,4 @@
-"""``sov train vae|condition|diffusion|all DATASET --config tiny|paper|FILE --out RUN [--nproc N]``."""
+"""``sov train vae|condition|diffusion|all DATASET --config NAME|FILE --out RUN [--nproc N]``."""
 
 from __future__ import annotations
 
@@ -67,12 +67,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "dataset's road_type x lighting labels), 'diffusion' (conditional 1D U-Net DDPM in the "
         "frozen VAE's latent), or 'all' in that order. RUN gets config.yaml, run.json, "
         "losses.jsonl, loss_<stage>.png and checkpoints/. 'classifier' (road-type 1D CNN), "
-        "'cgan', 'cvae', 'diffwave' (the paper's baselines) train with their own tiny|paper configs "
+        "'cgan', 'cvae', 'diffwave' (the paper's baselines) train with their own tiny|small|paper|paper-exact configs "
         "(sovkit/vtsyn/baselines/configs) into the same run layout; see docs/vtsyn.md.",
     )
     p.add_argument("stage", choices=[*STAGES, *KINDS])
     p.add_argument("dataset", help="paired dataset directory (sov align)")
-    p.add_argument("--config", "-c", default="tiny", help="tiny | paper | a YAML file (default tiny)")
+    p.add_argument("--config", "-c", default="tiny", help="tiny|small|paper|paper-exact|FILE (default tiny)")
     p.add_argument("--out", "-o", required=True, help="run directory (created; one dataset and config per run)")
     p.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint, exactly")
     p.add_argument("--stop-after", type=int, metavar="STEPS", help="stop (with a checkpoint) after this step")

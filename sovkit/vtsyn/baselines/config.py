@@ -109,7 +109,7 @@ class ModelsConfig:
 
 
 def load_models_config(name_or_path: str) -> tuple[ModelsConfig, str]:
-    """A packaged config (tiny, paper) or a YAML file; returns the validated config and its text."""
+    """A packaged config (tiny, small, paper, paper-exact) or a YAML file; returns the validated config and its text."""
     configs = Path(str(resources.files("sovkit.vtsyn.baselines") / "configs"))
     return load_yaml_config(ModelsConfig, name_or_path, configs, "models config")
 

@@ -145,12 +145,12 @@ class TrainerConfig:
 
 
 def packaged_config(name: str) -> Path:
-    """Path of a packaged config (tiny, paper)."""
+    """Path of a packaged config (tiny, small, paper, paper-exact)."""
     return Path(str(resources.files("sovkit.vtsyn") / "configs" / f"{name}.yaml"))
 
 
 def load_yaml_config(cls: type[C], name_or_path: str, packaged_dir: Path, what: str) -> tuple[C, str]:
-    """A packaged config (tiny, paper: ``packaged_dir/<name>.yaml``) or a YAML file, validated as ``cls``.
+    """A packaged config (PACKAGED: ``packaged_dir/<name>.yaml``) or a YAML file, validated as ``cls``.
 
     Returns the config and its text; a bad field is one ConfigError naming the file and the field.
     """
