@@ -162,3 +162,19 @@ def shared(tmp_path_factory: pytest.TempPathFactory, name: str, build: Callable[
             with contextlib.suppress(OSError):
                 fcntl.flock(lock, fcntl.LOCK_UN)
     return out
+
+
+@contextlib.contextmanager
+def tmpfs(where: Path, size: str, why_skip: str = "") -> Iterator[Path]:
+    """A real tmpfs of ``size`` (e.g. "8m") mounted at ``where`` (needs CAP_SYS_ADMIN, e.g. root in a
+    container); the test is skipped where it cannot be mounted."""
+    where.mkdir()
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True,
+                       check=False)  # fmt: skip
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({p.stderr.decode().strip() or p.returncode}){why_skip}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", "-l", str(where)], check=False)
+

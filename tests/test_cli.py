@@ -21,7 +21,7 @@ from sovkit.acquisition.reader import LogReader
 from sovkit.timebase import now_ns
 from sovkit.tools.cli import build_parser, main
 from sovkit.tools.info import log_info
-from tests.conftest import sov_cmd, tire_rig
+from tests.conftest import sov_cmd, tire_rig, tmpfs
 
 
 def subcommands(parser: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
@@ -239,15 +239,8 @@ def test_file_size_limit_mid_drive_is_one_line_exit_4_and_a_readable_log(tmp_pat
 @pytest.fixture
 def small_fs(tmp_path: Path) -> Iterator[Path]:
     """A real 8 MiB tmpfs (needs CAP_SYS_ADMIN, e.g. root in a container); skipped otherwise."""
-    mnt = tmp_path / "fs"
-    mnt.mkdir()
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(mnt)], capture_output=True, check=False)
-    if p.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here ({p.stderr.decode().strip() or p.returncode}); EFBIG covers it")
-    try:
+    with tmpfs(tmp_path / "fs", "8m", "; EFBIG covers it") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def fill_disk(path: Path) -> None:

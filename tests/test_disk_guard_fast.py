@@ -20,7 +20,7 @@ import yaml
 from mcap.reader import make_reader
 from PIL import Image
 
-from tests.conftest import sov_cmd
+from tests.conftest import sov_cmd, tmpfs
 
 FLOOR = 12_000_000
 
@@ -28,15 +28,8 @@ FLOOR = 12_000_000
 @pytest.fixture
 def fs_40m(tmp_path: Path) -> Iterator[Path]:
     """A real 40 MiB tmpfs (needs CAP_SYS_ADMIN, e.g. root in a container); skipped otherwise."""
-    mnt = tmp_path / "fs"
-    mnt.mkdir()
-    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=40m", "tmpfs", str(mnt)], capture_output=True, check=False)
-    if p.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here ({p.stderr.decode().strip() or p.returncode})")
-    try:
+    with tmpfs(tmp_path / "fs", "40m") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
 
 
 def noisy_frames(folder: Path, n: int = 6) -> int:

@@ -383,16 +383,24 @@ class SessionCaster(socketserver.ThreadingTCPServer):
         return out
 
 
+def read_request(sock: socket.socket) -> bytes | None:
+    """The client's request up to its blank line (None if it hung up first)."""
+    buf = b""
+    while b"\r\n\r\n" not in buf:
+        data = sock.recv(4096)
+        if not data:
+            return None
+        buf += data
+    return buf
+
+
 class SessionHandler(socketserver.BaseRequestHandler):
     def handle(self) -> None:
         server: SessionCaster = self.server  # type: ignore[assignment]
         sock: socket.socket = self.request
-        buf = b""
-        while b"\r\n\r\n" not in buf:
-            data = sock.recv(4096)
-            if not data:
-                return
-            buf += data
+        buf = read_request(sock)
+        if buf is None:
+            return
         with server.lock:
             server.sessions += 1
             n = server.sessions
@@ -478,12 +486,9 @@ class EndlessTableHandler(socketserver.BaseRequestHandler):
     def handle(self) -> None:
         server: EndlessTableCaster = self.server  # type: ignore[assignment]
         sock: socket.socket = self.request
-        buf = b""
-        while b"\r\n\r\n" not in buf:
-            data = sock.recv(4096)
-            if not data:
-                return
-            buf += data
+        buf = read_request(sock)
+        if buf is None:
+            return
         if not buf.startswith(b"GET / "):
             server.mount_requests += 1
             sock.sendall(b"ICY 200 OK\r\n")
