@@ -145,3 +145,20 @@ def test_table_three_passes_units() -> None:
     assert clustered["accuracy"]["value"] == plain["accuracy"]["value"]
     assert clustered["accuracy"]["units"] == 10 and plain["accuracy"]["units"] == 200
     assert clustered["accuracy"] != plain["accuracy"]
+
+
+def test_fid_interval_never_goes_below_zero_with_few_units() -> None:
+    """With few units the half-sample spread can exceed the point: a distance's interval stops at 0."""
+    from sovkit.vtsyn.eval.bootstrap import half_sampling
+
+    per_unit = {0: 0.5, 1: 50.0, 2: 100.0}  # a distance on each unit alone; 10 on all of them
+    units = np.repeat([0, 1, 2], 10)
+
+    def distance(idx: np.ndarray) -> float:
+        seen = set(units[idx].tolist())
+        return 10.0 if len(seen) > 1 else per_unit[seen.pop()]
+
+    raw = half_sampling(distance, 30, units=units, resamples=200)
+    assert raw.low < 0 <= raw.value  # the shifted half-sample interval alone
+    clipped = half_sampling(distance, 30, units=units, resamples=200, floor=0.0)
+    assert clipped.low == 0.0 and clipped.high == raw.high and clipped.value == 10.0

@@ -129,7 +129,7 @@ def bootstrap(statistic: Statistic, n: int, *, units: npt.ArrayLike | None = Non
 
 
 def half_sampling(statistic: Statistic, n: int, *, units: npt.ArrayLike | None = None, resamples: int = 200,
-                  level: float = 0.95, seed: int = 0) -> Estimate:  # fmt: skip
+                  level: float = 0.95, seed: int = 0, floor: float | None = None) -> Estimate:  # fmt: skip
     """Interval by half-samples of units without replacement, centred on the full-set value.
 
     Each resample draws m = floor(k/2) of the k units without replacement; the deviations of
@@ -138,6 +138,7 @@ def half_sampling(statistic: Statistic, n: int, *, units: npt.ArrayLike | None =
     full-set value. For statistics that duplicates bias (the Fréchet distance) and whose
     subset value is biased (FID at n/2 is larger than at n): the median shift removes that bias
     from the interval, and ``low <= value <= high`` always holds. NaN with fewer than two units.
+    ``floor``: the least value the statistic can take (0 for a distance): ``low`` is clipped to it.
     """
     if n == 0:
         return Estimate(math.nan, math.nan, math.nan, 0)
@@ -153,7 +154,10 @@ def half_sampling(statistic: Statistic, n: int, *, units: npt.ArrayLike | None =
     if q is None:
         return Estimate(value, math.nan, math.nan, n, groups.k)
     lo, mid, hi = q
-    return Estimate(value, value + scale * (lo - mid), value + scale * (hi - mid), n, groups.k)
+    low = value + scale * (lo - mid)
+    if floor is not None:  # a statistic that cannot go below it (a distance: 0), e.g. with few units
+        low = max(low, floor)
+    return Estimate(value, low, value + scale * (hi - mid), n, groups.k)
 
 
 def mean_of(values: npt.NDArray[np.float64]) -> Statistic:

@@ -55,7 +55,7 @@ def table_two(real: npt.NDArray[np.float32], synthetic: npt.NDArray[np.float32],
         kw: dict[str, Any] = {"resamples": resamples, "seed": seed, "units": None if unit is None else unit[idx]}
         out[road] = {
             "rmse": bootstrap(root_mean_of(se[idx]), len(idx), **kw).as_dict(),
-            "fid": half_sampling(fid, len(idx), **kw).as_dict(),
+            "fid": half_sampling(fid, len(idx), floor=0.0, **kw).as_dict(),
             "freq_ssim": bootstrap(mean_of(fs[idx]), len(idx), **kw).as_dict(),
         }
         if se_n is not None:
