@@ -239,14 +239,19 @@ class Recorder:
     def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
         self.request_stop(signal.Signals(signum).name)
 
-    def run(self, duration: float | None = None, on_tick: Callable[[Status], None] | None = None) -> RecordingResult:
-        """Record; installs SIGINT/SIGTERM/SIGHUP handlers when called from the main thread."""
+    def run(self, duration: float | None = None, on_tick: Callable[[Status], None] | None = None,
+            on_start: Callable[[], None] | None = None) -> RecordingResult:  # fmt: skip
+        """Record; installs SIGINT/SIGTERM/SIGHUP handlers when called from the main thread.
+
+        ``on_start`` is called once the log is open, the start label written and the drivers
+        started (e.g. to take the terminal's keys: a key typed earlier would precede the start).
+        """
         old: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
                 old[signum] = signal.signal(signum, self._on_signal)
         try:
-            return self._run(duration, on_tick)
+            return self._run(duration, on_tick, on_start)
         finally:
             if self.reserve is not None:
                 self.reserve.release()
@@ -264,7 +269,8 @@ class Recorder:
                 d.stop()
             raise
 
-    def _run(self, duration: float | None, on_tick: Callable[[Status], None] | None) -> RecordingResult:
+    def _run(self, duration: float | None, on_tick: Callable[[Status], None] | None,
+             on_start: Callable[[], None] | None = None) -> RecordingResult:  # fmt: skip
         self._open_all()
         o = self.rig.output
         self.start_ns = start = now_ns()
@@ -317,6 +323,11 @@ class Recorder:
         diag_seq = 0
         self._on_tick = on_tick
         try:
+            if on_start is not None:
+                try:
+                    on_start()
+                except Exception:  # like the status output: never ends the drive
+                    log.warning("start callback failed; recording continues", exc_info=True)
             while not self._stop.wait(0.02):
                 t = now_ns()
                 if t >= next_diag:

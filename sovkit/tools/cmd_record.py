@@ -130,10 +130,14 @@ def run(args: argparse.Namespace) -> int:
     if view is not None:
         recorder.add_listener(view.gnss)
         keys = KeyLabels(recorder, rig.labels.road_types, view.note)
-        if keys.start(sys.stdin):
+
+    def take_keys() -> None:  # once the drive has started: a key typed before would precede the start label
+        if keys is not None and view is not None and keys.start(sys.stdin):
             view.note(keys.help())
+
     try:
-        result = recorder.run(args.duration, on_tick=guarded(view.update) if view is not None else None)
+        result = recorder.run(args.duration, on_tick=guarded(view.update) if view is not None else None,
+                              on_start=take_keys)  # fmt: skip
     finally:
         if recorder.online is not None:
             recorder.online.stop()  # (again, after a recording: a no-op) ends the model process in any case
