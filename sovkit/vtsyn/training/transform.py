@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sovkit.alignment.dataset import PairedDataset, condition_speed
-from sovkit.vtsyn.models.template import SyncTemplate, split_sync
+from sovkit.vtsyn.models.template import SyncTemplate, pick, split_sync
 
 if TYPE_CHECKING:
     from sovkit.vtsyn.training.config import DataConfig
@@ -50,11 +50,6 @@ def percentile_scale(x: F32, percentile: float) -> F32:
     """Per-channel ``percentile`` of |x| over windows [n, 3, L] -> [3] (floored at 1e-6)."""
     scale = np.percentile(np.abs(x).transpose(1, 0, 2).reshape(x.shape[1], -1), percentile, axis=1)
     return np.asarray(np.maximum(scale, 1e-6), dtype=np.float32)
-
-
-def pick(n: int, limit: int = 2000) -> npt.NDArray[np.int64]:
-    """At most ``limit`` evenly spaced positions of ``n``."""
-    return np.linspace(0, n - 1, min(n, limit)).astype(np.int64)
 
 
 @dataclass
