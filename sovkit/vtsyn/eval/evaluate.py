@@ -230,8 +230,7 @@ def _simple(real: Samples, real_train: Samples, window_m: float, vtsyn_runs: lis
     if not vtsyn_runs:
         return out
     run = vtsyn_runs[0]  # the condition encoder's feature space, and the model to shuffle
-    f_train = simple.image_features(run, root, real_train.rows, device)
-    f_test = simple.image_features(run, root, real.rows, device)
+    f_train, f_test = simple.image_features(run, root, real_train.rows, real.rows, device=device)
     nn_test = simple.nearest_neighbour(real_train, f_train, real.rows, f_test)
     nn_train = simple.nearest_neighbour(real_train, f_train, real_train.rows, f_train, leave_out_m=window_m)
     out.append(("nearest-neighbour", nn_test, nn_train, f"{run} (condition encoder)"))

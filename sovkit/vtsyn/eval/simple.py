@@ -63,9 +63,9 @@ def permutation(n: int, seed: int) -> npt.NDArray[np.int64]:
     return p
 
 
-def image_features(run: Path, dataset: Path, rows: Sequence[dict[str, Any]], device: str = "cpu") -> F32:
-    """The vtSyn run's condition-encoder features of the rows' images [N, dim]."""
+def image_features(run: Path, dataset: Path, *splits: Sequence[dict[str, Any]], device: str = "cpu") -> list[F32]:
+    """The vtSyn run's condition-encoder features [N, dim] of each list of rows' images (the run loaded once)."""
     from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 
     syn = Synthesizer.from_run(run, device)
-    return syn.features([dataset / str(r["image"]) for r in rows]).numpy().astype(np.float32)
+    return [syn.features([dataset / str(r["image"]) for r in rows]).numpy().astype(np.float32) for rows in splits]
