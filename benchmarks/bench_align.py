@@ -5,7 +5,8 @@ Prints:
   2. reading every topic alignment needs (the same decoding alignment does) vs the whole
      alignment of the log (one core), ratio;
   3. logs/s and MB/s of `--workers 1`, `--workers 2` and `--scheduler local:2` (a Dask
-     LocalCluster) on the same logs, in one run;
+     LocalCluster) on the same logs, in one run, with the load average; `local:2` twice: the
+     first call starts the cluster, the second finds it running (no start-up);
   4. peak RSS of `sov align` over 1 log and over 8 logs of the same length (flat: each log's
      result is committed when it is done, and a log holds one chunk of keyframes at a time).
 
@@ -13,13 +14,14 @@ Logs are identified by content, so the copies of the drive are made distinct by 
 the MCAP footer (alignment reads up to the footer). The drive is simulated once into
 benchmarks/out/ (64x36 camera frames: alignment copies JPEG bytes and never decodes them).
 
-Run: python benchmarks/bench_align.py [--hours 1] [--logs 4] [--rss-logs 8]
+Run: python benchmarks/bench_align.py [--hours 1] [--logs 8] [--rss-logs 8]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -79,7 +81,7 @@ def cpu(fn):  # type: ignore[no-untyped-def]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hours", type=float, default=1.0)
-    ap.add_argument("--logs", type=int, default=4, help="logs for the --workers / --scheduler comparison")
+    ap.add_argument("--logs", type=int, default=8, help="logs for the --workers / --scheduler comparison")
     ap.add_argument("--rss-logs", type=int, default=8, help="logs for the peak-memory comparison with 1")
     args = ap.parse_args()
     big = simulated(f"drive-{args.hours:g}h", args.hours * 3600)
@@ -115,18 +117,23 @@ def main() -> None:
     copies = [distinct(big, i) for i in range(max(args.logs, args.rss_logs))]
     logs = copies[: args.logs]
     mb = sum(p.stat().st_size for p in logs) / 1e6
+    walls = {}
     for label, kw in (
         ("--workers 1", {"workers": 1}),
         ("--workers 2", {"workers": 2}),
         ("--scheduler local:2", {"scheduler": "local:2"}),
+        ("  same cluster again", {"scheduler": "local:2"}),
     ):
         with tempfile.TemporaryDirectory() as d:
+            load = os.getloadavg()[0]
             t = time.perf_counter()
             align_logs(logs, Path(d) / "ds", params, SplitParams(), **kw)  # type: ignore[arg-type]
-            wall = time.perf_counter() - t
+            wall = walls[label] = time.perf_counter() - t
         print(
             f"{args.logs} logs of {args.hours:g} h, {label:<20} {wall:7.1f} s  {args.logs / wall:6.3f} logs/s  "
-            f"{mb / wall:6.1f} MB/s (wall clock, 2 shared cores)"
+            f"{mb / wall:6.1f} MB/s  x{walls['--workers 1'] / wall:.2f} of --workers 1 "
+            f"(wall clock, {os.cpu_count()} shared cores, load average {load:.1f} -> {os.getloadavg()[0]:.1f})",
+            flush=True,
         )
     for n in (1, args.rss_logs):
         print(f"peak RSS of `sov align --workers 1` over {n} log(s): {peak_rss(copies[:n]):7.0f} MB")

@@ -39,6 +39,7 @@ from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.sampling.synthesizer import Synthesizer
 from sovkit.vtsyn.training.config import load_config
 from sovkit.vtsyn.training.objectives import Denoiser
+from sovkit.vtsyn.training.transform import TactileTransform
 
 OUT = Path(__file__).parent / "out" / "online"
 LENGTH = {"tiny": 256, "paper": 1024}
@@ -73,10 +74,10 @@ def untrained(config: str, device: str) -> Synthesizer:
     vae = TactileVAE(cfg.vae).to(dev).eval()
     dc = cfg.diffusion
     cz = cfg.vae.latent_channels
+    transform = TactileTransform.from_state({"scale": [1.0, 1.0, 1.0], "wheel_radius": cfg.data.wheel_radius_m})
     return Synthesizer(cfg, vae, ImageEncoder(cfg.condition.dim).to(dev).eval(), Denoiser(cfg).to(dev).eval(),
-                       GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev),
-                       np.ones(3, np.float32), torch.zeros(cz, device=dev), torch.ones(cz, device=dev),
-                       LENGTH[config], cfg.data.wheel_radius_m, dev)  # fmt: skip
+                       GaussianDiffusion(dc.steps, dc.beta_start, dc.beta_end, dc.sigma).to(dev), transform,
+                       torch.zeros(cz, device=dev), torch.ones(cz, device=dev), LENGTH[config], dev)  # fmt: skip
 
 
 def camera_jpeg() -> bytes:
@@ -181,7 +182,8 @@ def main() -> None:
     print(f"without --predict      exit {plain['exit']}  recorder CPU {plain['cpu_s']:.1f} s / {plain['wall_s']:.1f} s"
           f" = {100 * share0:.0f} % of one core, writer queue drops {plain['dropped']}", flush=True)  # fmt: skip
     for steps in args.steps:
-        live = record(f"live{steps}", args.record_s, ["--predict", str(run), "--steps", str(steps)])
+        live = record(f"live{steps}", args.record_s, ["--predict", str(run), "--steps", str(steps), "--device",
+                                                      args.device])  # fmt: skip
         v = live["vtsyn"]
         assert isinstance(v, dict)
         moving = int(v["keyframes"]) - int(v["skipped_slow"])

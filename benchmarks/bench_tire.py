@@ -4,30 +4,34 @@ Prints:
   1. frame-v1 decoder throughput (samples/s);
   2. the whole tire path on one core: bytes -> decoded -> clock-mapped -> Imu CDR encoded
      -> written to MCAP (zstd), samples/s (plus the raw-chunk topic, as recorded);
-  3. references on the same messages: the bare `mcap` writer given pre-encoded messages, and
-     mcap-ros2-support's generic serializer + writer; ratios printed;
-  4. the recorder's CPU use while recording the fake tire at 3200 Hz through a real pty.
+  3. references on the same messages: the bare `mcap` writer given pre-encoded messages,
+     foxglove-sdk's Rust MCAP writer (when installed: `sovkit[live]`; it cannot set
+     publish_time or sequence, see docs/recording.md), and mcap-ros2-support's generic
+     serializer + writer; ratios printed;
+  4. the CPU of a `sov record` child process (utime + stime from /proc/PID/stat) while it
+     records the fake tire at 3200 Hz through a real pty, after its start-up.
 
-Run: python benchmarks/bench_tire.py [--seconds 5]
+All throughputs are CPU time of this process (time.process_time), so a busy machine slows
+them less than wall time would; compare the ratios of one run.
+
+Run: python benchmarks/bench_tire.py [--seconds 10]
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
+import os
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from sovkit.acquisition.config import parse_rig
-from sovkit.acquisition.recorder import Recorder
 from sovkit.acquisition.writer import LogWriter
 from sovkit.configtools import build
 from sovkit.drivers.tire.frame import FrameV1Parser, encode_frame_v1
@@ -131,49 +135,68 @@ def bench_generic(records: list, tmp: Path) -> float:
     return len(sample) / timed(run)
 
 
+def bench_foxglove(records: list, tmp: Path) -> float | None:
+    """foxglove-sdk's MCAP writer on the same pre-encoded messages (log_time only); None if not installed."""
+    try:
+        import foxglove  # optional: sovkit[live]
+        from foxglove.mcap import MCAPWriteOptions
+    except ImportError:
+        return None
+
+    def run() -> None:
+        ctx = foxglove.Context()
+        schema = foxglove.Schema(
+            name="sensor_msgs/msg/Imu", encoding="ros2msg", data=msgdef("sensor_msgs/msg/Imu").encode()
+        )
+        w = foxglove.open_mcap(tmp / "fox.mcap", context=ctx, writer_options=MCAPWriteOptions(profile="ros2"))
+        ch = foxglove.Channel("/tire/fr/accel", message_encoding="cdr", schema=schema, context=ctx)
+        for r in records:
+            ch.log(r.data, log_time=r.log_time)
+        w.close()
+
+    return len(records) / timed(run)
+
+
+def cpu_seconds(pid: int) -> float:
+    """utime + stime of a process (all its threads) from /proc/PID/stat."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_recorder_cpu(seconds: float, tmp: Path) -> tuple[float, int]:
-    link = tmp / "tire_fr"
+    """% of a core used by a `sov record` child recording one fake tire at 3200 Hz, after start-up."""
+    link, out = tmp / "tire_fr", tmp / "rec.mcap"
+    cli = [sys.executable, "-m", "sovkit.tools.cli"]
     fake = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sovkit.tools.cli",
-            "fake",
-            "tire",
-            "--link",
-            str(link),
-            "--rate",
-            "3200",
-            "--seconds",
-            str(seconds + 3),
-        ],
+        [*cli, "fake", "tire", "--link", str(link), "--rate", "3200", "--seconds", str(seconds + 60)],
         stdout=subprocess.DEVNULL,
     )
     while not link.exists():
         time.sleep(0.01)
-    rig = parse_rig(
-        {
-            "rig": "bench",
-            "devices": {"tire_fr": {"kind": "tire-serial", "port": str(link), "wheel": "fr", "rate": 3200}},
-        }
-    )
-    rec = Recorder(rig, tmp / "rec.mcap")
-    result: list = []
-    th = threading.Thread(target=lambda: result.append(rec.run(seconds + 1.0)))
-    th.start()
-    time.sleep(1.0)  # skip start-up
-    r0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+    rig = tmp / "rig.yaml"
+    rig.write_text(f"rig: bench\ndevices:\n  tire_fr: {{kind: tire-serial, port: {link}, wheel: fr, rate: 3200}}\n")
+    rec = subprocess.Popen([*cli, "record", str(rig), "--out", str(out), "--quiet"], stdout=subprocess.DEVNULL)
+    while not out.exists():  # the CLI's imports and the drivers' start are not the recorder's load
+        time.sleep(0.05)
+    time.sleep(3.0)  # past the tire's 2 s hold: the accel topic is being written
+    c0, w0 = cpu_seconds(rec.pid), time.monotonic()
     time.sleep(seconds)
-    r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
-    th.join()
+    c1, w1 = cpu_seconds(rec.pid), time.monotonic()
+    rec.send_signal(2)  # SIGINT: a clean end, like Ctrl-C
+    rec.wait()
+    fake.kill()
     fake.wait()
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    return 100.0 * cpu / (w1 - w0), int(rec.drivers[0].stats()["samples"])
+    with out.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    topics = {c.id: c.topic for c in summary.channels.values()}
+    counts = {topics[i]: n for i, n in summary.statistics.channel_message_counts.items()}
+    return 100.0 * (c1 - c0) / (w1 - w0), counts.get("/tire/fr/accel", 0)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=5.0, help="recorder CPU measurement length")
+    ap.add_argument("--seconds", type=float, default=10.0, help="recorder CPU measurement length")
     args = ap.parse_args()
     stream = make_stream()
     with tempfile.TemporaryDirectory() as d:
@@ -181,14 +204,17 @@ def main() -> None:
         dec = bench_decoder(stream)
         path, records = bench_path(stream, tmp)
         bare = bench_bare_mcap(records, tmp)
+        fox = bench_foxglove(records, tmp)
         generic = bench_generic(records, tmp)
         cpu, samples = bench_recorder_cpu(args.seconds, tmp)
     print(f"frame-v1 decoder                       {dec:12,.0f} samples/s")
     print("whole tire path (decode+clock+encode+write, accel+raw topics)")
     print(f"                                       {path:12,.0f} samples/s")
     print(f"bare mcap writer, pre-encoded Imu      {bare:12,.0f} messages/s   path/bare = {path / bare:.2f}")
+    if fox is not None:
+        print(f"foxglove-sdk Rust writer, pre-encoded   {fox:12,.0f} messages/s   fox/bare = {fox / bare:.2f}")
     print(f"mcap-ros2-support generic serializer   {generic:12,.0f} messages/s   path/generic = {path / generic:.1f}x")
-    print(f"recorder at 3200 Hz through a pty      {cpu:11.1f} % of one core ({samples} samples recorded)")
+    print(f"sov record, one tire at 3200 Hz (pty)  {cpu:11.1f} % of one core ({samples} samples recorded)")
     print(f"  -> four tires at 3200 Hz need about {4 * 3200 / path * 100:.1f} % of a core for the tire path")
 
 

@@ -6,12 +6,18 @@ Prints:
   2. data-loader images/s (PairBatches: draft decode, crop, resize, normalise; 0 and 2
      worker processes) beside a bare PIL decode + resize of the same JPEG files;
   3. tactile windows/s of the loader for data.target signal vs residual (the per-window template split);
-  4. sampling windows/s: DDPM (all 1000 steps) vs DDIM (50 steps), untrained models of each config.
+  4. sampling windows/s: DDPM (all 1000 steps) vs DDIM (50 steps), untrained models of each config;
+  5. the trainer end to end (``sov train``'s loop: loader, noise, AdamW, EMA, logging, checkpoints) on the
+     dataset: samples/s and wall time of each stage of ``tiny`` with ``log_every: 20``, 4 epochs of the
+     VAE and the denoiser.
+
+``--part`` runs some of them (e.g. ``--part train fit`` for the training figures); run the script
+with ``PYTHONPATH`` set to another checkout to compare two versions of the trainer on the same data.
 
 The dataset is simulated once into benchmarks/out/ (default-scenario asphalt and gravel,
 1280x720 camera like the default rig) unless --dataset is given.
 
-Run: python benchmarks/bench_vtsyn.py [--dataset DIR] [--threads 2] [--steps 10]
+Run: python benchmarks/bench_vtsyn.py [--dataset DIR] [--threads 2] [--steps 10] [--part train fit ...]
 """
 
 from __future__ import annotations
@@ -173,32 +179,72 @@ def sample_rates(cfg: TrainerConfig, length: int, batch: int) -> dict[str, float
     return out
 
 
+def fit_rates(ds: Path, epochs: int) -> dict[str, float]:
+    """Samples/s of ``sov train``'s loop per stage (tiny, log_every 20, ``epochs`` of the VAE and the denoiser)."""
+    import tempfile
+
+    import yaml
+
+    from sovkit.vtsyn.training.api import train
+    from sovkit.vtsyn.training.config import packaged_config
+
+    cfg = yaml.safe_load(packaged_config("tiny").read_text())
+    for section in ("vae", "condition", "diffusion"):
+        cfg[section]["train"]["log_every"] = 20
+    cfg["vae"]["train"]["epochs"] = cfg["diffusion"]["train"]["epochs"] = epochs
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "tiny-bench.yaml"
+        path.write_text(yaml.safe_dump(cfg))
+        for stage in ("vae", "condition", "diffusion"):  # condition: one epoch, only because diffusion needs it
+            t0 = time.perf_counter()
+            r = train(stage, ds, str(path), Path(tmp) / "run", quiet=True)[stage]
+            out[f"{stage} ({r['steps']} steps) samples/s"] = r["samples_per_s"]
+            out[f"{stage} wall s"] = time.perf_counter() - t0
+    return out
+
+
+PARTS = ("train", "images", "windows", "sample", "fit")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", type=Path)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--steps", type=int, default=10, help="timed training steps per stage")
+    ap.add_argument("--fit-epochs", type=int, default=4, help="epochs of the VAE and the denoiser in part 'fit'")
+    ap.add_argument("--part", nargs="+", choices=PARTS, default=list(PARTS), help="what to measure (default all)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     np.random.seed(0)
-    print(f"torch {torch.__version__}, {args.threads} threads, device cpu")
-    for name in ("tiny", "paper"):
+    print(f"torch {torch.__version__}, {args.threads} threads, device cpu, sovkit from {Path(sovkit_file()).parent}")
+    for name in ("tiny", "paper") if "train" in args.part else ():
         cfg = load_config(name)[0]
         rates = train_rates(cfg, LENGTH[name], args.steps if name == "tiny" else max(2, args.steps // 3))
         print(f"train {name:5s} " + "  ".join(f"{k} {v:8.1f} samples/s" for k, v in rates.items()), flush=True)
     ds = args.dataset or dataset()
-    for name in ("tiny", "paper"):
+    for name in ("tiny", "paper") if "images" in args.part else ():
         d = load_config(name)[0].data
         rates = loader_rates(ds, d.image_size, d.crop_top)
         print(f"images {name:5s} {d.image_size}: " + "  ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()), flush=True)
-    rates = window_rates(ds)
-    print("windows (data.target): " + "  ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()), flush=True)
-    for name in ("tiny", "paper"):
+    if "windows" in args.part:
+        rates = window_rates(ds)
+        print("windows (data.target): " + "  ".join(f"{k} {v:7.1f}/s" for k, v in rates.items()), flush=True)
+    for name in ("tiny", "paper") if "sample" in args.part else ():
         rates = sample_rates(load_config(name)[0], LENGTH[name], 16)
         print(
             f"sample {name:5s} (batch 16) " + "  ".join(f"{k} {v:8.2f} windows/s" for k, v in rates.items()), flush=True
         )
+    if "fit" in args.part:
+        rates = fit_rates(ds, args.fit_epochs)
+        print("fit tiny (sov train loop): " + "  ".join(f"{k} {v:7.1f}" for k, v in rates.items()), flush=True)
+
+
+def sovkit_file() -> str:
+    import sovkit
+
+    return str(sovkit.__file__)
 
 
 if __name__ == "__main__":

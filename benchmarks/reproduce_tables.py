@@ -106,8 +106,10 @@ def resplit(ds: Path, test_logs: list[str]) -> None:
 def train(out: Path, ds: Path, config: str, log: Path) -> dict[str, float]:
     times: dict[str, float] = {}
     runs = out / "runs"
-    steps = [("vtsyn", ["train", "all", str(ds), "--config", config, "--out", str(runs / "vtsyn"), "-q"]),
-             ("classifier", ["train", "classifier", str(ds), "--config", config, "--out", str(runs / "clf"), "-q"])]
+    steps = [
+        ("vtsyn", ["train", "all", str(ds), "--config", config, "--out", str(runs / "vtsyn"), "-q"]),
+        ("classifier", ["train", "classifier", str(ds), "--config", config, "--out", str(runs / "clf"), "-q"]),
+    ]
     for kind in ("cgan", "cvae", "diffwave"):
         steps.append((kind, ["train", kind, str(ds), "--config", config, "--out", str(runs / kind),
                              "--condition-from", str(runs / "vtsyn"), "-q"]))  # fmt: skip
@@ -209,8 +211,13 @@ def _pairs(metric: str, est: dict[str, dict[str, Any]], sign: int) -> list[str]:
     return out
 
 
-def report(out: Path, results: dict[str, Any], times: dict[str, float], args: argparse.Namespace,
-           diag: dict[str, Any] | None = None) -> Path:
+def report(
+    out: Path,
+    results: dict[str, Any],
+    times: dict[str, float],
+    args: argparse.Namespace,
+    diag: dict[str, Any] | None = None,
+) -> Path:
     from sovkit.alignment.dataset import PairedDataset
     from sovkit.vtsyn.eval.tables import table_three_markdown, table_three_tstr_markdown, table_two_markdown
 

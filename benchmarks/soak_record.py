@@ -9,7 +9,8 @@ before its frames for 0.2 s (0.4), one CAN bus-off error frame (0.6), three slow
 
 Measures and prints (``--json``: one JSON object instead): the recorder child's RSS
 (``/proc/PID/status`` VmRSS every 10 s) at minute 5 (or the first sample of the second
-half on shorter runs) and at the end, its peak and its growth; per fault what the
+half on shorter runs) and at the end, its peak and its growth, with the C heap in use and
+free that the recorder itself reports in ``/diagnostics`` at those moments; per fault what the
 recorder counted; raw loss per device (serial bytes, NMEA sentences, CAN frames the fakes
 handed to the OS up to the log time of the device's newest raw record in the log, minus
 those in the log read with ``mcap``'s reader; what was sent after it, while the recording
@@ -17,6 +18,8 @@ was ending, is listed apart); the sizes of
 every list and the largest counter in the session summary. It asserts nothing.
 
 Run: python benchmarks/soak_record.py [--minutes 60] [--json] [--out-dir DIR]
+(an hour writes ~8.7 GB; on a machine shared with other jobs put DIR on a tmpfs, so that
+their disk traffic does not stall the recorder's fsyncs, and delete it after.)
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from typing import Any
 import numpy as np
 import yaml
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from PIL import Image
 
 from sovkit.acquisition.config import parse_rig
@@ -51,6 +55,7 @@ from sovkit.timebase import now_ns
 
 FAULTS = {"unplug": 0.2, "garbage": 0.4, "bus_off": 0.6, "slow_disk": 0.8}
 RSS_PERIOD_S = 10.0
+HEAP_KEYS = ("rss_bytes", "heap_in_use_bytes", "heap_free_bytes")
 
 
 def jpeg_folder(folder: Path, n: int = 30) -> int:
@@ -222,10 +227,19 @@ def run(minutes: float, out_dir: Path) -> dict[str, Any]:
     last = {"tire_fr": 0, "gnss": 0, "tire_fl": 0}  # log time of the device's newest raw record
     topic_device = {"/tire/fr/raw": "tire_fr", "/gnss/nmea": "gnss", "/tire/fl/raw": "tire_fl"}
     counts: dict[str, int] = {}
+    heap: list[tuple[float, dict[str, int]]] = []  # the recorder's own figures from /diagnostics
+    decode_diag = None
     with out.open("rb") as f:
         reader = make_reader(f)
-        for _, channel, message in reader.iter_messages():
+        for schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == "/diagnostics":
+                decode_diag = decode_diag or DecoderFactory().decoder_for("cdr", schema)
+                for st in decode_diag(message.data).status:
+                    if st.name == "sov: recorder":
+                        kv = {v.key: v.value for v in st.values}
+                        if "heap_in_use_bytes" in kv:
+                            heap.append((message.log_time / 1e9, {k: int(kv[k]) for k in HEAP_KEYS}))
             if channel.topic in topic_device:
                 dev = topic_device[channel.topic]
                 last[dev] = max(last[dev], message.log_time)
@@ -252,6 +266,11 @@ def run(minutes: float, out_dir: Path) -> dict[str, Any]:
     ref = min((p for p in rss if p[0] >= ref_t), key=lambda p: p[0], default=at(0))
     after = [k for t, k in rss if t >= ref[0]]
     peak_after = max(after, default=0)
+    heap_ref = heap_end = {}
+    if heap:
+        h0 = heap[0][0]
+        heap_ref = min(heap, key=lambda p: abs(p[0] - h0 - ref[0]))[1]
+        heap_end = heap[-1][1]
     fr, fl = devices.get("tire_fr", {}), devices.get("tire_fl", {})
     rec = devices.get("recorder", {})
     return {
@@ -278,6 +297,8 @@ def run(minutes: float, out_dir: Path) -> dict[str, Any]:
             "peak": round(max(k for _, k in rss) / 1024, 1) if rss else 0,
             "growth_pct": round(100 * (peak_after - ref[1]) / ref[1], 1) if ref[1] else None,
             "samples": len(rss),
+            **{f"{k.removesuffix('_bytes')}_reference": round(v / 2**20, 1) for k, v in heap_ref.items()},
+            **{f"{k.removesuffix('_bytes')}_end": round(v / 2**20, 1) for k, v in heap_end.items()},
         },
         "faults": {
             "unplug": {k: fr.get(k) for k in ("reconnects", "gaps", "samples_lost")},
@@ -318,6 +339,11 @@ def main() -> None:
         f"  RSS {r['reference']} MB at {r['reference_at_s']} s, {r['end']} MB at the end, peak {r['peak']} MB, "
         f"growth after the reference {r['growth_pct']} % ({r['samples']} samples)"
     )
+    if "heap_in_use_reference" in r:
+        print(
+            f"  C heap in use {r['heap_in_use_reference']} -> {r['heap_in_use_end']} MB, "
+            f"free {r['heap_free_reference']} -> {r['heap_free_end']} MB (the recorder's /diagnostics)"
+        )
     for name, outcome in res["faults"].items():
         print(f"  fault {name} at {FAULTS[name]:.0%}: {outcome}")
     print(f"  summary lists {res['summary_lists']}; largest counter {res['largest_counter']}")

@@ -72,6 +72,11 @@ class ClockFit:
         mapped = dev.astype(np.float64) * self.drift + self.offset_ns
         return self.host_ref + dev + np.rint(mapped).astype(np.int64)
 
+    def to_host_one(self, device_ns: int) -> int:
+        """:meth:`to_host` of one device time, without numpy (same float64 arithmetic and rounding)."""
+        dev = device_ns - self.dev_ref
+        return self.host_ref + dev + round(float(dev) * self.drift + self.offset_ns)
+
 
 class ClockModel:
     """Fit offset and drift of a device clock against host receive times.
@@ -190,7 +195,7 @@ class ClockModel:
             return self._reset(raw_ticks, host_ns, count=False)
         ticks, contiguous = self._unwrap(raw_ticks, host_ns)
         dev = (ticks - self._base_ticks) * self.tick_ns
-        residual = host_ns - int(self.fit.to_host(dev))
+        residual = host_ns - self.fit.to_host_one(dev)
         limit = self.max_stall_ns if contiguous else self.max_latency_ns
         if residual > limit or residual < -self.max_lead_ns:
             if self._late_run and self._follows_late(raw_ticks, host_ns):
@@ -216,7 +221,7 @@ class ClockModel:
             self._step = ticks - self._last_ticks
         self._last_raw, self._last_ticks, self._last_host = raw_ticks, ticks, host_ns
         self._add_point(dev, host_ns)
-        self.last_latency_ns = host_ns - int(self.fit.to_host(dev))
+        self.last_latency_ns = host_ns - self.fit.to_host_one(dev)
         return Observation(dev, self.segment, False)
 
     def counters(self) -> dict[str, float]:

@@ -36,6 +36,10 @@ PROVIDER: dict[str, tuple[str, str]] = {
     "foxglove": ("foxglove-sdk", "live"),
     "dask": ("dask", "cluster"),
     "distributed": ("distributed", "cluster"),
+    "fsspec": ("fsspec", "export"),
+    "s3fs": ("s3fs", "export"),
+    "datasets": ("datasets", "export"),
+    "webdataset": ("webdataset", "export"),
 }
 
 # what each user-facing job imports (the modules `require` checks before the job starts)
@@ -45,6 +49,7 @@ NEEDS: dict[str, tuple[str, ...]] = {
     "train": ("torch", "torchvision", "pytorch_fid", "pyarrow", "matplotlib", "PIL"),
     "live": ("foxglove",),
     "cluster": ("dask", "distributed", "pyarrow"),
+    "export": ("pyarrow", "fsspec", "datasets", "webdataset"),  # export; train from shards (s3fs: s3:// only)
 }
 NEEDS["demo"] = tuple(dict.fromkeys(NEEDS["sim"] + NEEDS["dataset"] + NEEDS["train"]))
 

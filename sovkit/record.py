@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 @dataclass(frozen=True, slots=True)
@@ -14,9 +15,8 @@ class TopicSpec:
     message_encoding: str = "cdr"
 
 
-@dataclass(frozen=True, slots=True)
-class Record:
-    """One encoded message.
+class Record(NamedTuple):
+    """One encoded message (an immutable named tuple: built once per sample, it must be cheap).
 
     ``log_time`` is the host receive time, ``publish_time`` the best estimate of when the
     sample was measured (both integer ns on the host timeline). ``sequence`` carries the

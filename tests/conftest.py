@@ -105,8 +105,9 @@ def tire_rig(port: Path, rate: float, **device: Any) -> dict[str, Any]:
 # SCHED_IDLE: it takes only the CPU that the real-time test and its processes leave, so a real-time
 # test sees the machine as if it ran alone. The rest are grouped by module (a module's fixtures are
 # made once), and the longest start first.
-LONGEST_FIRST = ("test_extras", "test_vtsyn_learning", "test_online", "test_alignment_wheel", "test_vtsyn_ddp",
-                 "test_eval_e2e", "test_alignment_sim", "test_alignment_store", "test_layout", "test_cli")  # fmt: skip
+LONGEST_FIRST = ("test_extras", "test_vtsyn_learning", "test_online", "test_alignment_wheel", "test_eval_e2e",
+                 "test_alignment_sim", "test_alignment_store", "test_vtsyn_ddp", "test_vtsyn_road", "test_cli",
+                 "test_dataset_stream", "test_layout")  # fmt: skip
 REALTIME_GROUP = "realtime"
 
 
@@ -130,7 +131,13 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: pytest.Item) -> None:
-    """Under xdist: normal priority for a real-time test, SCHED_IDLE (children too) for the others."""
+    """A ``cuda`` test skips without a CUDA device. Under xdist: normal priority for a real-time test,
+    SCHED_IDLE (children too) for the others."""
+    if item.get_closest_marker("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            pytest.skip("no CUDA device (torch.cuda.is_available() is false)")
     if "PYTEST_XDIST_WORKER" not in os.environ or not hasattr(os, "sched_setscheduler"):
         return
     policy = os.SCHED_OTHER if item.get_closest_marker("realtime") else os.SCHED_IDLE
@@ -177,4 +184,3 @@ def tmpfs(where: Path, size: str, why_skip: str = "") -> Iterator[Path]:
         yield where
     finally:
         subprocess.run(["umount", "-l", str(where)], check=False)
-

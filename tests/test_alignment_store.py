@@ -325,3 +325,20 @@ def test_a_dataset_without_speed_t0_says_to_align_again(short_logs: list[Path], 
     speeds = [condition_speed(r) for r in new.rows]
     assert all(np.isfinite(speeds)) and min(speeds) >= WindowParams().min_speed
     assert align_logs([a, b], ds, WindowParams(), SplitParams())["skipped"] == [str(a), str(b)]
+
+
+def test_a_local_cluster_starts_once_per_process_and_its_workers_keep_malloc_dynamic() -> None:
+    """A second call finds the `local:N` cluster running (no start-up), and its workers run without
+    Dask's MALLOC_TRIM_THRESHOLD_ (which fixes glibc's mmap threshold: 1.6x the CPU per log) but
+    with Dask's other settings (one BLAS thread)."""
+    pytest.importorskip("distributed", reason="the 'cluster' extra")
+    from sovkit.alignment import runner
+
+    try:
+        client, owned = runner._client("local:1")
+        again, _ = runner._client("local:1")
+        assert again is client and not owned
+        env = client.run(lambda: (os.environ.get("MALLOC_TRIM_THRESHOLD_"), os.environ.get("OMP_NUM_THREADS")))
+        assert list(env.values()) == [(None, "1")]
+    finally:
+        runner._close_clusters()

@@ -127,7 +127,8 @@ def test_a_samples_folder_scores_like_its_run(trained: dict[str, Path], evaluate
     assert mine["fid"]["value"] == pytest.approx(theirs["fid"]["value"], rel=1e-4)
     assert "table3_tstr" not in again["models"]["test"]  # no train-split samples: no train-on-synthetic row
     assert again["models"]["test"]["table3"]["accuracy"]["value"] == pytest.approx(
-        results["models"]["cvae"]["table3"]["accuracy"]["value"])  # the paper's protocol needs test windows only
+        results["models"]["cvae"]["table3"]["accuracy"]["value"]
+    )  # the paper's protocol needs test windows only
 
 
 def test_table3_follows_the_papers_protocol(trained: dict[str, Path], tmp_path: Path) -> None:
@@ -165,6 +166,23 @@ def _confusion(y: np.ndarray, p: np.ndarray, n: int) -> list[list[int]]:
     m = np.zeros((n, n), np.int64)
     np.add.at(m, (y, p), 1)
     return m.tolist()
+
+
+def test_vtsyn_image_features_are_computed_once_per_split(
+    trained: dict[str, Path], evaluated: tuple[dict[str, Any], Path]
+) -> None:
+    """Its synthesis, the nearest-neighbour baseline and the shuffled control share one pass per split."""
+    import torch
+
+    from sovkit.alignment.dataset import PairedDataset
+    from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+
+    assert evaluated[0]["feature_cache"] == {"runs": 1, "computed": 2, "reused": 4}
+    ds = PairedDataset(trained["ds"], "test")
+    paths = [trained["ds"] / str(ds.rows[j]["image"]) for j in ds.indices[:40]]
+    syn = Synthesizer.from_run(trained["vtsyn"])
+    parallel, serial = syn.features(paths, batch=32, workers=1), syn.features(paths, batch=32, workers=0)
+    assert parallel.shape == (40, syn.cfg.condition.dim) and torch.equal(parallel, serial)  # 2 batches, 1 worker
 
 
 def test_evaluate_overrides_the_sampler_and_reports_normalised_rmse(trained: dict[str, Path]) -> None:

@@ -159,8 +159,8 @@ def test_vtsyn_by_role() -> None:
                    "errors.py", "demo.py"}  # fmt: skip
     roles = {"models": {"vae", "unet1d", "condition", "layers", "diffusion", "template", "texture"},
              "training": {"config", "data", "objectives", "loop", "stages", "cache", "distributed", "checkpoint",
-                          "rundir", "api", "transform"},
-             "sampling": {"synthesizer", "samples"}, "live": {"model", "worker"}}  # fmt: skip
+                          "rundir", "api", "transform", "stream"},
+             "sampling": {"synthesizer", "samples", "cache"}, "live": {"model", "worker"}}  # fmt: skip
     for role, expected in roles.items():
         assert {p.stem for p in (vtsyn / role).glob("*.py")} - {"__init__"} == expected, role
 

@@ -102,7 +102,9 @@ def test_a_port_that_hangs_up_on_the_first_read_is_reopened_with_growing_delays(
     gaps = np.diff(d.opened)
     for i, gap in enumerate(gaps[:5]):  # a wait only ever lasts longer than asked on a busy machine
         assert gap >= 0.9 * 0.05 * 2**i, (i, gaps)
-    assert link.disconnects >= n - 1 and link.reconnects >= n - 1
+    # every open after the first was a hang-up and a reconnect; the last one may still be in flight
+    # at the stop (the device saw the open before the link counted it)
+    assert link.disconnects >= n - 2 and link.reconnects >= n - 2, (n, link.disconnects, link.reconnects)
 
 
 @pytest.mark.realtime

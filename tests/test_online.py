@@ -241,7 +241,7 @@ def test_record_predict_on_the_fake_rig_in_real_time(trained: dict[str, Path], t
     assert v["n all"] == len(live["score"]) and "freq_ssim all" in v
     for log in (plain, live):  # the writer shed nothing; the tire and the GNSS lost nothing
         d = log["summary"]
-        assert d["recorder"]["dropped"] == 0
+        assert d["recorder"]["dropped"] == 0 and d["recorder"]["heap_in_use_bytes"] > 0  # and its memory reported
         assert d["tire_fr"]["samples_lost"] == d["tire_fr"]["gaps"] == d["gnss"]["epochs_missed"] == 0
     for log in (plain, live):  # every sample of the 500 Hz tire from before the start (the pty's backlog,
         t = log["tire_stamps"]  # which grows with the time to open: ~1 s plain, more with --predict) to the end

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import yaml
 
@@ -18,9 +20,11 @@ from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.registry import decoder, msgdef
 from sovkit.sim.rig import sim_rig
 from sovkit.sim.scenario import parse_scenario
+from sovkit.sim.simulate import DEFAULT_T0_NS
 from sovkit.sim.truth import read_truth
 from sovkit.tools.cli import main
 from sovkit.tools.info import log_info
+from tests.resim_data import resimulated
 
 T0 = 1_750_000_000_123_000_000
 SCENARIO: dict[str, Any] = {
@@ -75,7 +79,7 @@ def test_topics_and_schemas_are_those_the_real_drivers_declare(drive: dict[str, 
         assert schema.encoding == "ros2msg" and schema.data.decode() == msgdef(schema.name), topic
     meta = drive["contents"].metadata
     assert meta["sov_session"]["rig"] == "sim-test-drive"
-    assert json.loads(meta["sov_session"]["devices"])["front"]["device"] == f"sim:{drive['scenario']}"
+    assert json.loads(meta["sov_session"]["devices"])["front"]["device"] == f"sim:{drive['scenario'].name}"
     assert meta["sov_sim"]["t0_ns"] == str(T0)
     assert {a.name for a in drive["contents"].attachments} == {"rig.yaml", "scenario.yaml"}
     info = log_info(drive["path"])
@@ -180,3 +184,32 @@ def test_default_scenario_when_none_is_given(tmp_path: Path, capsys: pytest.Capt
     info = log_info(out)
     assert info.session["rig"] == "sim-campus-loop"
     assert {t.topic for t in info.topics} >= {"/tire/fr/accel", "/gnss/fix", "/camera/front/image/compressed"}
+
+
+def _metadata(path: Path) -> dict[str, dict[str, str]]:
+    reader = LogReader(path)
+    for _ in reader.messages([]):  # reads every record, keeps no message
+        pass
+    return reader.contents.metadata
+
+
+def test_a_scenario_simulated_again_gives_the_same_log_and_keeps_its_splits(
+    tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    """Issue 32 item 5: by default the start time is fixed, not the wall clock; ``--t0-ns now`` stamps it."""
+    root = resimulated(tmp_path_factory)  # one scenario, two folders, simulated twice with the defaults
+    a, b = (root / run / "drive.mcap" for run in "ab")
+    assert a.read_bytes() == b.read_bytes()  # GNSS epoch grid, chunks, metadata, header: every byte
+    ta, tb = (pq.read_table(root / run / "ds" / "index.parquet") for run in "ab")
+    splits = ta.column("split").to_pylist()
+    assert ta.num_rows > 10 and len(set(splits) - {"excluded"}) >= 2
+    assert splits == tb.column("split").to_pylist()
+    assert ta.column("source_sha256").to_pylist() == tb.column("source_sha256").to_pylist()
+    meta = _metadata(a)
+    assert meta["sov_sim"]["t0_ns"] == str(DEFAULT_T0_NS) and meta["sov_session"]["host"] == "simulated"
+    before = time.time_ns()
+    now = tmp_path / "now.mcap"
+    scenario = str(root / "a" / "resim.yaml")
+    assert main(["simulate", scenario, "--out", str(now), "--duration", "1", "--t0-ns", "now", "-q"]) == 0
+    t0 = int(_metadata(now)["sov_sim"]["t0_ns"])
+    assert before - 1_000_000 <= t0 <= time.time_ns()

@@ -1,4 +1,5 @@
-"""`sov train --nproc 2` (torchrun, gloo on CPU) against one process at the same global batch.
+"""`sov train --nnodes 2` (two torchrun launchers on 127.0.0.1, c10d rendezvous, gloo on CPU, one
+process each) against one process at the same global batch, then resumed on one node.
 
 Why the first step agrees to float rounding: the VAE's BatchNorms are SyncBatchNorm1d
 (statistics of the global batch, all-reduced; torch's SyncBatchNorm refuses CPU tensors),
@@ -23,7 +24,9 @@ Measured here: 1.3e-5 of the distance the one-process run moved.
 
 from __future__ import annotations
 
+import argparse
 import json
+import socket
 import subprocess
 from pathlib import Path
 
@@ -45,29 +48,42 @@ vae:
 """
 
 
-def _train(ds: Path, cfg: Path, out: Path, nproc: int, steps: int = 4) -> tuple[list[float], dict[str, object]]:
-    proc = subprocess.run(
-        sov_cmd(
-            "train",
-            "vae",
-            str(ds),
-            "--config",
-            str(cfg),
-            "--out",
-            str(out),
-            "--nproc",
-            str(nproc),
-            "--stop-after",
-            str(steps),
-            "-q",
-        ),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr
-    losses = [json.loads(x)["loss"] for x in (out / "losses.jsonl").read_text().splitlines()]
-    return losses, json.loads((out / "run.json").read_text())["stages"]["vae"]
+def _losses(out: Path) -> list[float]:
+    return [json.loads(x)["loss"] for x in (out / "losses.jsonl").read_text().splitlines()]
+
+
+def _stage(out: Path) -> dict[str, object]:
+    info: dict[str, object] = json.loads((out / "run.json").read_text())["stages"]["vae"]
+    return info
+
+
+def _args(ds: Path, cfg: Path, out: Path, steps: int, *more: str) -> list[str]:
+    return sov_cmd("train", "vae", str(ds), "--config", str(cfg), "--out", str(out), "--stop-after", str(steps), "-q",
+                   *more)  # fmt: skip
+
+
+def _train(ds: Path, cfg: Path, out: Path, steps: int = 4, *more: str) -> tuple[list[float], dict[str, object]]:
+    """One process, in this one (``sov train`` without torchrun: no process group, no torch import to pay)."""
+    from sovkit.tools.cli import main
+
+    assert main(_args(ds, cfg, out, steps, *more)[3:]) == 0
+    return _losses(out), _stage(out)
+
+
+def _two_nodes(ds: Path, cfg: Path, out: Path, steps: int) -> list[subprocess.Popen[str]]:
+    """Two launcher processes, as on two nodes: torchrun's c10d rendezvous on 127.0.0.1, one process each."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return [subprocess.Popen(_args(ds, cfg, out, steps, "--nnodes", "2", "--node-rank", str(k), "--rdzv-endpoint",
+                                   f"127.0.0.1:{port}", "--rdzv-id", f"test-{port}"),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for k in (0, 1)]  # fmt: skip
+
+
+def _wait(nodes: list[subprocess.Popen[str]]) -> None:
+    for node in nodes:
+        _, err = node.communicate(timeout=600)
+        assert node.returncode == 0, err
 
 
 def _params(out: Path) -> torch.Tensor:
@@ -86,26 +102,61 @@ def _params(out: Path) -> torch.Tensor:
 
 
 @pytest.mark.timeout(900)
-def test_two_processes_match_one_at_the_same_global_batch(tmp_path_factory: pytest.TempPathFactory) -> None:
+def test_two_nodes_match_one_process_at_the_same_global_batch_and_resume_on_one(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> None:
+    """The two-node run (2 x 1 process) stops after 2 steps and is resumed on one node for steps 3-4."""
     tmp = tmp_path_factory.mktemp("ddp")
     ds = make_dataset(tmp_path_factory.getbasetemp() / "vtsyn-data", 5)
     cfg = tmp / "ddp.yaml"
     cfg.write_text(CONFIG)
-    one, info1 = _train(ds, cfg, tmp / "one", 1)
-    two, info2 = _train(ds, cfg, tmp / "two", 2)
+    half = tmp / "half.yaml"
+    half.write_text(CONFIG.replace("batch_size: 32", "batch_size: 16"))
+    nodes = _two_nodes(ds, cfg, tmp / "two", 2)
+    try:
+        one, info1 = _train(ds, cfg, tmp / "one")  # meanwhile, the one-process reference and the control
+        _train(ds, half, tmp / "half", 4)
+        _wait(nodes)
+    finally:
+        for node in nodes:
+            if node.poll() is None:
+                node.kill()
+    info2 = _stage(tmp / "two")
+    assert info2["world_size"] == 2 and info1["world_size"] == 1
+    sums = info2["param_checksums"]
+    assert isinstance(sums, list) and len(sums) == 2 and sums[0] == sums[1]  # the ranks' parameters are in sync
+    assert len(_losses(tmp / "two")) == 2  # rank 0 alone logs and writes ...
+    assert sorted(p.name for p in (tmp / "two" / "checkpoints").iterdir()) == ["vae.pt"]  # ... one checkpoint
+    two, info3 = _train(ds, cfg, tmp / "two", 4, "--resume")  # on one node, one process
+    assert info3["world_size"] == 1 and info3["steps"] == 4
     assert len(one) == len(two) == 4
     assert two[0] == pytest.approx(one[0], rel=1e-5)
     for k in range(1, 4):
         moved_loss = abs(one[k] - one[0])
         assert abs(two[k] - one[k]) < 2e-2 * moved_loss, (k, one, two)
-    assert info2["world_size"] == 2 and info1["world_size"] == 1
-    sums = info2["param_checksums"]
-    assert isinstance(sums, list) and len(sums) == 2 and sums[0] == sums[1]  # the ranks' parameters are in sync
-    half = tmp / "half.yaml"
-    half.write_text(CONFIG.replace("batch_size: 32", "batch_size: 16"))
-    _train(ds, half, tmp / "half", 1)
     p1, p2, broken = _params(tmp / "one"), _params(tmp / "two"), _params(tmp / "half")
     apart = float((p2 - p1).norm())
     wrong = float((broken - p1).norm())
     assert wrong > 0.1, wrong  # the half-batch run does train differently (measured ~1)
     assert apart < 0.1 * wrong, (apart, wrong)
+
+
+def test_launch_lines() -> None:
+    """``--nproc N`` on one node is torchrun --standalone; ``--nnodes`` a c10d rendezvous; launch options stay out."""
+    from sovkit.errors import ConfigError
+    from sovkit.tools.cmd_train import torchrun_command
+
+    def line(*argv: str, **opts: object) -> list[str]:
+        args = {"nproc": 1, "nnodes": 1, "node_rank": 0, "rdzv_endpoint": None, "rdzv_id": "sov-train", **opts}
+        return torchrun_command(argparse.Namespace(**args), ["train", "vae", "ds", *argv, "--out", "r"])
+
+    tail = ["-m", "sovkit.tools.cli", "train", "vae", "ds", "--out", "r"]
+    assert line("--nproc", "4", nproc=4)[3:] == ["--nproc-per-node=4", "--standalone", *tail]
+    many = line("--nnodes=2", "--node-rank", "1", "--rdzv-endpoint", "h:29400", nnodes=2, node_rank=1,
+                rdzv_endpoint="h:29400")  # fmt: skip
+    assert many[3:] == ["--nproc-per-node=1", "--nnodes=2", "--node-rank=1", "--rdzv-backend=c10d",
+                        "--rdzv-endpoint=h:29400", "--rdzv-id=sov-train", *tail]  # fmt: skip
+    with pytest.raises(ConfigError, match="--rdzv-endpoint HOST:PORT"):
+        line(nnodes=2)
+    with pytest.raises(ConfigError, match=r"--node-rank 2: need 0\.\.1"):
+        line(nnodes=2, node_rank=2, rdzv_endpoint="h:1")

@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
+import io
 import os
 import resource
 import subprocess
 import sys
 import textwrap
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from mcap_ros2.decoder import DecoderFactory
 
+from sovkit.acquisition.mcap_chunks import ChunkedWriter
 from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.writer import LogWriter
 from sovkit.errors import LogExistsError
@@ -123,3 +128,36 @@ def test_disk_full_is_a_clear_error_and_keeps_what_was_flushed(tmp_path: Path) -
     assert [m.sequence for m in got] == list(range(len(got)))
     assert os.path.getsize(path) <= 200_000
     assert resource.getrlimit(resource.RLIMIT_FSIZE)  # parent unaffected
+
+
+def _many_chunks(out: io.BytesIO, n: int, writer: type) -> int:
+    """Write ``n`` one-message chunks; the traced bytes the writer holds after them (its indexes)."""
+    w = writer(out, chunk_size=1, compression=CompressionType.NONE if writer is McapWriter else "")
+    w.start(profile="ros2", library="test")
+    ch = w.register_channel("/t", "cdr", w.register_schema("s", "ros2msg", b""))
+    ch2 = w.register_channel("/u", "cdr", w.register_schema("s2", "ros2msg", b""))
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for i in range(n):
+        w.add_message(ch if i % 3 else ch2, T0 + i, b"x" * 32, T0 + i, i)
+    held = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    w.finish()
+    return held
+
+
+def test_chunk_indexes_are_kept_packed_and_the_summary_is_unchanged(tmp_path: Path) -> None:
+    """A long drive closes thousands of chunks: their indexes must not grow the recorder's memory by objects."""
+    plain, packed = io.BytesIO(), io.BytesIO()
+    held_plain = _many_chunks(plain, 400, McapWriter)  # mcap's own writer keeps a ChunkIndex object a chunk
+    held_packed = _many_chunks(packed, 400, ChunkedWriter)
+    assert packed.getvalue() == plain.getvalue()  # byte-identical file, summary included
+    assert held_packed < 0.5 * held_plain, (held_packed, held_plain)
+    summary = make_reader(io.BytesIO(packed.getvalue())).get_summary()
+    assert summary is not None and len(summary.chunk_indexes) == 400
+
+    records = write_log(tmp_path / "a.mcap", n=300, chunk_size=256)  # the recorder's writer packs too
+    with (tmp_path / "a.mcap").open("rb") as f:
+        reader = make_reader(f)
+        assert len(reader.get_summary().chunk_indexes) > 10
+        assert [m.data for _, _, m in reader.iter_messages()] == [r.data for r in records]

@@ -29,6 +29,7 @@ from sovkit.acquisition.config import RigConfig, check_environment
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.guard import RESERVE_BYTES, DiskGuard, DiskState, FreeSpace, Reserve, statvfs_free
+from sovkit.acquisition.heap import TRIM_PERIOD_S, heap_stats, trim
 from sovkit.acquisition.labels import SPEC as LABEL_SPEC
 from sovkit.acquisition.labels import label_record
 from sovkit.acquisition.live import RecordListener
@@ -321,6 +322,7 @@ class Recorder:
         previous: dict[str, dict[str, Any]] = {}
         next_diag = start + self.diagnostics_period_ns
         diag_seq = 0
+        next_trim = start + int(TRIM_PERIOD_S * 1e9)
         self._on_tick = on_tick
         try:
             if on_start is not None:
@@ -335,6 +337,9 @@ class Recorder:
                     self.queue.put((diagnostics_record(t, stats, previous, diag_seq),))
                     previous, diag_seq = stats, diag_seq + 1
                     next_diag += self.diagnostics_period_ns
+                    if t >= next_trim:
+                        trim()  # freed frames and chunk buffers back to the system: the RSS stays flat
+                        next_trim = t + int(TRIM_PERIOD_S * 1e9)
                     if self.guard.state.stop:
                         self.request_stop("disk guard")
                     self._tick(t)
@@ -497,6 +502,7 @@ class Recorder:
             "part": s.current.index if s is not None else 0,
             "disk_free_bytes": disk.free_bytes,
             "disk_minutes_left": round(disk.minutes_left, 1) if disk.minutes_left is not None else "",
+            **heap_stats(),
         }
         if disk.warning:
             rec["warning"] = disk.warning

@@ -16,6 +16,10 @@ slowest recent flush, halved at every later flush) plus 50 ms, at most half of
 forced by the age of raw data come at most twice per ``flush_seconds`` (plus the one right
 after a flush that took longer than that).
 
+The chunk indexes the summary needs are kept encoded (``mcap_chunks.PackedChunkIndexes``,
+about 230 bytes a chunk instead of a ~620-byte object): a long drive closes two or more
+chunks a second, and the writer's memory must stay flat.
+
 Test hooks: ``write_delay`` (seconds per written message, also ``output.write_delay`` in a
 rig) makes the writer artificially slow, to exercise the recorder's shedding;
 ``fsync_delays`` (``output.fsync_delays``) adds ``fsync_delays[n]`` seconds to the n-th
@@ -28,6 +32,7 @@ import contextlib
 import errno
 import os
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -35,14 +40,19 @@ from typing import IO
 
 from mcap.well_known import SchemaEncoding
 from mcap.writer import CompressionType
-from mcap.writer import Writer as McapWriter
 
 from sovkit import __version__
+from sovkit.acquisition.mcap_chunks import ChunkedWriter
 from sovkit.errors import ConfigError, LogExistsError, SchemaError, SovError
 from sovkit.record import Record, TopicSpec
 from sovkit.schemas.registry import msgdef
 
-COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+COMPRESSION = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}  # for mcap's Writer
+CHUNK_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}  # the same, for ChunkedWriter
 PROFILE = "ros2"
 FLUSH_SLACK_NS = 50_000_000  # added to the flush estimate
 FLUSH_DECAY = 0.5  # the estimate falls to this fraction at each faster flush
@@ -94,10 +104,11 @@ class LogWriter:
             with contextlib.suppress(OSError):
                 self.path.unlink()
             raise WriteError(f"{self.path}: cannot sync its directory ({exc.strerror})") from exc
-        self._mcap = McapWriter(self._file, chunk_size=chunk_size, compression=COMPRESSION[compression])
+        self._mcap = ChunkedWriter(self._file, chunk_size=chunk_size, compression=CHUNK_COMPRESSION[compression])
         self._mcap.start(profile=PROFILE, library=f"sovkit {__version__}")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._topics: dict[int, str] = {}  # channel id -> topic
         self.flush_ns = int(flush_seconds * 1e9)
         self.write_delay = write_delay
         self.durable = durable
@@ -131,6 +142,7 @@ class LogWriter:
             self._schemas[spec.schema_name] = schema_id
         channel = self._mcap.register_channel(spec.topic, spec.message_encoding, schema_id)
         self._channels[spec.topic] = channel
+        self._topics[channel] = spec.topic
         return channel
 
     # data -----------------------------------------------------------------------------
@@ -140,29 +152,47 @@ class LogWriter:
         self.write_many((record,))
 
     def write_many(self, records: Iterable[Record]) -> None:
-        """Write records; the topic must be registered. Raises WriteError on I/O failure."""
+        """Write records; the topic must be registered. Raises WriteError on I/O failure.
+
+        The batch goes to the MCAP writer in one call (its message path is vectorised, see
+        :mod:`.mcap_chunks`); counts are per batch.
+        """
         if self.failed:
             raise WriteError(f"{self.path}: not writable after an earlier failure ({self.failed})")
+        batch = records if isinstance(records, list | tuple) else list(records)
+        if not batch:
+            return
         channels = self._channels
-        counts = self.topic_counts
-        durable = self.durable
-        add = self._mcap.add_message
-        n = 0
         try:
-            for r in records:
-                add(channels[r.topic], r.log_time, r.data, r.publish_time, r.sequence)
-                counts[r.topic] = counts.get(r.topic, 0) + 1
-                n += 1
-                if durable is not None and self.unflushed_since is None and durable(r.topic):
-                    self.unflushed_since = r.log_time
+            chans = [channels[r.topic] for r in batch]
         except KeyError as exc:
             raise SchemaError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
+        durable = self.durable
+        if durable is not None and self.unflushed_since is None:
+            self.unflushed_since = next((r.log_time for r in batch if durable(r.topic)), None)
+        mcap = self._mcap
+        try:
+            mcap.add_messages(
+                chans,
+                [r.log_time for r in batch],
+                [r.publish_time for r in batch],
+                [r.sequence for r in batch],
+                [r.data for r in batch],
+            )
         except OSError as exc:
-            self.messages += n
+            self._count(chans[: mcap.added])
             self._fail(exc)
-        self.messages += n
+        self._count(chans)
         if self.write_delay:
-            time.sleep(self.write_delay * n)
+            time.sleep(self.write_delay * len(batch))
+
+    def _count(self, chans: list[int]) -> None:
+        """Add written messages (by channel id) to the per-topic counts."""
+        counts, topics = self.topic_counts, self._topics
+        for ch, k in Counter(chans).items():
+            topic = topics[ch]
+            counts[topic] = counts.get(topic, 0) + k
+        self.messages += len(chans)
 
     def maybe_flush(self, now_ns: int) -> bool:
         """Close the open chunk and fsync when due; True when it flushed.
@@ -194,7 +224,7 @@ class LogWriter:
         """Close the open chunk, write it and fsync the file."""
         t = time.perf_counter()
         try:
-            self._mcap.flush()  # type: ignore[no-untyped-call]
+            self._mcap.flush()
             os.fsync(self._file.fileno())
             if self.flushes < len(self.fsync_delays):
                 time.sleep(self.fsync_delays[self.flushes])  # test hook: a slow fsync
@@ -263,7 +293,7 @@ class LogWriter:
         self.finished = True
         try:
             if not self.failed:
-                self._mcap.finish()  # type: ignore[no-untyped-call]
+                self._mcap.finish()
                 self._file.flush()
                 os.fsync(self._file.fileno())
                 self.final_size = self.flushed_offset = self._file.tell()

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from sovkit.alignment.mcap_fast import MSG_HEADER_SIZE, _lengths, _Reader, walk
+from sovkit.alignment.mcap_fast import _lengths, _Reader, walk
+from sovkit.schemas.mcap_layout import MSG_HEADER_SIZE
 
 
 class _Picker(_Reader):
@@ -27,7 +28,28 @@ class _Picker(_Reader):
         self.seen = 0
         self.picked: list[tuple[int, bytes]] = []
 
-    def _add(self, ch: int, records: bytes, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
+    def chunk(self, records: bytes, index: dict[int, npt.NDArray[np.uint64]]) -> None:
+        """Where every channel of the chunk is known, only the topic's index entries are read.
+
+        The full walk (super) is needed only where the chunk may bring a channel record that
+        its own messages use; here that is a chunk with a channel not seen before.
+        """
+        if not index or any(ch not in self.channels for ch in index):
+            super().chunk(records, index)
+            return
+        buf = np.frombuffer(records, dtype=np.uint8)
+        for ch, off in index.items():
+            if ch in self.keep:
+                self._add(ch, records, buf, np.sort(off.astype(np.int64)))
+
+    def _add(
+        self,
+        ch: int,
+        records: bytes,
+        buf: npt.NDArray[np.uint8],
+        off: npt.NDArray[np.int64],
+        lengths: npt.NDArray[np.int64] | None = None,
+    ) -> None:
         first, n = self.seen, len(off)
         self.seen += n
         lo, hi = np.searchsorted(self.numbers, [first, first + n])
@@ -35,7 +57,7 @@ class _Picker(_Reader):
             return
         local = self.numbers[lo:hi] - first
         sel = off[local]
-        sizes = _lengths(buf, sel) - (MSG_HEADER_SIZE - 9)
+        sizes = (_lengths(buf, sel) if lengths is None else lengths[local]) - (MSG_HEADER_SIZE - 9)
         for k, a, size in zip(self.numbers[lo:hi].tolist(), sel.tolist(), sizes.tolist(), strict=True):
             self.picked.append((k, records[a + MSG_HEADER_SIZE : a + MSG_HEADER_SIZE + size]))
 

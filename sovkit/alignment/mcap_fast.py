@@ -31,31 +31,25 @@ from mcap.records import Channel, Metadata, Schema
 
 from sovkit.errors import LogFormatError
 from sovkit.schemas.cdr_layout import cdr_dtype
-
-MAGIC = b"\x89MCAP0\r\n"
-MSG_HEADER = np.dtype(
-    [
-        ("opcode", "u1"),
-        ("length", "<u8"),
-        ("channel", "<u2"),
-        ("sequence", "<u4"),
-        ("log_time", "<u8"),
-        ("publish_time", "<u8"),
-    ]
-)  # packed: 31 bytes
-MSG_HEADER_SIZE = MSG_HEADER.itemsize
+from sovkit.schemas.mcap_layout import MAGIC, MSG_HEADER, MSG_HEADER_SIZE
 
 
-def _gather(records: bytes, starts: list[int], size: int) -> npt.NDArray[np.uint8]:
-    """Rows of ``size`` bytes at ``starts`` (slicing + one join beats numpy fancy indexing)."""
-    joined = b"".join([records[a : a + size] for a in starts])
-    return np.frombuffer(joined, dtype=np.uint8).reshape(len(starts), size)
+def _bytewise(buf: npt.NDArray[np.uint8], dtype: npt.DTypeLike) -> np.ndarray:
+    """A view of ``buf`` whose element i is the ``dtype`` value starting at byte i (no copy).
+
+    Gathering a field of many records at their byte offsets is then one fancy index (the
+    reads are unaligned, which numpy handles), instead of gathering bytes and viewing them.
+    """
+    dt = np.dtype(dtype)
+    n = len(buf) - dt.itemsize + 1
+    if n <= 0:
+        return np.zeros(0, dtype=dt)
+    return np.ndarray((n,), dtype=dt, buffer=buf, strides=(1,))
 
 
 def _lengths(buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """The u64 record length after each message's opcode."""
-    raw = buf[(offsets + 1)[:, None] + np.arange(8)]
-    out: npt.NDArray[np.int64] = raw.view("<u8").ravel().astype(np.int64)
+    out: npt.NDArray[np.int64] = _bytewise(buf, "<u8")[offsets + 1].astype(np.int64)
     return out
 
 
@@ -132,9 +126,9 @@ def _cat(parts: list[Any], dtype: Any) -> Any:
     return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
 
 
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
+def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
     if compression == "":
-        return data
+        return bytes(data)
     if compression == "zstd":
         return bytes(zstandard.ZstdDecompressor().decompress(data, max_output_size=size))
     if compression == "lz4":
@@ -183,37 +177,44 @@ class _Reader:
             self._scan(records, 0, len(records))
             return
         buf = np.frombuffer(records, dtype=np.uint8)
-        offsets = np.sort(np.concatenate(list(index.values()))).astype(np.int64)
-        ends = offsets + 9 + _lengths(buf, offsets)
+        offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
+        lengths = {ch: _lengths(buf, off) for ch, off in offs.items()}  # read once, also for _add
+        offsets = np.concatenate(list(offs.values()))
+        order = np.argsort(offsets, kind="stable")
+        offsets = offsets[order]
+        ends = offsets + 9 + np.concatenate(list(lengths.values()))[order]
         # non-message records (schemas, channels) sit in the gaps between indexed messages
         starts = np.concatenate(([0], ends))
         stops = np.concatenate((offsets, [len(records)]))
         gap = stops > starts
         for a, b in zip(starts[gap].tolist(), stops[gap].tolist(), strict=True):
             self._scan(records, a, b)
-        for ch, off in index.items():
+        for ch, off in offs.items():
             if ch in self.keep:
-                self._add(ch, records, buf, np.sort(off.astype(np.int64)))
+                self._add(ch, records, buf, off, lengths[ch])
 
-    def _add(self, ch: int, records: bytes, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
+    def _add(
+        self,
+        ch: int,
+        records: bytes,
+        buf: npt.NDArray[np.uint8],
+        off: npt.NDArray[np.int64],
+        lengths: npt.NDArray[np.int64] | None = None,
+    ) -> None:
+        """Take the messages of channel ``ch`` at ``off`` (sorted), of record ``lengths`` if known."""
         p = self.parts[ch]
         if ch in self.headers_only:
-            hdr = _gather(records, off.tolist(), MSG_HEADER_SIZE).view(MSG_HEADER).ravel()
-            p.log.append(hdr["log_time"].astype(np.int64))
-            p.pub.append(hdr["publish_time"].astype(np.int64))
-            p.seq.append(hdr["sequence"].astype(np.uint32))
+            self._headers(p, buf, off)
             return
-        lengths = _lengths(buf, off)
+        if lengths is None:
+            lengths = _lengths(buf, off)
         length = int(lengths[0]) if len(lengths) else 0
         size = length - (MSG_HEADER_SIZE - 9)
         if p.blobs or not np.all(lengths == length) or (p.sizes and size not in p.sizes):
             if p.runs:  # the topic turned out variable: convert what we have
                 self._runs_to_blobs(p)
-            hdr = _gather(records, off.tolist(), MSG_HEADER_SIZE).view(MSG_HEADER).ravel()
-            p.log.append(hdr["log_time"].astype(np.int64))
-            p.pub.append(hdr["publish_time"].astype(np.int64))
-            p.seq.append(hdr["sequence"].astype(np.uint32))
-            sizes = hdr["length"].astype(np.int64) - (MSG_HEADER_SIZE - 9)
+            self._headers(p, buf, off)
+            sizes = lengths - (MSG_HEADER_SIZE - 9)
             start = off + MSG_HEADER_SIZE
             p.blobs.extend(records[a : a + n] for a, n in zip(start.tolist(), sizes.tolist(), strict=True))
             return
@@ -224,10 +225,9 @@ class _Reader:
         bounds = np.concatenate(([0], breaks, [len(off)]))
         starts = off[bounds[:-1]].tolist()
         stops = (off[bounds[1:] - 1] + rec).tolist()
-        runs = [records[a:b] for a, b in zip(starts, stops, strict=True)]
         names = self.fields.get(self.keep[ch])
         if names is None:
-            p.runs.extend(runs)
+            p.runs.extend(records[a:b] for a, b in zip(starts, stops, strict=True))
             p.count += len(off)
             return
         # decode the asked fields per chunk: only they are kept (cache-sized copies)
@@ -235,12 +235,21 @@ class _Reader:
             schema = self.schemas.get(self.channels[ch].schema_id)
             sample = records[starts[0] + MSG_HEADER_SIZE : starts[0] + rec]
             p.dtype = _columns_dtype(cdr_dtype(schema.name if schema else "", sample), names, rec)
-        arr = np.frombuffer(b"".join(runs), dtype=p.dtype)
+        # one join of the runs and strided field copies beat gathering each field at its offsets
+        arr = np.frombuffer(b"".join([records[a:b] for a, b in zip(starts, stops, strict=True)]), dtype=p.dtype)
         p.log.append(arr["log_time"].astype(np.int64))
         p.pub.append(arr["publish_time"].astype(np.int64))
         p.seq.append(arr["sequence"].astype(np.uint32))
         for name in names:
             p.columns.setdefault(name, []).append(arr[name].copy())
+
+    @staticmethod
+    def _headers(p: _Parts, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
+        """Log time, publish time and sequence of the messages at ``off`` (the fixed 31-byte header)."""
+        header: Mapping[str, Any] = MSG_HEADER.fields or {}
+        for name, out in (("log_time", p.log), ("publish_time", p.pub), ("sequence", p.seq)):
+            fmt, at = header[name][0], header[name][1]
+            out.append(_bytewise(buf, fmt)[off + at].astype(np.uint32 if name == "sequence" else np.int64))
 
     @staticmethod
     def _runs_to_blobs(p: _Parts) -> None:
@@ -379,7 +388,7 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
             data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         except ValueError as exc:
             raise LogFormatError(f"{path}: empty file, not an MCAP log") from exc
-    with data:
+    with data, memoryview(data) as view:  # chunks are decompressed straight from the map (no copy)
         if data[:8] != MAGIC:
             raise LogFormatError(f"{path}: not an MCAP log (bad magic)")
         pos, size = 8, len(data)
@@ -405,7 +414,7 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                     compression = bytes(data[body_at + 32 : body_at + 32 + clen]).decode()
                     (dlen,) = struct.unpack_from("<Q", data, body_at + 32 + clen)
                     start = body_at + 40 + clen
-                    pending = (_decompress(compression, data[start : start + dlen], usize), {})
+                    pending = (_decompress(compression, view[start : start + dlen], usize), {})
                 elif opcode == Opcode.MESSAGE:
                     reader._scan(bytes(data[pos:pos_next]), 0, pos_next - pos)
                 elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):

@@ -167,6 +167,73 @@ def resample(u: F64, values: F64, length: int, span: float) -> F64:
     return out
 
 
+def resample_many(u: F64, values: F64, bounds: npt.NDArray[np.intp], length: int, span: float) -> F64:
+    """:func:`resample` of many windows at once: window w is ``u[bounds[w]:bounds[w + 1]]`` -> [W, c, length].
+
+    Windows that need the same oversampling q share one fine grid, so each group costs a few
+    array operations: one ``np.interp`` per channel over all its windows (each window's
+    distances shifted by its own offset, so the concatenation increases and no window reads
+    another's samples: queries are clipped to the window first, which is what ``np.interp``'s
+    clamping does) and one FIR product. Equal to :func:`resample` per window up to float64
+    rounding (the shift and the order of the FIR sums; ~1e-12 relative, far below float32).
+    """
+    n_w, n_c = len(bounds) - 1, values.shape[1]
+    out = np.empty((n_w, n_c, length))
+    if n_w == 0:
+        return out
+    step = span / length
+    first, last = bounds[:-1], bounds[1:] - 1
+    u0, u1 = u[first], u[last]
+    count = last - first
+    du = np.where(count > 0, (u1 - u0) / np.maximum(count, 1), step)
+    q = np.ones(n_w, dtype=np.int64)
+    pos = du > 0
+    q[pos] = np.ceil(step / du[pos]).astype(np.int64)  # as math.ceil in resample
+    q = np.maximum(q, 1)
+    width = float(np.max(u1 - u0)) + 1.0  # each window's distances, shifted to its own stretch
+    window_of = np.repeat(np.arange(n_w), np.diff(bounds))
+    shift = np.arange(n_w) * width - u0  # window w's samples start at w * width
+    us = u + shift[window_of]
+    for qq in np.unique(q).tolist():
+        sel = np.flatnonzero(q == qq)
+        if qq <= 1:
+            fine = np.arange(length) * step
+        else:
+            half = len(_taps(qq)) // 2
+            fine = np.arange(-half, length * qq + half) * (step / qq)
+        a, b = u0[sel, None], u1[sel, None]
+        lo, hi = fine[None, :] < a, fine[None, :] > b
+        query = fine[None, :] if qq <= 1 else np.where(lo, 2 * a - fine, np.where(hi, 2 * b - fine, fine))
+        query = np.clip(query, a, b) + shift[sel, None]
+        x = np.empty((len(sel), n_c, len(fine)))
+        for c in range(n_c):
+            x[:, c] = np.interp(query, us, values[:, c])
+        if qq <= 1:
+            out[sel] = x
+            continue
+        # beyond the samples: odd extension (as filtfilt pads), so the ends keep their level and slope
+        ends = np.flatnonzero(lo.any(axis=1) | hi.any(axis=1))  # rare: the samples usually reach past the grid
+        if len(ends):
+            v0 = values[first[sel[ends]]][:, :, None]
+            v1 = values[last[sel[ends]]][:, :, None]
+            lo_e, hi_e = lo[ends][:, None, :], hi[ends][:, None, :]
+            x[ends] = np.where(lo_e, 2 * v0 - x[ends], np.where(hi_e, 2 * v1 - x[ends], x[ends]))
+        out[sel] = _fir_decimate(x, qq, length)
+    return out
+
+
+def _fir_decimate(x: F64, q: int, length: int) -> F64:
+    """Zero-phase FIR (:func:`_taps`, 16q+1 taps) of x [..., (length + 16) q] at every q-th point -> [..., length].
+
+    ``scipy.signal.upfirdn`` computes only the kept (decimated) outputs of the convolution, in
+    C; the taps are symmetric, so convolution is the correlation :func:`resample` computes,
+    and output k (centred on fine point k q + 8 q) is upfirdn's output k + 16.
+    """
+    y = sps.upfirdn(_taps(q), x, 1, q, axis=-1)
+    out: F64 = y[..., 16 : 16 + length]
+    return out
+
+
 @functools.cache
 def _taps(q: int) -> F64:
     """Hamming-windowed sinc low-pass at 1/q of the fine grid's Nyquist, 16q+1 taps, unit DC gain."""
@@ -217,7 +284,7 @@ def cut_windows(
 
     ``labels_at(t_ns_array) -> list of hashable labels`` marks a label change when the label
     at t0 differs from the label at any of 16 times up to t2. The checks run for all
-    keyframes at once; only the accepted windows are resampled one by one. ``keys`` (indices
+    keyframes at once, and the accepted windows are resampled in batches (:func:`resample_many`). ``keys`` (indices
     into ``frame_t_ns``) restricts the work to those keyframes (a chunk of
     :func:`select_keyframes`), so a long log is cut in pieces of bounded memory. ``gnss_t_ns``
     are the speed epochs (default: the odometry's samples) for the gap check; GNSS gaps and
@@ -307,15 +374,19 @@ def cut_windows(
     m1 = np.where(m1 >= 0, np.minimum(m1, t1[ok]), t1[ok])
     m2 = np.where(m2 >= 0, np.maximum(m2, t2[ok]), t2[ok])
     k1 = np.maximum(np.searchsorted(tactile_t_ns, m1, side="left") - 1, 0)
-    k2 = np.searchsorted(tactile_t_ns, m2, side="right") + 1
+    k2 = np.minimum(np.searchsorted(tactile_t_ns, m2, side="right") + 1, len(tactile_t_ns))
+    # every window's samples at once: their indices, road distances and the resampling in batches
+    sizes = k2 - k1
+    bounds = np.concatenate(([0], np.cumsum(sizes))).astype(np.intp)
+    take = np.arange(bounds[-1]) - np.repeat(bounds[:-1] - k1, sizes)
+    dist = odo.at(tactile_t_ns[take]) - np.repeat(a[ok], sizes)
+    data = resample_many(dist, tactile[take], bounds, params.length, span).astype(np.float32)
+    t0s, s0s, t1s, t2s = t0[ok].tolist(), s0[ok].tolist(), t1[ok].tolist(), t2[ok].tolist()
+    samples = (j2[ok] - j1[ok]).tolist()
     for n, i in enumerate(ok.tolist()):
-        tk = tactile_t_ns[k1[n] : k2[n]]
-        u = odo.at(tk) - a[i]
-        data = resample(u, tactile[k1[n] : k2[n]], params.length, span).astype(np.float32)
-        w1, w2 = int(t1[i]), int(t2[i])
-        samples = int(j2[i] - j1[i])
-        how = "wheel" if spans and _overlaps(int(t0[i]), w2, spans) else label
-        res.windows.append(Window(int(t0[i]), float(s0[i]), w1, w2, span / ((w2 - w1) / 1e9), samples, data, how))
+        w1, w2 = t1s[n], t2s[n]
+        how = "wheel" if spans and _overlaps(t0s[n], w2, spans) else label
+        res.windows.append(Window(t0s[n], s0s[n], w1, w2, span / ((w2 - w1) / 1e9), samples[n], data[n], how))
         res.keyframes.append(int(keys[i]))
     return res
 

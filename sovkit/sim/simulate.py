@@ -8,6 +8,13 @@ decode it into one :class:`LogWriter`, with the recorder's session metadata, att
 diagnostics (the drivers' own ``stats()``) and summary. Topics, schemas, encodings and
 counters are therefore those of a real recording by construction; ``/sim/truth`` is added
 and the scenario is attached to the log.
+
+A scenario simulated again gives the same log, byte for byte: scenario t = 0 is
+``DEFAULT_T0_NS`` unless the scenario or the caller pins another time (``sov simulate
+--t0-ns now`` stamps the wall clock), chunks are flushed on the simulated timeline, the
+session metadata describes the simulated timeline instead of this host's clock, and the
+scenario is named by its file name only (its text is attached). So the log's sha256, and
+the dataset splits hashed from it, do not change when a drive is simulated again.
 """
 
 from __future__ import annotations
@@ -42,9 +49,10 @@ from sovkit.sim.world.render import FrameRenderer
 from sovkit.sim.world.road import RoadSurface
 from sovkit.sim.world.tire import TireSignal
 from sovkit.sim.world.vehicle import SpeedProfile
-from sovkit.timebase import now_ns
 
 SIM_METADATA = "sov_sim"
+DEFAULT_T0_NS = 1_797_000_000_000_000_000  # 2026-12-11 14:40:00 UTC: scenario t = 0 when nothing pins it
+SIM_HOST = "simulated"  # the session metadata's host: a simulated drive does not depend on the machine
 POLL_NS = 100_000_000  # like the NMEA driver's housekeeping timer
 DIAG_NS = 1_000_000_000
 
@@ -117,9 +125,11 @@ class Simulation:
         if not 0 < self.drive_s <= 86_400:
             raise ConfigError(f"--duration {self.drive_s}: expected 0..86400 s")
         t0 = t0_ns if t0_ns is not None else scenario.t0_ns
-        self.t0 = t0 if t0 is not None else now_ns() // 1_000_000 * 1_000_000
+        self.t0 = t0 if t0 is not None else DEFAULT_T0_NS
         self.end = self.t0 + round(self.drive_s * 1e9)
-        self.rig_data = sim_rig(scenario, {}, scenario_path, calibration=link_calibration(scenario, transfer=True))
+        self.rig_data = sim_rig(
+            scenario, {}, Path(scenario_path).name, calibration=link_calibration(scenario, transfer=True)
+        )
         self.rig = parse_rig(self.rig_data, "<simulated rig>")
         self.drivers = {name: driver_class(cfg.kind)(name, cfg) for name, cfg in self.rig.devices.items()}
         self.surface = RoadSurface(scenario)
@@ -216,7 +226,7 @@ class Simulation:
                     records = proto.feed(payload, t) if proto is not None else self.nmea.feed(payload, t)
                 if records:
                     writer.write_many(records)
-                    writer.tick(t, time.monotonic_ns())
+                    writer.tick(t)  # cuts and flushes on the simulated timeline: the same chunks every run
             tail: list[Record] = []
             for _, _, proto in self.tires:
                 tail += proto.flush(self.end)
@@ -243,7 +253,14 @@ class Simulation:
 
     def _start(self, writer: LogWriter) -> None:
         sc = self.scenario
-        writer.add_metadata(SESSION_METADATA, session_metadata(self.rig, self.t0))
+        session = session_metadata(self.rig, self.t0)
+        session.update(  # the simulated timeline, not this host's clock: the same metadata every run
+            timebase="simulated: host time = t0_ns + scenario time",
+            timebase_anchor_realtime_ns=str(self.t0),
+            timebase_anchor_monotonic_ns="0",
+            host=SIM_HOST,
+        )
+        writer.add_metadata(SESSION_METADATA, session)
         rig_text = yaml.safe_dump(self.rig_data, sort_keys=False)
         writer.add_attachment("rig.yaml", "application/yaml", rig_text.encode(), self.t0)
         for d in self.drivers.values():  # as the recorder does: files a driver's data depends on (DBC)

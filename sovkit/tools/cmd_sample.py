@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
 
     if bool(args.images) == bool(args.dataset):
         raise ConfigError("give either --images or --dataset")
-    syn = Synthesizer.from_run(args.run, pick_device())
+    syn = Synthesizer.from_run(args.run, pick_device(args.device))
     sc = syn.cfg.sample
     sampler = args.sampler or sc.sampler
     steps = syn.diffusion.steps if sampler == "ddpm" else args.steps or sc.steps
@@ -85,5 +85,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = conditional model)")
     p.add_argument("--eta", type=float, help="DDIM eta: 0 deterministic, 1 stochastic (default: the config's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", choices=["cpu", "cuda"], help="default: cuda when available")
     p.add_argument("--max-plots", type=int, default=16, help="PNG files to draw at most (default 16)")
     p.set_defaults(func=run)

@@ -9,6 +9,7 @@ from pathlib import Path
 from sovkit.acquisition.session import manifest_path, resolve_parts
 from sovkit.errors import ConfigError, LogExistsError
 from sovkit.sim.scenario import load_scenario, packaged_scenario
+from sovkit.timebase import now_ns
 from sovkit.tools.cli import positive
 from sovkit.tools.info import format_info, log_info
 
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         scenario_text=text,
         scenario_path=str(path or packaged_scenario()),
         duration=args.duration,
-        t0_ns=args.t0_ns,
+        t0_ns=now_ns() // 1_000_000 * 1_000_000 if args.t0_ns == "now" else args.t0_ns,
         split_bytes=args.split_bytes,
         split_seconds=args.split_seconds,
     )
@@ -70,6 +71,16 @@ def run(args: argparse.Namespace) -> int:
         if args.summary:
             print(format_info(log_info(sim_files(result.path, args))))
     return 0
+
+
+def t0_arg(text: str) -> int | str:
+    """``--t0-ns``: integer nanoseconds since the epoch, or ``now``."""
+    if text == "now":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected nanoseconds since the epoch or 'now'") from None
 
 
 def sim_files(out: Path, args: argparse.Namespace) -> list[Path]:
@@ -99,7 +110,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     p.add_argument("--width", type=int, help="camera width in pixels (overrides the scenario)")
     p.add_argument("--height", type=int, help="camera height in pixels (overrides the scenario)")
-    p.add_argument("--t0-ns", type=int, help="host time of scenario t = 0 (default: the scenario's, else now)")
+    p.add_argument(
+        "--t0-ns",
+        type=t0_arg,
+        metavar="NS|now",
+        help="host time of scenario t = 0 in ns since the epoch, or 'now' for the wall clock (default: the "
+        "scenario's t0_ns, else 2026-12-11 14:40 UTC, so a scenario simulated again gives the same log)",
+    )
     p.add_argument("--split-bytes", type=int, default=0, help="split into parts past this size (as output.split_bytes)")
     p.add_argument("--split-seconds", type=float, default=0.0, help="parts this long (as output.split_seconds)")
     p.add_argument("--single-thread", action="store_true", help="keep OpenCV on one thread (benchmarks)")

@@ -1,4 +1,4 @@
-"""``sov train vae|condition|diffusion|all DATASET --config NAME|FILE --out RUN [--nproc N]``."""
+"""``sov train vae|condition|diffusion|all DATASET --config NAME|FILE --out RUN [--nproc N] [--nnodes M ...]``."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+from sovkit.errors import ConfigError
 from sovkit.vtsyn.baselines.config import KINDS  # classifier, cgan, cvae, diffwave (no torch)
 from sovkit.vtsyn.runtime import require_torch
 
@@ -20,23 +21,8 @@ def run(args: argparse.Namespace) -> int:
 
         load_config(args.config)  # a bad config fails here, before torch is imported
     require_torch("sov train", ("torch", "torchvision", "pyarrow", "matplotlib", "PIL"))
-    if args.nproc > 1 and "LOCAL_RANK" not in os.environ:
-        argv = list(sys.argv[1:])
-        i = argv.index("--nproc") if "--nproc" in argv else -1
-        if i >= 0:
-            del argv[i : i + 2]
-        argv = [a for a in argv if not a.startswith("--nproc=")]
-        cmd = [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--standalone",
-            f"--nproc-per-node={args.nproc}",
-            "-m",
-            "sovkit.tools.cli",
-            *argv,
-        ]
-        return subprocess.run(cmd, check=False).returncode
+    if (args.nproc > 1 or args.nnodes > 1) and "LOCAL_RANK" not in os.environ:
+        return subprocess.run(torchrun_command(args, sys.argv[1:]), check=False).returncode
     if args.stage in KINDS:
         from sovkit.vtsyn.baselines.train import train_model
 
@@ -57,6 +43,35 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+LAUNCH_OPTIONS = ("--nproc", "--nnodes", "--node-rank", "--rdzv-endpoint", "--rdzv-id")
+
+
+def torchrun_command(args: argparse.Namespace, argv: list[str]) -> list[str]:
+    """The torchrun (``torch.distributed.run``) line that re-runs ``sov train`` in every process:
+    ``--standalone`` on one node, c10d rendezvous at ``--rdzv-endpoint`` across ``--nnodes``."""
+    if args.nnodes < 1 or args.nproc < 1:
+        raise ConfigError(f"--nnodes {args.nnodes} --nproc {args.nproc}: need at least one of each")
+    rest, skip = [], False
+    for a in argv:  # the launcher's own options are not passed on to the processes
+        if skip:
+            skip = False
+        elif a in LAUNCH_OPTIONS:
+            skip = True
+        elif not a.startswith(tuple(f"{o}=" for o in LAUNCH_OPTIONS)):
+            rest.append(a)
+    launch = [sys.executable, "-m", "torch.distributed.run", f"--nproc-per-node={args.nproc}"]
+    if args.nnodes == 1:
+        launch.append("--standalone")
+    else:
+        if not args.rdzv_endpoint:
+            raise ConfigError(f"--nnodes {args.nnodes}: give --rdzv-endpoint HOST:PORT (a host every node reaches)")
+        if not 0 <= args.node_rank < args.nnodes:
+            raise ConfigError(f"--node-rank {args.node_rank}: need 0..{args.nnodes - 1}")
+        launch += [f"--nnodes={args.nnodes}", f"--node-rank={args.node_rank}", "--rdzv-backend=c10d",
+                   f"--rdzv-endpoint={args.rdzv_endpoint}", f"--rdzv-id={args.rdzv_id}"]  # fmt: skip
+    return [*launch, "-m", "sovkit.tools.cli", *rest]
+
+
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register the command."""
     p = sub.add_parser(
@@ -71,7 +86,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "(sovkit/vtsyn/baselines/configs) into the same run layout; see docs/vtsyn.md.",
     )
     p.add_argument("stage", choices=[*STAGES, *KINDS])
-    p.add_argument("dataset", help="paired dataset directory (sov align)")
+    p.add_argument(
+        "dataset",
+        help="paired dataset directory (sov align), or its webdataset export (sov dataset export): a directory "
+        "with shards.json or s3://bucket/prefix, streamed",
+    )
     p.add_argument("--config", "-c", default="tiny", help="tiny|small|paper|paper-exact|FILE (default tiny)")
     p.add_argument("--out", "-o", required=True, help="run directory (created; one dataset and config per run)")
     p.add_argument("--resume", action="store_true", help="continue the stage from its checkpoint, exactly")
@@ -80,9 +99,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--nproc",
         type=int,
         default=1,
-        help="processes on this node: DistributedDataParallel via torchrun "
-        "(gloo on CPU, NCCL on GPUs); for several nodes run torchrun yourself (docs/vtsyn.md)",
+        help="processes on this node: DistributedDataParallel via torchrun (gloo on CPU, NCCL on GPUs)",
     )
+    p.add_argument("--nnodes", type=int, default=1, help="nodes of the run: the same command on each (docs/vtsyn.md)")
+    p.add_argument("--node-rank", type=int, default=0, metavar="K", help="this node's rank, 0..N-1 (with --nnodes)")
+    p.add_argument("--rdzv-endpoint", metavar="HOST:PORT",
+                   help="with --nnodes: torchrun's c10d rendezvous, served on HOST (e.g. node 0)")  # fmt: skip
+    p.add_argument("--rdzv-id", default="sov-train", help="with --nnodes: the job's id, equal on every node")
     p.add_argument(
         "--condition-from",
         metavar="RUN",

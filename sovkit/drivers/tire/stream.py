@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from itertools import repeat
 
 import numpy as np
 import numpy.typing as npt
@@ -175,10 +176,6 @@ class TireSampleStream:
             dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
             stamps = self.clock.stamp(dev, p.segment, p.fit) - self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
-            topic, host = self.topic, p.host_ns
-            seq0 = p.first_index
-            out.extend(
-                Record(topic, host, int(s), d, (seq0 + i) & 0xFFFFFFFF)
-                for i, (s, d) in enumerate(zip(stamps.tolist(), datas, strict=True))
-            )
+            seqs = (np.arange(p.first_index, p.first_index + n, dtype=np.int64) & 0xFFFFFFFF).tolist()
+            out.extend(map(Record, repeat(self.topic, n), repeat(p.host_ns, n), stamps.tolist(), datas, seqs))
         return out

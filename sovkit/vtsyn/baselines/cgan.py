@@ -66,6 +66,6 @@ class CganObjective(nn.Module):
 
 @torch.no_grad()
 def generate(gen: Generator, feature: torch.Tensor, speed: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Windows in (-1, 1) for features [N, dim] and speeds [N]."""
-    z = torch.randn(len(feature), gen.noise_dim, generator=generator).to(feature.device)
+    """Windows in (-1, 1) for features [N, dim] and speeds [N]; ``generator`` on the features' device."""
+    z = torch.randn(len(feature), gen.noise_dim, generator=generator, device=feature.device)
     return gen(z, feature, speed)  # type: ignore[no-any-return]

@@ -54,6 +54,6 @@ class CvaeObjective(nn.Module):
 
 @torch.no_grad()
 def generate(model: Cvae, feature: torch.Tensor, speed: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Windows in (-1, 1): decode z ~ N(0, I) with the condition."""
-    z = torch.randn(len(feature), model.latent_dim, generator=generator).to(feature.device)
+    """Windows in (-1, 1): decode z ~ N(0, I) with the condition; ``generator`` on the features' device."""
+    z = torch.randn(len(feature), model.latent_dim, generator=generator, device=feature.device)
     return model.decode(z, model.cond(feature, speed))

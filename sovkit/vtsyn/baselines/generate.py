@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +15,7 @@ from sovkit.vtsyn.baselines import cgan, cvae, diffwave
 from sovkit.vtsyn.baselines.config import ModelsConfig
 from sovkit.vtsyn.errors import CheckpointError
 from sovkit.vtsyn.models.condition import ImageEncoder
+from sovkit.vtsyn.models.diffusion import GaussianDiffusion
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.data import decode_image, images_to_tensor
 from sovkit.vtsyn.training.transform import TactileTransform
@@ -49,6 +50,10 @@ class BaselineSynth:
     transform: TactileTransform
     length: int
     device: torch.device
+    schedule: GaussianDiffusion = field(init=False)  # DiffWave's, on ``device`` (made once, not per batch)
+
+    def __post_init__(self) -> None:
+        self.schedule = diffwave.schedule(self.cfg.diffwave).to(self.device)
 
     @classmethod
     def from_run(cls, run: str | Path, kind: str, device: str | torch.device = "cpu") -> BaselineSynth:
@@ -73,7 +78,7 @@ class BaselineSynth:
         for i in range(0, len(images), batch):
             arr = np.stack([decode_image(p, d.crop_top, d.image_size) for p in images[i : i + batch]])
             out.append(self.encoder(images_to_tensor(arr).to(self.device)).float())
-        return torch.cat(out) if out else torch.zeros(0, self.cfg.condition.dim)
+        return torch.cat(out) if out else torch.zeros(0, self.cfg.condition.dim, device=self.device)
 
     @torch.no_grad()
     def generate(self, features: torch.Tensor, speed: torch.Tensor, *, seed: int = 0,
@@ -89,8 +94,7 @@ class BaselineSynth:
             elif self.kind == "cvae":
                 x = cvae.generate(self.model, f, v, gen)  # type: ignore[arg-type]
             else:
-                sched = diffwave.schedule(self.cfg.diffwave).to(self.device)
-                x = diffwave.generate(self.model, sched, f, v, length=self.length, generator=gen)  # type: ignore[arg-type]
+                x = diffwave.generate(self.model, self.schedule, f, v, length=self.length, generator=gen)  # type: ignore[arg-type]
             rng = np.random.default_rng([seed, i])  # the template's wheel phase (target: residual)
             out.append(self.transform.from_model(x.float().cpu().numpy(), v.cpu().numpy(), rng))
         return np.concatenate(out).astype(np.float32) if out else np.zeros((0, 3, self.length), np.float32)

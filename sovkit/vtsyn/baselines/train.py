@@ -23,7 +23,7 @@ from sovkit.vtsyn.baselines.config import KINDS, ModelsConfig, load_models_confi
 from sovkit.vtsyn.errors import CheckpointError, TrainingError
 from sovkit.vtsyn.eval.classifier import ArrayBatches, ClassifierObjective, RoadCNN, fit_scale
 from sovkit.vtsyn.training import checkpoint as ckpt
-from sovkit.vtsyn.training.data import PairBatches, make_loader, steps_per_epoch
+from sovkit.vtsyn.training.data import EpochLoader, PairBatches, make_loader, steps_per_epoch
 from sovkit.vtsyn.training.distributed import Context, make_context, shutdown
 from sovkit.vtsyn.training.loop import FitResult, fit
 from sovkit.vtsyn.training.rundir import Run
@@ -51,9 +51,8 @@ def fit_arrays(stage: str, objective: nn.Module, tensors: dict[str, torch.Tensor
     ds = ArrayBatches(tensors)
     b = opt.batch_size // ctx.world
 
-    def batches(epoch: int, skip: int) -> Any:
-        return make_loader(ds, len(ds), b, rank=ctx.rank, world=ctx.world, seed=cfg.seed, epoch=epoch, skip=skip)
-
+    pin = ctx.device.type == "cuda"
+    batches = EpochLoader(ds, b, rank=ctx.rank, world=ctx.world, seed=cfg.seed, pin_memory=pin)
     torch.manual_seed(cfg.seed)
     return fit(stage, objective.to(ctx.device), ctx, opt, batches=batches,
                steps_per_epoch=steps_per_epoch(len(ds), b, ctx.world), run=run, save=save, extra=extra,

@@ -12,14 +12,14 @@ vae:
   latent_stride: 1
   heads: 4
   kl_weight: 1.0e-5
-  train: {epochs: 100, batch_size: 64, lr: 1.0e-3, weight_decay: 1.0e-4, warmup_steps: 500, checkpoint_every: 2000}
+  train: {epochs: 100, batch_size: 64, lr: 1.0e-3, weight_decay: 1.0e-4, warmup_steps: 500, log_every: 20, checkpoint_every: 2000}
 condition:
   dim: 256
   weights: null
   pretrain: true
   mode: frozen
   speed: true
-  train: {epochs: 15, batch_size: 64, lr: 3.0e-4, weight_decay: 1.0e-4, warmup_steps: 200, checkpoint_every: 2000}
+  train: {epochs: 15, batch_size: 64, lr: 3.0e-4, weight_decay: 1.0e-4, warmup_steps: 200, log_every: 20, checkpoint_every: 2000}
 unet:
   channels: [64, 128, 256]
   blocks: 2
@@ -33,5 +33,5 @@ diffusion:
   sigma: beta
   cond_dropout: 0.1
   ema: 0.999
-  train: {epochs: 300, batch_size: 128, lr: 2.0e-4, weight_decay: 0.0, warmup_steps: 1000, checkpoint_every: 5000}
+  train: {epochs: 300, batch_size: 128, lr: 2.0e-4, weight_decay: 0.0, warmup_steps: 1000, log_every: 20, checkpoint_every: 5000}
 sample: {sampler: ddim, steps: 50, guidance: 1.0, eta: 1.0}

@@ -85,10 +85,11 @@ class ArrayBatches(torch.utils.data.Dataset[dict[str, torch.Tensor]]):
 
 
 @torch.no_grad()
-def apply(model: RoadCNN, windows: npt.NDArray[np.float32], batch: int = 256,
-          device: torch.device | str = "cpu") -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:  # fmt: skip
-    """Predicted classes [N] and penultimate features [N, F] of windows [N, 3, L] m/s²."""
+def apply(model: RoadCNN, windows: npt.NDArray[np.float32],
+          batch: int = 256) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:  # fmt: skip
+    """Predicted classes [N] and penultimate features [N, F] of windows [N, 3, L] m/s², on the model's device."""
     model.eval()
+    device = next(model.parameters()).device
     preds, feats = [], []
     for i in range(0, len(windows), batch):
         x = torch.from_numpy(np.ascontiguousarray(windows[i : i + batch], dtype=np.float32)).to(device)

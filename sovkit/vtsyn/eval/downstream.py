@@ -11,15 +11,15 @@ from sovkit.vtsyn.eval.classifier import RoadCNN
 from sovkit.vtsyn.eval.samples_io import Samples
 
 
-def load_classifier(run: Path) -> tuple[RoadCNN, list[str]]:
-    """A finished ``sov train classifier`` run -> (model in eval mode, class names)."""
+def load_classifier(run: Path, device: str = "cpu") -> tuple[RoadCNN, list[str]]:
+    """A finished ``sov train classifier`` run -> (model in eval mode on ``device``, class names)."""
     import torch
 
     from sovkit.vtsyn.baselines.generate import load_state
 
-    cfg, state = load_state(run, "classifier", torch.device("cpu"))
+    cfg, state = load_state(run, "classifier", torch.device(device))
     classes = list(state["extra"]["classes"])  # type: ignore[index]
-    model = RoadCNN(cfg.classifier, len(classes))
+    model = RoadCNN(cfg.classifier, len(classes)).to(device)
     model.load_state_dict(state["model"]["classifier"])  # type: ignore[index]
     return model.eval(), classes
 

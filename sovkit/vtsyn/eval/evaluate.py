@@ -24,7 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -34,6 +34,9 @@ from sovkit.errors import ConfigError
 from sovkit.vtsyn.errors import EvaluationError
 from sovkit.vtsyn.eval.compute import ALL, table_three, table_two
 from sovkit.vtsyn.eval.samples_io import Samples, read_samples, run_kind, synthesize
+
+if TYPE_CHECKING:
+    from sovkit.vtsyn.sampling.cache import SynthCache
 
 PROTOCOLS = {
     "table3": "the paper's: a road-type CNN trained on real train windows classifies each model's synthetic "
@@ -52,9 +55,10 @@ class Sampling:
     eta: float | None = None
 
     def synthesize(self, run: Path, dataset: Path, split: str, *, seed: int, device: str,
-                   shuffle: npt.NDArray[np.int64] | None = None) -> Samples:  # fmt: skip
+                   shuffle: npt.NDArray[np.int64] | None = None,
+                   cache: SynthCache | None = None) -> Samples:  # fmt: skip
         return synthesize(run, dataset, split, seed=seed, device=device, sampler=self.sampler, steps=self.steps,
-                          eta=self.eta, shuffle=shuffle)  # fmt: skip
+                          eta=self.eta, shuffle=shuffle, cache=cache)  # fmt: skip
 
 
 def _real(dataset: Path, split: str) -> Samples:
@@ -122,6 +126,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     from sovkit.vtsyn.baselines.config import load_models_config
     from sovkit.vtsyn.eval.classifier import apply
     from sovkit.vtsyn.eval.downstream import load_classifier, train_on
+    from sovkit.vtsyn.sampling.cache import SynthCache
     from sovkit.vtsyn.sampling.samples import write_samples
 
     t0 = time.perf_counter()
@@ -137,7 +142,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     units, unit_name = resampling_units(real.rows, manifest, block_m)
     roads = [str(r.get("road_type") or "unknown") for r in real.rows]
     if classifier is not None:
-        clf, classes = load_classifier(Path(classifier))
+        clf, classes = load_classifier(Path(classifier), device)
     else:
         if outdir is None:
             raise ConfigError("give --classifier CLF or --out DIR (where the real-window classifier is trained)")
@@ -185,6 +190,7 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
     taken: set[str] = set()
     vtsyn_runs: list[Path] = []
     over = Sampling(sampler, steps, eta)
+    cache = SynthCache(device)  # each vtSyn run loaded, and its image features computed, once
     for run, kind in kinds:
         name = _name(run, kind, taken)
         if kind == "samples":
@@ -192,8 +198,8 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
             test, train = _join(real, every.split(split), name), every.split(train_split)
         else:
             vt = over if kind == "vtsyn" else Sampling()
-            test = _join(real, vt.synthesize(run, root, split, seed=seed, device=device), name)
-            train = vt.synthesize(run, root, train_split, seed=seed + 1, device=device)
+            test = _join(real, vt.synthesize(run, root, split, seed=seed, device=device, cache=cache), name)
+            train = vt.synthesize(run, root, train_split, seed=seed + 1, device=device, cache=cache)
             save(name, kind, test, train)
             if kind == "vtsyn":
                 vtsyn_runs.append(run)
@@ -205,11 +211,12 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
         params = manifest.get("params") or {}
         window_m = float(params.get("d_far", 20.0)) - float(params.get("d_near", 0.6))
         where = (root, split, train_split)
-        for base, test, train, source in _simple(real, real_train, window_m, vtsyn_runs, where, seed, device, over):
+        for base, test, train, source in _simple(real, real_train, window_m, vtsyn_runs, where, seed, over, cache):
             name = _name(Path(base), base, taken)
             save(name, base, test, train)
             score(name, {"run": source, "kind": "simple", "model": base}, test, train)
             results["simple"].append(name)
+    results["feature_cache"] = cache.stats()
     results["seconds"] = round(time.perf_counter() - t0, 2)
     if outdir is not None:
         from sovkit.vtsyn.eval.report import write_outputs
@@ -219,8 +226,8 @@ def evaluate_runs(runs: Sequence[str | Path], dataset: str | Path, *, split: str
 
 
 def _simple(real: Samples, real_train: Samples, window_m: float, vtsyn_runs: list[Path],  # noqa: PLR0917
-            where: tuple[Path, str, str], seed: int, device: str,
-            over: Sampling) -> list[tuple[str, Samples, Samples, str]]:  # fmt: skip
+            where: tuple[Path, str, str], seed: int, over: Sampling,
+            cache: SynthCache) -> list[tuple[str, Samples, Samples, str]]:  # fmt: skip
     """(name, evaluation-split samples, train-split samples, source) of each simple baseline."""
     from sovkit.vtsyn.eval import simple
 
@@ -230,14 +237,16 @@ def _simple(real: Samples, real_train: Samples, window_m: float, vtsyn_runs: lis
     if not vtsyn_runs:
         return out
     run = vtsyn_runs[0]  # the condition encoder's feature space, and the model to shuffle
-    f_train, f_test = simple.image_features(run, root, real_train.rows, real.rows, device=device)
+    f_train, f_test = simple.image_features(run, root, real_train.rows, real.rows, cache=cache)
     nn_test = simple.nearest_neighbour(real_train, f_train, real.rows, f_test)
     nn_train = simple.nearest_neighbour(real_train, f_train, real_train.rows, f_train, leave_out_m=window_m)
     out.append(("nearest-neighbour", nn_test, nn_train, f"{run} (condition encoder)"))
     perm_test = simple.permutation(len(real.rows), seed)
     perm_train = simple.permutation(len(real_train.rows), seed + 1)
-    test = _join(real, over.synthesize(run, root, split, seed=seed, device=device, shuffle=perm_test), "shuffled")
-    train = over.synthesize(run, root, train_split, seed=seed + 1, device=device, shuffle=perm_train)
+    device = str(cache.device)
+    test = _join(real, over.synthesize(run, root, split, seed=seed, device=device, shuffle=perm_test, cache=cache),
+                 "shuffled")  # fmt: skip
+    train = over.synthesize(run, root, train_split, seed=seed + 1, device=device, shuffle=perm_train, cache=cache)
     for s in (test, train):
         for r in s.rows:
             r["model"] = f"{r.get('model')}+shuffled"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -18,6 +18,9 @@ import numpy.typing as npt
 from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.baselines.config import KINDS
 from sovkit.vtsyn.errors import EvaluationError
+
+if TYPE_CHECKING:
+    from sovkit.vtsyn.sampling.cache import SynthCache
 
 
 @dataclass
@@ -63,12 +66,13 @@ def run_kind(run: Path) -> str:
 
 def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: str = "cpu",
                sampler: str | None = None, steps: int | None = None, eta: float | None = None,
-               shuffle: npt.NDArray[np.int64] | None = None) -> Samples:  # fmt: skip
+               shuffle: npt.NDArray[np.int64] | None = None, cache: SynthCache | None = None) -> Samples:  # fmt: skip
     """Windows the run's model makes for every pair of ``split`` (from the pair's image and condition speed).
 
     ``sampler``/``steps``/``eta`` override a vtSyn run's ``sample`` section (DDPM runs all T steps);
     ``shuffle`` (a permutation of the split's pairs) gives pair i the image condition of pair
-    ``shuffle[i]`` and keeps its own speed: the shuffled-condition control.
+    ``shuffle[i]`` and keeps its own speed: the shuffled-condition control. ``cache`` (a vtSyn run):
+    the run loaded and its image features computed once for every call that shares it.
     """
     import torch
 
@@ -80,14 +84,15 @@ def synthesize(run: Path, dataset: Path, split: str, *, seed: int = 0, device: s
     paths = [dataset / r["image"] for r in rows]
     speed = torch.from_numpy(speeds_of(rows))
     if kind == "vtsyn":
-        from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+        from sovkit.vtsyn.sampling.cache import SynthCache
 
-        syn = Synthesizer.from_run(run, device)
+        cache = cache or SynthCache(device)
+        syn = cache.synthesizer(run)
         sc = syn.cfg.sample
         sampler = sampler or sc.sampler
         steps = syn.diffusion.steps if sampler == "ddpm" else int(steps or sc.steps)
         eta = sc.eta if eta is None else eta
-        feats = syn.features(paths)
+        feats = cache.features(run, paths)
         if shuffle is not None:
             feats = feats[torch.from_numpy(shuffle)]
         w = syn.generate(feats, speed, sampler=sampler, steps=steps, guidance=sc.guidance, eta=eta, seed=seed)

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
 from sovkit.vtsyn.eval.samples_io import Samples
+
+if TYPE_CHECKING:
+    from sovkit.vtsyn.sampling.cache import SynthCache
 
 F32 = npt.NDArray[np.float32]
 SIMPLE = ("nearest-neighbour", "class-mean", "vtsyn-shuffled")
@@ -63,9 +66,12 @@ def permutation(n: int, seed: int) -> npt.NDArray[np.int64]:
     return p
 
 
-def image_features(run: Path, dataset: Path, *splits: Sequence[dict[str, Any]], device: str = "cpu") -> list[F32]:
-    """The vtSyn run's condition-encoder features [N, dim] of each list of rows' images (the run loaded once)."""
-    from sovkit.vtsyn.sampling.synthesizer import Synthesizer
+def image_features(run: Path, dataset: Path, *splits: Sequence[dict[str, Any]], device: str = "cpu",
+                   cache: SynthCache | None = None) -> list[F32]:  # fmt: skip
+    """The vtSyn run's condition-encoder features [N, dim] of each list of rows' images (the run loaded once;
+    with ``cache`` the features too, shared with the run's synthesis)."""
+    from sovkit.vtsyn.sampling.cache import SynthCache
 
-    syn = Synthesizer.from_run(run, device)
-    return [syn.features([dataset / str(r["image"]) for r in rows]).numpy().astype(np.float32) for rows in splits]
+    cache = cache or SynthCache(device)
+    feats = (cache.features(run, [dataset / str(r["image"]) for r in rows]) for rows in splits)
+    return [f.cpu().numpy().astype(np.float32) for f in feats]

@@ -79,7 +79,7 @@ class LiveModel:
         if classifier is not None:
             from sovkit.vtsyn.eval.downstream import load_classifier
 
-            model._clf, model.classes = load_classifier(Path(classifier))
+            model._clf, model.classes = load_classifier(Path(classifier), device)
         return model
 
     def window_params(self) -> dict[str, Any]:
@@ -98,7 +98,7 @@ class LiveModel:
         d = self.synth.cfg.data
         img = decode_image(io.BytesIO(jpeg), d.crop_top, d.image_size)
         f = self.synth.encoder(images_to_tensor(np.array(img[None])).to(self.synth.device)).float()
-        v = torch.tensor([float(speed_mps)])
+        v = torch.tensor([float(speed_mps)], device=self.synth.device)
         out: F32 = self.synth.generate(f, v, sampler=self.sampler, steps=self.steps, seed=seed)[0]
         return out
 

@@ -54,6 +54,9 @@ class GaussianDiffusion(nn.Module):
             "posterior_variance": posterior_var,
         }.items():
             self.register_buffer(name, value, persistent=False)  # float64: 1 - abar near t = 0
+        # the samplers' per-step scalars as Python floats: reading a CUDA buffer per step would sync the host
+        self._scalars = {k: v.tolist() for k, v in (("betas", betas), ("alphas", alphas), ("abar", abar),
+                                                     ("posterior_variance", posterior_var))}  # fmt: skip
 
     @staticmethod
     def _at(v: torch.Tensor, t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
@@ -71,11 +74,12 @@ class GaussianDiffusion(nn.Module):
 
     def ddpm_step(self, x: torch.Tensor, eps: torch.Tensor, t: int, z: torch.Tensor) -> torch.Tensor:
         """Eq. 12: x_{t-1} = (x_t - beta_t / sqrt(1 - abar_t) eps) / sqrt(alpha_t) + sigma_t z (no noise at t = 0)."""
-        beta, alpha, abar = float(self.betas[t]), float(self.alphas[t]), float(self.alphas_cumprod[t])
+        c = self._scalars
+        beta, alpha, abar = c["betas"][t], c["alphas"][t], c["abar"][t]
         mean: torch.Tensor = (x - beta / math.sqrt(1 - abar) * eps) / math.sqrt(alpha)
         if t == 0:
             return mean
-        var = beta if self.sigma == "beta" else float(self.posterior_variance[t])
+        var = beta if self.sigma == "beta" else c["posterior_variance"][t]
         return mean + math.sqrt(var) * z
 
     def ddim_step(
@@ -89,8 +93,8 @@ class GaussianDiffusion(nn.Module):
         z: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """One DDIM update t -> t_prev (t_prev < 0: to the clean sample, abar = 1)."""
-        abar = float(self.alphas_cumprod[t])
-        abar_prev = float(self.alphas_cumprod[t_prev]) if t_prev >= 0 else 1.0
+        abar = self._scalars["abar"][t]
+        abar_prev = self._scalars["abar"][t_prev] if t_prev >= 0 else 1.0
         x0 = (x - math.sqrt(1 - abar) * eps) / math.sqrt(abar)
         sigma = eta * math.sqrt((1 - abar_prev) / (1 - abar) * (1 - abar / abar_prev))
         out: torch.Tensor = math.sqrt(abar_prev) * x0 + math.sqrt(max(0.0, 1 - abar_prev - sigma**2)) * eps

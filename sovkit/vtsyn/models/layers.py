@@ -1,4 +1,4 @@
-"""Small shared layers: a BatchNorm that syncs over processes on any device, time embedding."""
+"""Small shared layers: a BatchNorm that syncs over processes on any device, torch's on CUDA, time embedding."""
 
 from __future__ import annotations
 
@@ -42,6 +42,19 @@ class SyncBatchNorm1d(nn.BatchNorm1d):
         if self.affine:
             y = y * self.weight[None, :, None] + self.bias[None, :, None]
         return y
+
+
+def sync_batchnorms(module: nn.Module, device: torch.device, world: int) -> nn.Module:
+    """Under DDP on CUDA, every BatchNorm of ``module`` (the ResNet's BatchNorm2d, the 1D nets') as torch's
+    ``nn.SyncBatchNorm`` (NCCL); same parameter and buffer names, so checkpoints load either way.
+
+    Elsewhere ``module`` is returned as it is: torch's refuses CPU tensors, and on gloo the 1D nets'
+    :class:`SyncBatchNorm1d` all-reduces the statistics itself.
+    """
+    if world > 1 and device.type == "cuda":
+        out: nn.Module = nn.SyncBatchNorm.convert_sync_batchnorm(module)  # type: ignore[no-untyped-call]
+        return out
+    return module
 
 
 def sinusoidal_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:

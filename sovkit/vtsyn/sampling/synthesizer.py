@@ -18,7 +18,7 @@ from sovkit.vtsyn.models.texture import Texture
 from sovkit.vtsyn.models.vae import TactileVAE
 from sovkit.vtsyn.training import checkpoint as ckpt
 from sovkit.vtsyn.training.config import TrainerConfig, parse_config
-from sovkit.vtsyn.training.data import decode_image, images_to_tensor
+from sovkit.vtsyn.training.data import image_loader
 from sovkit.vtsyn.training.objectives import Denoiser
 from sovkit.vtsyn.training.transform import TactileTransform
 
@@ -74,13 +74,15 @@ class Synthesizer:
         )
 
     @torch.no_grad()
-    def features(self, images: Sequence[str | Path], batch: int = 64) -> torch.Tensor:
-        """Image files -> condition features [N, dim] (same crop and resize as training)."""
-        d, out = self.cfg.data, []
-        for i in range(0, len(images), batch):
-            arr = np.stack([decode_image(p, d.crop_top, d.image_size) for p in images[i : i + batch]])
-            out.append(self.encoder(images_to_tensor(arr).to(self.device)).float())
-        return torch.cat(out)
+    def features(self, images: Sequence[str | Path], batch: int = 64, workers: int | None = None) -> torch.Tensor:
+        """Image files -> condition features [N, dim] (same crop and resize as training), the JPEGs decoded
+        by ``workers`` loader processes (default: the config's ``data.workers``) while the encoder runs."""
+        d = self.cfg.data
+        cuda = self.device.type == "cuda"
+        loader = image_loader(images, d.crop_top, d.image_size, batch=batch,
+                              workers=d.workers if workers is None else workers, pin_memory=cuda)  # fmt: skip
+        out = [self.encoder(x.to(self.device, non_blocking=cuda)).float() for x in loader]
+        return torch.cat(out) if out else torch.zeros(0, self.cfg.condition.dim, device=self.device)
 
     @torch.no_grad()
     def generate(

@@ -3,6 +3,9 @@
 One file per stage (``checkpoints/<stage>.pt``), replaced atomically: model (and EMA) weights,
 optimizer state, step/epoch, the torch RNG states, the resolved config (YAML text), the
 tactile scale and the dataset manifest's sha256. No pickled Python objects.
+
+``load(path, device)`` puts the weights on ``device`` and keeps the RNG states on the CPU:
+torch's ``set_rng_state`` and ``Generator.set_state`` take only a CPU ``ByteTensor``.
 """
 
 from __future__ import annotations
@@ -27,10 +30,16 @@ def rng_state(generator: torch.Generator) -> dict[str, Any]:
 
 
 def set_rng_state(state: dict[str, Any], generator: torch.Generator) -> None:
-    torch.set_rng_state(state["torch"])
-    generator.set_state(state["noise"])
+    """Restore :func:`rng_state` (states loaded onto any device go back to CPU byte tensors)."""
+    torch.set_rng_state(_cpu_bytes(state["torch"]))
+    generator.set_state(_cpu_bytes(state["noise"]))
     if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        cuda = [_cpu_bytes(s) for s in state["cuda"]][: torch.cuda.device_count()]  # resumed on fewer GPUs
+        torch.cuda.set_rng_state_all(cuda)
+
+
+def _cpu_bytes(t: torch.Tensor) -> torch.Tensor:
+    return t.detach().to("cpu", torch.uint8)
 
 
 def seed_all(seed: int) -> None:
@@ -49,14 +58,28 @@ def save(path: Path, payload: dict[str, Any]) -> None:
 
 
 def load(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint without unpickling arbitrary objects."""
+    """Read a checkpoint without unpickling arbitrary objects; tensors on ``map_location``, RNG states on the CPU."""
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
     try:
-        data: dict[str, Any] = torch.load(path, map_location=map_location, weights_only=True)
+        data: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise CheckpointError(f"{path}: cannot load checkpoint ({exc})") from exc
-    return data
+    device = torch.device(map_location)
+    if device.type == "cpu":
+        return data
+    return {k: v if k == "rng" else _to(v, device) for k, v in data.items()}
+
+
+def _to(value: Any, device: torch.device) -> Any:
+    """``value`` with every tensor in it (dicts, lists, tuples) moved to ``device``."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device)
+    if isinstance(value, dict):
+        return {k: _to(v, device) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_to(v, device) for v in value)
+    return value
 
 
 def checkpoint_path(run: Path, stage: str) -> Path:

@@ -27,12 +27,14 @@ class OptimConfig:
     weight_decay: float = 0.0
     warmup_steps: int = 0
     grad_clip: float = 1.0  # max gradient norm; 0 = off
-    log_every: int = 1
+    log_every: int = 1  # steps between host syncs: the loss read back, checked for NaN and logged
     checkpoint_every: int = 200  # steps; the stage's end always writes one
 
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1 or self.lr <= 0:
             raise ValueError("need epochs >= 0, batch_size >= 1, lr > 0")
+        if self.log_every < 1 or self.checkpoint_every < 1:
+            raise ValueError("log_every and checkpoint_every: need >= 1 step")
 
 
 @dataclass(frozen=True)
@@ -47,8 +49,12 @@ class DataConfig:
     crop_top: float = 0.4  # fraction of the image height cut from the top (sky, far field)
     image_size: tuple[int, int] = (64, 64)  # H, W after the crop
     train_split: str = "train"
+    shuffle: bool = True  # false: every epoch in dataset order (to compare a directory with its shards)
+    shuffle_buffer: int = 1000  # training from shards: pairs in the bounded shuffle buffer (per process)
 
     def __post_init__(self) -> None:
+        if self.shuffle_buffer < 1:
+            raise ValueError("shuffle_buffer: need >= 1")
         if not 0 <= self.crop_top < 1:
             raise ValueError("crop_top: need 0 <= crop_top < 1")
         if not 50 <= self.scale_percentile <= 100:
@@ -134,7 +140,8 @@ class TrainerConfig:
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"  # auto: bf16/fp16 autocast on CUDA, fp32 on CPU
-    compile: bool = False
+    compile: bool = False  # torch.compile the training objective
+    compile_backend: str = "inductor"  # torch.compile's backend ("eager": dynamo tracing only, a cheap check)
     threads: int = 0  # torch intra-op threads; 0 = torch's default
     data: DataConfig = field(default_factory=DataConfig)
     vae: VaeConfig = field(default_factory=VaeConfig)

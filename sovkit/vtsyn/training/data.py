@@ -7,7 +7,8 @@ shared by the loader's worker processes) and images are decoded per batch, at re
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import io
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -19,7 +20,17 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from sovkit.alignment.dataset import PairedDataset
 from sovkit.vtsyn.training.transform import TactileTransform, speed_gain, speeds_of
 
-__all__ = ["PairBatches", "TactileTransform", "decode_image", "make_loader", "speed_gain", "speeds_of"]
+__all__ = [
+    "BatchAssembly",
+    "EpochLoader",
+    "PairBatches",
+    "TactileTransform",
+    "decode_image",
+    "image_loader",
+    "make_loader",
+    "speed_gain",
+    "speeds_of",
+]
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -42,12 +53,93 @@ def decode_image(path: str | Path | IO[bytes], crop_top: float, size: tuple[int,
 def images_to_tensor(batch: npt.NDArray[np.uint8]) -> torch.Tensor:
     """[B, H, W, 3] uint8 -> [B, 3, H, W] float, ImageNet-normalised (what torchvision ResNets expect)."""
     x = torch.from_numpy(batch).permute(0, 3, 1, 2).float() / 255.0
-    mean = torch.tensor(IMAGENET_MEAN)[None, :, None, None]
-    std = torch.tensor(IMAGENET_STD)[None, :, None, None]
+    mean = torch.tensor(IMAGENET_MEAN, device=x.device)[None, :, None, None]
+    std = torch.tensor(IMAGENET_STD, device=x.device)[None, :, None, None]
     return (x - mean) / std
 
 
-class PairBatches(Dataset[dict[str, torch.Tensor]]):
+class ImageFiles(Dataset[torch.Tensor]):
+    """``ds[[i, j, ...]]`` -> the images [B, 3, H, W] of those files, decoded as in training (loader workers)."""
+
+    def __init__(self, paths: Sequence[str | Path], crop_top: float, size: tuple[int, int]) -> None:
+        self.paths, self.crop_top, self.size = list(paths), crop_top, size
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, items: Sequence[int]) -> torch.Tensor:  # type: ignore[override]
+        return images_to_tensor(np.stack([decode_image(self.paths[i], self.crop_top, self.size) for i in items]))
+
+
+def image_loader(paths: Sequence[str | Path], crop_top: float, size: tuple[int, int], *, batch: int = 64,
+                 workers: int = 0, pin_memory: bool = False) -> Iterable[torch.Tensor]:  # fmt: skip
+    """Batches of decoded images in file order, decoded by ``workers`` processes (0: in this one, without
+    a DataLoader, which would only add its seed tensor and pin thread)."""
+    ds = ImageFiles(paths, crop_top, size)
+    order = [list(range(i, min(i + batch, len(ds)))) for i in range(0, len(ds), batch)]
+    workers = min(workers, max(0, len(order) - 1))  # one batch: a worker would only add its start-up
+    if workers == 0:
+        return (ds[o].pin_memory() if pin_memory else ds[o] for o in order)
+    return DataLoader(ds, sampler=order, batch_size=None, num_workers=workers, pin_memory=pin_memory)
+
+
+class BatchAssembly:
+    """What a batch holds (tactile through a transform, images with labels) and how it is built from pairs."""
+
+    def __init__(
+        self,
+        *,
+        transform: TactileTransform | None = None,
+        tactile: bool = True,
+        images: bool = False,
+        crop_top: float = 0.4,
+        image_size: tuple[int, int] = (64, 64),
+        classes: Sequence[str] = (),
+    ) -> None:
+        self.transform = transform
+        self.tactile, self.images = tactile, images
+        self.crop_top, self.image_size = crop_top, image_size
+        self.classes = {c: i for i, c in enumerate(classes)}
+
+    def wants_road(self) -> bool:
+        return self.transform is not None and self.transform.template is not None
+
+    def assemble(
+        self,
+        rows: Sequence[dict[str, Any]],
+        positions: Sequence[int],
+        win: npt.NDArray[np.float32] | None,
+        road: npt.NDArray[np.float32] | None,
+        images: Sequence[str | Path | IO[bytes]] | None,
+    ) -> dict[str, torch.Tensor]:
+        """One batch dict from its rows, raw windows [B, 3, L] (m/s²) and JPEGs (also for streamed pairs)."""
+        speed = speeds_of(rows)
+        out = {
+            "index": torch.from_numpy(np.asarray([r["id"] for r in rows], dtype=np.int64)),
+            "position": torch.as_tensor(list(positions), dtype=torch.long),
+            "speed": torch.from_numpy(speed),
+        }
+        if self.tactile and win is not None:
+            if self.transform is not None:
+                win = self.transform.to_model(win, speed, road if self.transform.template is not None else None)
+            out["tactile"] = torch.from_numpy(np.ascontiguousarray(win, dtype=np.float32))
+        if self.images and images is not None:
+            imgs = np.stack([decode_image(src, self.crop_top, self.image_size) for src in images])
+            out["image"] = images_to_tensor(imgs)
+            out["label"] = torch.tensor([self.classes.get(label_of(r), -1) for r in rows], dtype=torch.long)
+        return out
+
+    def from_pairs(self, pairs: Sequence[dict[str, Any]]) -> dict[str, torch.Tensor]:
+        """A batch of streamed pairs (``stream.read_pairs``: row, position, image bytes, tactile, road)."""
+        win = np.stack([p["tactile"] for p in pairs]).astype(np.float32) if self.tactile else None
+        road = None
+        if win is not None and self.wants_road() and pairs[0]["road"] is not None:
+            road = np.stack([p["road"] for p in pairs]).astype(np.float32)
+        images = [io.BytesIO(p["image"]) for p in pairs] if self.images else None
+        return self.assemble([p["row"] for p in pairs], [p["position"] for p in pairs], win, road, images)
+
+
+class PairBatches(BatchAssembly, Dataset[dict[str, torch.Tensor]]):
     """``ds[[i, j, ...]]`` -> one batch dict; use with :func:`make_loader` (batch_size=None).
 
     Keys: ``index`` [B] (dataset ids), ``position`` [B], ``speed`` [B] m/s (the condition speed,
@@ -68,12 +160,10 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
         image_size: tuple[int, int] = (64, 64),
         classes: Sequence[str] = (),
     ) -> None:
+        super().__init__(transform=transform, tactile=tactile, images=images, crop_top=crop_top,
+                         image_size=image_size, classes=classes)  # fmt: skip
         self.base = PairedDataset(root, split)
         self.root = Path(root)
-        self.transform = transform
-        self.tactile, self.images = tactile, images
-        self.crop_top, self.image_size = crop_top, image_size
-        self.classes = {c: i for i, c in enumerate(classes)}
 
     def __len__(self) -> int:
         return len(self.base)
@@ -88,28 +178,16 @@ class PairBatches(Dataset[dict[str, torch.Tensor]]):
     def __getitem__(self, items: Sequence[int]) -> dict[str, torch.Tensor]:  # type: ignore[override]
         rows = [self.row(i) for i in items]
         j = np.asarray([self.base.indices[i] for i in items], dtype=np.int64)
-        speed = speeds_of(rows)
-        out = {
-            "index": torch.from_numpy(np.asarray([r["id"] for r in rows], dtype=np.int64)),
-            "position": torch.as_tensor(list(items), dtype=torch.long),
-            "speed": torch.from_numpy(speed),
-        }
+        win = road = None
         if self.tactile:
             order = np.argsort(j)  # memmap reads in file order
             win = np.empty((len(j), *self.base.tactile.shape[1:]), dtype=np.float32)
             win[order] = self.base.tactile[j[order]]
-            if self.transform is not None:
-                road = None
-                if self.transform.template is not None and self.base.road is not None:
-                    road = np.empty_like(win)
-                    road[order] = self.base.road[j[order]]
-                win = self.transform.to_model(win, speed, road)
-            out["tactile"] = torch.from_numpy(win)
-        if self.images:
-            imgs = np.stack([decode_image(self.root / r["image"], self.crop_top, self.image_size) for r in rows])
-            out["image"] = images_to_tensor(imgs)
-            out["label"] = torch.tensor([self.classes.get(label_of(r), -1) for r in rows], dtype=torch.long)
-        return out
+            if self.wants_road() and self.base.road is not None:
+                road = np.empty_like(win)
+                road[order] = self.base.road[j[order]]
+        images = [self.root / r["image"] for r in rows] if self.images else None
+        return self.assemble(rows, list(items), win, road, images)
 
 
 class TorchPairedDataset(Dataset[tuple[torch.Tensor, torch.Tensor, dict[str, Any]]]):
@@ -173,6 +251,7 @@ def make_loader(
     shuffle: bool = True,
     workers: int = 0,
     drop_last: bool = True,
+    pin_memory: bool = False,
 ) -> DataLoader[Any]:
     """A loader of whole batches: DistributedSampler (also for one process), resumable mid-epoch."""
     sampler: DistributedSampler[Any] = DistributedSampler(
@@ -180,7 +259,47 @@ def make_loader(
     )
     sampler.set_epoch(epoch)
     batches = ResumableBatches(sampler, batch_size, skip, drop_last)
-    return DataLoader(ds, sampler=batches, batch_size=None, num_workers=workers)
+    return DataLoader(ds, sampler=batches, batch_size=None, num_workers=workers, pin_memory=pin_memory)
+
+
+class EpochLoader:
+    """One DataLoader for a whole run: ``loader(epoch, skip)`` re-seeds its sampler and returns it.
+
+    The sampler runs in the main process, so setting its epoch and skip between epochs reaches a
+    loader whose worker processes persist (``persistent_workers``: started once, not per epoch).
+    ``pin_memory`` (for a CUDA device) lets the loop's ``.to(device, non_blocking=True)`` copy
+    asynchronously.
+    """
+
+    def __init__(
+        self,
+        ds: Dataset[Any],
+        batch_size: int,
+        *,
+        rank: int = 0,
+        world: int = 1,
+        seed: int = 0,
+        shuffle: bool = True,
+        workers: int = 0,
+        pin_memory: bool = False,
+    ) -> None:
+        self.sampler: DistributedSampler[Any] = DistributedSampler(
+            ds, num_replicas=world, rank=rank, shuffle=shuffle, seed=seed, drop_last=True
+        )
+        self.batches = ResumableBatches(self.sampler, batch_size)
+        self.loader: DataLoader[Any] = DataLoader(
+            ds,
+            sampler=self.batches,
+            batch_size=None,
+            num_workers=workers,
+            persistent_workers=workers > 0,
+            pin_memory=pin_memory,
+        )
+
+    def __call__(self, epoch: int, skip: int) -> DataLoader[Any]:
+        self.sampler.set_epoch(epoch)
+        self.batches.skip = skip
+        return self.loader
 
 
 def steps_per_epoch(n: int, batch_size: int, world: int) -> int:

@@ -19,6 +19,8 @@ import torch
 import torch.distributed as dist
 from torch import nn
 
+from sovkit.errors import ConfigError
+from sovkit.vtsyn.models.layers import sync_batchnorms
 from sovkit.vtsyn.training.config import TrainerConfig
 
 
@@ -35,13 +37,14 @@ class Noise:
         return x[self.rank :: self.world].to(self.device)
 
     def randn(self, *local_shape: int) -> torch.Tensor:
-        return self._cut(torch.randn(local_shape[0] * self.world, *local_shape[1:], generator=self.gen))
+        shape = (local_shape[0] * self.world, *local_shape[1:])
+        return self._cut(torch.randn(shape, generator=self.gen, device=self.gen.device))
 
     def randint(self, high: int, n: int) -> torch.Tensor:
-        return self._cut(torch.randint(0, high, (n * self.world,), generator=self.gen))
+        return self._cut(torch.randint(0, high, (n * self.world,), generator=self.gen, device=self.gen.device))
 
     def rand(self, n: int) -> torch.Tensor:
-        return self._cut(torch.rand(n * self.world, generator=self.gen))
+        return self._cut(torch.rand(n * self.world, generator=self.gen, device=self.gen.device))
 
 
 @dataclass
@@ -56,6 +59,7 @@ class Context:
     local_rank: int = 0
     compile: bool = False
     quiet: bool = False
+    compile_backend: str = "inductor"
 
     @property
     def is_main(self) -> bool:
@@ -65,24 +69,27 @@ class Context:
         return Noise(gen, self.rank, self.world, self.device)
 
     def wrap(self, module: nn.Module) -> nn.Module:
-        """DDP around the objective when there are several processes; torch.compile when asked."""
+        """DDP around the objective when there are several processes (torch's SyncBatchNorm on CUDA);
+        torch.compile when asked."""
         out = module
         if self.world > 1:
             from torch.nn.parallel import DistributedDataParallel
 
             ids = [self.device.index] if self.device.type == "cuda" else None
-            out = DistributedDataParallel(module, device_ids=ids, broadcast_buffers=False)
+            out = DistributedDataParallel(
+                sync_batchnorms(module, self.device, self.world), device_ids=ids, broadcast_buffers=False
+            )
         if self.compile:
-            out = torch.compile(out)  # type: ignore[assignment]
+            out = torch.compile(out, backend=self.compile_backend)  # type: ignore[assignment]
         return out
 
-    def mean(self, x: torch.Tensor) -> float:
-        """Mean of a scalar over the processes (the global batch's loss)."""
+    def means(self, x: torch.Tensor) -> list[float]:
+        """Means over the processes of a vector of per-step losses: one all-reduce, one host sync."""
         if self.world > 1:
             x = x.clone()
             dist.all_reduce(x)
             x /= self.world
-        return float(x)
+        return [float(v) for v in x.cpu().tolist()]
 
     def barrier(self) -> None:
         if self.world > 1:
@@ -117,13 +124,22 @@ def make_context(cfg: TrainerConfig, quiet: bool = False) -> Context:
         torch.set_num_threads(max(1, cfg.threads // world) if world > 1 else cfg.threads)
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cuda else "gloo")
-    amp: torch.dtype | None = None
-    if cuda and cfg.precision in ("auto", "bf16", "fp16"):
-        bf16 = cfg.precision == "bf16" or (cfg.precision == "auto" and torch.cuda.is_bf16_supported())
-        amp = torch.bfloat16 if bf16 else torch.float16
-    elif cfg.precision in ("bf16",):
-        amp = torch.bfloat16  # CPU bf16 autocast only when asked
-    return Context(device, amp, cfg.seed, rank, world, local_rank, cfg.compile, quiet)
+    if cfg.compile:
+        backends = torch.compiler.list_backends(exclude_tags=())
+        if cfg.compile_backend not in backends:
+            raise ConfigError(f"compile_backend {cfg.compile_backend!r}: torch knows {', '.join(backends)}")
+    return Context(device, autocast_dtype(cfg.precision, cuda), cfg.seed, rank, world, local_rank, cfg.compile,
+                   quiet, cfg.compile_backend)  # fmt: skip
+
+
+def autocast_dtype(precision: str, cuda: bool) -> torch.dtype | None:
+    """The autocast dtype of ``precision``: auto is bf16 (fp16 where bf16 is missing) on CUDA and fp32 on
+    the CPU; bf16 and fp16 autocast where asked, on either device (fp16 with a GradScaler)."""
+    if precision == "auto":
+        if not cuda:
+            return None
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}[precision]
 
 
 def shutdown() -> None:

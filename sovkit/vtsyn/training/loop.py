@@ -43,11 +43,11 @@ class EMA(nn.Module):
 
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
-        n = int(self.updates)
-        decay = min(self.decay, (1 + n) / (10 + n))
+        n = self.updates.double()  # on the module's device: no host sync (``int(updates)`` would wait for it)
+        decay = torch.clamp((1 + n) / (10 + n), max=self.decay)
         self.updates += 1
         for e, p in zip(self.shadow.parameters(), model.parameters(), strict=True):
-            e.lerp_(p.detach(), 1.0 - decay)
+            e.lerp_(p.detach(), (1.0 - decay).to(e.dtype))
         for eb, b in zip(self.shadow.buffers(), model.buffers(), strict=True):
             eb.copy_(b)
 
@@ -92,7 +92,7 @@ def fit(
     params = [p for p in objective.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=opt.lr, weight_decay=opt.weight_decay)
     scaler = torch.amp.GradScaler(ctx.device.type, enabled=ctx.amp_dtype == torch.float16)
-    gen = torch.Generator().manual_seed(ctx.seed + 7919 * (1 + len(stage)))
+    gen = torch.Generator("cpu").manual_seed(ctx.seed + 7919 * (1 + len(stage)))  # on the CPU: same draws anywhere
     step, path = 0, ckpt.checkpoint_path(run.root, stage)
     if resume and path.exists():
         state = ckpt.load(path, ctx.device)
@@ -131,6 +131,26 @@ def fit(
     bar = tqdm(total=total, initial=step, desc=stage, unit="step", disable=quiet or not ctx.is_main, file=sys.stderr)
     first = last = None
     t0, seen, stopped = time.perf_counter(), 0, False
+    pending: list[tuple[int, int, float, torch.Tensor]] = []  # (step, epoch, lr, loss on the device) since a sync
+
+    def sync() -> None:
+        """One host sync for the steps since the last: all-reduced losses, NaN check, log lines, progress bar."""
+        nonlocal first, last
+        if not pending:
+            return
+        values = ctx.means(torch.stack([loss for *_, loss in pending]))
+        rate = seen / max(time.perf_counter() - t0, 1e-9)
+        for (at, ep, lr_at, _), value in zip(pending, values, strict=True):
+            if not math.isfinite(value):
+                raise TrainingError(f"{stage}: loss is {value} at step {at} (epoch {ep}); stopped")
+            first = value if first is None else first
+            if at % opt.log_every == 0 or at == total:
+                run.log({"stage": stage, "step": at, "epoch": ep, "loss": value, "lr": lr_at, "samples_per_s": rate})
+        last = values[-1]
+        bar.set_postfix(loss=f"{last:.4g}", samples_s=f"{rate:.0f}")
+        bar.update(len(pending))
+        pending.clear()
+
     model.train()
     while step < total and not stopped:
         epoch = step // steps_per_epoch
@@ -143,9 +163,6 @@ def fit(
                 ctx.device.type, dtype=ctx.amp_dtype or torch.float32, enabled=ctx.amp_dtype is not None
             ):
                 loss = model(batch, ctx.noise(gen))
-            value = ctx.mean(loss.detach().float())
-            if not math.isfinite(value):
-                raise TrainingError(f"{stage}: loss is {value} at step {step + 1} (epoch {epoch}); stopped")
             optimizer.zero_grad(set_to_none=True)
             scaler.scale(loss).backward()
             if opt.grad_clip > 0:
@@ -157,18 +174,16 @@ def fit(
                 ema.update(ema_of)
             step += 1
             seen += opt.batch_size
-            first = value if first is None else first
-            last = value
-            rate = seen / max(time.perf_counter() - t0, 1e-9)
-            if step % opt.log_every == 0 or step == total:
-                run.log({"stage": stage, "step": step, "epoch": epoch, "loss": value, "lr": lr, "samples_per_s": rate})
-            bar.set_postfix(loss=f"{value:.4g}", samples_s=f"{rate:.0f}")
-            bar.update()
+            pending.append((step, epoch, lr, loss.detach().float()))
+            end = step >= total or (stop_after is not None and step >= stop_after)
+            if first is None or step % opt.log_every == 0 or end or step % opt.checkpoint_every == 0:
+                sync()
             if step % opt.checkpoint_every == 0 and step < total:
                 write(done=False)
-            if step >= total or (stop_after is not None and step >= stop_after):
+            if end:
                 stopped = stop_after is not None and step < total
                 break
+    sync()
     bar.close()
     elapsed = time.perf_counter() - t0
     write(done=step >= total)

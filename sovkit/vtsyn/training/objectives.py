@@ -51,7 +51,7 @@ class Denoiser(nn.Module):
             out: torch.Tensor = self(x, t, feature, speed)
             return out
         b = x.shape[0]
-        keep = torch.cat([torch.ones(b, dtype=torch.bool), torch.zeros(b, dtype=torch.bool)]).to(x.device)
+        keep = torch.arange(2 * b, device=x.device) < b  # [2B]: conditional half, then unconditional
         eps = self(torch.cat([x, x]), torch.cat([t, t]), torch.cat([feature, feature]), torch.cat([speed, speed]), keep)
         eps_c, eps_u = torch.Tensor.chunk(eps, 2)
         return eps_u + guidance * (eps_c - eps_u)

@@ -51,9 +51,10 @@ class Run:
         tmp.write_text(json.dumps(info, indent=2))
         os.replace(tmp, self.info_path)
 
-    def start(self, config_text: str, dataset: Path, device: str) -> None:
-        """Write config.yaml and the run's identity; a run keeps one dataset and one config."""
-        manifest_sha = sha256_file(dataset / "manifest.json")
+    def start(self, config_text: str, dataset: str | Path, device: str, manifest_sha: str | None = None) -> None:
+        """Write config.yaml and the run's identity; one dataset (directory or its shards) and one config per run."""
+        if manifest_sha is None:
+            manifest_sha = sha256_file(Path(dataset) / "manifest.json")
         info = self.info()
         if info and info.get("dataset_manifest_sha256") != manifest_sha:
             raise CheckpointError(f"{self.root} was trained on another dataset (manifest sha256 differs)")
@@ -65,7 +66,7 @@ class Run:
         self.root.mkdir(parents=True, exist_ok=True)
         old.write_text(config_text)
         self.update(
-            dataset=str(dataset.resolve()),
+            dataset=str(Path(dataset).resolve()) if isinstance(dataset, Path) else dataset,
             dataset_manifest_sha256=manifest_sha,
             code_version=f"sovkit {__version__}",
             device=device,

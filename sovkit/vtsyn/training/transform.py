@@ -64,12 +64,18 @@ class TactileTransform:
     def fit(cls, data: DataConfig, base: PairedDataset) -> TactileTransform:
         """From (at most 2,000 evenly spaced) windows of ``base`` (a split of a dataset)."""
         idx = np.sort(np.asarray(base.indices, dtype=np.int64)[pick(len(base.indices))])
-        rows = [base.rows[j] for j in idx]
+        raw = np.asarray(base.tactile[idx], dtype=np.float32)
+        road = None if base.road is None else np.asarray(base.road[idx], dtype=np.float32)
+        return cls.fit_windows(data, [base.rows[j] for j in idx], raw, road)
+
+    @classmethod
+    def fit_windows(
+        cls, data: DataConfig, rows: Sequence[dict[str, Any]], raw: F32, road: F32 | None
+    ) -> TactileTransform:
+        """From chosen windows [n, 3, L] (m/s²), their index rows and road residuals (training from shards)."""
         v = speeds_of(rows)
         radius = data.wheel_radius_m if data.speed_norm else None
         gains = np.ones(len(v), np.float32) if radius is None else speed_gain(v, radius)
-        raw = np.asarray(base.tactile[idx], dtype=np.float32)
-        road = None if base.road is None else np.asarray(base.road[idx], dtype=np.float32)
         template = None
         if data.target == "residual":
             sync, raw = split_sync(raw, road)
