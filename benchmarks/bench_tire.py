@@ -41,6 +41,8 @@ from sovkit.schemas.registry import header, msgdef
 N_FRAMES = 6000  # x 32 samples = 192 000 samples
 N = 32
 HOST0 = 1_700_000_000_000_000_000
+# the recorder's writer takes a batch every 30 ms (recorder.TAKE_INTERVAL_S): three 10 ms frames at 3200 Hz
+FRAMES_PER_TAKE = 3
 
 
 def make_stream() -> list[tuple[bytes, int]]:
@@ -81,10 +83,13 @@ def bench_path(stream: list[tuple[bytes, int]], tmp: Path) -> tuple[float, list]
         with LogWriter(tmp / "path.mcap") as w:
             for spec in proto.describe():
                 w.register(spec)
-            for data, host in stream:
-                recs = proto.feed(data, host)
-                w.write_many(recs)
-            w.write_many(proto.flush(stream[-1][1]))
+            batch: list = []
+            for k, (data, host) in enumerate(stream, 1):
+                batch += proto.feed(data, host)
+                if k % FRAMES_PER_TAKE == 0:
+                    w.write_many(batch)
+                    batch = []
+            w.write_many(batch + proto.flush(stream[-1][1]))
 
     seconds = timed(run)
     # keep the accel records for the reference writers

@@ -19,7 +19,7 @@ from sovkit.acquisition.reader import LogReader
 from sovkit.acquisition.recorder import Recorder
 from sovkit.acquisition.recover import recover, unfinished_logs
 from sovkit.acquisition.session import SessionWriter, manifest_path, resolve_parts
-from sovkit.record import Record, TopicSpec
+from sovkit.record import Record, TopicSpec, records_of
 from sovkit.schemas.raw import SCHEMA as RAW_SCHEMA
 from sovkit.schemas.raw import RawChunkCodec
 from sovkit.schemas.registry import decoder
@@ -220,3 +220,19 @@ def test_disk_guard_through_the_recorder_warns_then_finishes_above_the_floor(fak
     print(f"MARGIN disk_guard stop_headroom_mb={(stop_free - floor) / 1e6:.1f}/6 end_headroom_mb={left / 1e6:.1f}/0")
     assert stop_free - floor >= 2 * other_bps, (stop_free - floor, left)
     assert "WARNING disk:" in terminal.getvalue() and "floor in" in terminal.getvalue()
+
+
+def test_records_of_equals_one_record_per_sample() -> None:
+    made = records_of("/tire/fr/accel", 7, [1, 2, 3], [b"a", b"bb", b"c"], [10, 11, 12])
+    assert made == [Record("/tire/fr/accel", 7, p, d, s) for p, d, s in ((1, b"a", 10), (2, b"bb", 11), (3, b"c", 12))]
+    assert all(type(r) is Record for r in made) and made[1].data == b"bb" and made[2].sequence == 12
+
+
+def test_a_mixed_batch_keeps_each_topics_order_and_takes_raw_first() -> None:
+    q = RecordQueue(1 << 20)
+    batch = [Record(t, i, i, b"x", i) for i, t in enumerate(["/tire/fr/accel", "/tire/fr/raw"] * 3)]
+    q.put(batch)
+    taken = q.take_some(0.0, 1 << 20)
+    assert [r.topic for r in taken] == ["/tire/fr/raw"] * 3 + ["/tire/fr/accel"] * 3
+    assert [r.sequence for r in taken] == [1, 3, 5, 0, 2, 4]
+    assert q.accepted == {"/tire/fr/raw": 3, "/tire/fr/accel": 3}

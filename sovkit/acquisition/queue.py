@@ -21,7 +21,7 @@ import threading
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 
-from sovkit.record import Record
+from sovkit.record import DATA, TOPIC, Record
 
 KEEP, DECODED, CAMERA = 0, 1, 2
 CLASS_NAMES = ("keep", "decoded", "camera")
@@ -39,7 +39,7 @@ def default_class(topic: str) -> int:
 
 def size_of(records: Sequence[Record]) -> int:
     """Bytes a batch holds in the queue."""
-    return sum(len(r.data) for r in records) + RECORD_OVERHEAD * len(records)
+    return sum(map(len, map(DATA, records))) + RECORD_OVERHEAD * len(records)
 
 
 class RecordQueue:
@@ -71,13 +71,15 @@ class RecordQueue:
         """Queue a batch, shedding by priority; never blocks for longer than the lock."""
         if not records:
             return
-        split: tuple[list[Record], list[Record], list[Record]] = ([], [], [])
-        for r in records:
-            split[self.class_of(r.topic)].append(r)
+        topics = set(map(TOPIC, records))  # a driver's batch holds a few topics
+        classes = {t: self.class_of(t) for t in topics}
+        if len(set(classes.values())) == 1:
+            split = [(next(iter(classes.values())), list(records))]
+        else:
+            split = [(c, [r for r in records if classes[r.topic] == c]) for c in sorted(set(classes.values()))]
         with self._cond:
-            for cls, batch in enumerate(split):
-                if batch:
-                    self._admit(cls, batch)
+            for cls, batch in split:
+                self._admit(cls, batch)
             self.peak_bytes = max(self.peak_bytes, self.bytes)
             self._cond.notify()
 
@@ -95,10 +97,10 @@ class RecordQueue:
             return
         self._q[cls].append((batch, n))
         self.bytes += n
-        self.accepted.update(r.topic for r in batch)
+        self.accepted.update(map(TOPIC, batch))
 
     def _drop(self, batch: list[Record], n: int) -> None:
-        self.dropped.update(r.topic for r in batch)
+        self.dropped.update(map(TOPIC, batch))
         self.dropped_bytes += n
 
     def take_some(self, timeout: float, max_bytes: int) -> list[Record]:

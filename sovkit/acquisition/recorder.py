@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,9 @@ log = logging.getLogger(__name__)
 Listener = Callable[[Sequence[Record]], None]
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # SIGHUP: the terminal or SSH session is gone
 TAKE_BYTES = 4 << 20  # the writer takes at most this much per turn, so a slow disk sheds while it writes
+# The writer takes at most every TAKE_INTERVAL_S (unless a backlog waits or the drive ends): a
+# batch of a few frames per turn, not one turn per frame. It is inside the flush margin's slack.
+TAKE_INTERVAL_S = 0.03
 
 
 @dataclass
@@ -419,8 +423,13 @@ class Recorder:
     def _write_loop(self) -> None:
         q, session = self.queue, self.session
         assert session is not None
+        taken = time.monotonic()
         while True:
+            rest = taken + TAKE_INTERVAL_S - time.monotonic()
+            if rest > 0 and not q.closed and q.bytes < TAKE_BYTES:
+                time.sleep(rest)
             batch = q.take_some(0.02, TAKE_BYTES)
+            taken = time.monotonic()
             if self.error:  # after a write error nothing more can be written: count it as lost
                 if batch:
                     q.unaccept(batch)

@@ -25,7 +25,7 @@ from typing import Any
 
 from sovkit.acquisition.writer import LogWriter, WriteError, fsync_dir
 from sovkit.errors import LogExistsError, LogFormatError
-from sovkit.record import Record, TopicSpec
+from sovkit.record import LOG_TIME, Record, TopicSpec
 
 MANIFEST_SUFFIX = ".session.json"
 PART_METADATA = "sov_part"
@@ -188,7 +188,7 @@ class SessionWriter:
         prev, cur = self._prev, self.current
         if prev is None:
             if cur.index:
-                self.late += sum(r.log_time < cur.start_ns for r in records)
+                self.late += sum(map(cur.start_ns.__gt__, map(LOG_TIME, records)))
             self._write(cur, records)
             return
         cut = cur.start_ns
@@ -200,7 +200,8 @@ class SessionWriter:
         if not records:
             return
         part.writer.write_many(records)
-        lo, hi = min(r.log_time for r in records), max(r.log_time for r in records)
+        times = list(map(LOG_TIME, records))
+        lo, hi = min(times), max(times)
         part.first_ns = lo if part.first_ns is None else min(part.first_ns, lo)
         part.last_ns = hi if part.last_ns is None else max(part.last_ns, hi)
 

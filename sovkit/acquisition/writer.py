@@ -11,7 +11,7 @@ The cut drops every chunk finalised since the last fsync too: ``topic_counts`` a
 ``cut_back`` says, per topic, what was handed to the writer since and is gone.
 
 The margin kept before ``flush_seconds`` is a decaying estimate of the flush time (the
-slowest recent flush, halved at every later flush) plus 50 ms, at most half of
+slowest recent flush, halved at every later flush) plus 80 ms, at most half of
 ``flush_seconds``: one slow fsync does not make every later batch an fsync, and flushes
 forced by the age of raw data come at most twice per ``flush_seconds`` (plus the one right
 after a flush that took longer than that).
@@ -54,7 +54,7 @@ COMPRESSION = {
 }  # for mcap's Writer
 CHUNK_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}  # the same, for ChunkedWriter
 PROFILE = "ros2"
-FLUSH_SLACK_NS = 50_000_000  # added to the flush estimate
+FLUSH_SLACK_NS = 80_000_000  # added to the flush estimate: scheduling, and the recorder's 30 ms take interval
 FLUSH_DECAY = 0.5  # the estimate falls to this fraction at each faster flush
 
 
@@ -162,9 +162,9 @@ class LogWriter:
         batch = records if isinstance(records, list | tuple) else list(records)
         if not batch:
             return
-        channels = self._channels
+        topics, log_times, publish_times, datas, sequences = zip(*batch, strict=True)  # one C-level pass
         try:
-            chans = [channels[r.topic] for r in batch]
+            chans = list(map(self._channels.__getitem__, topics))
         except KeyError as exc:
             raise SchemaError(f"{self.path}: topic {exc.args[0]!r} was not registered") from exc
         durable = self.durable
@@ -172,13 +172,7 @@ class LogWriter:
             self.unflushed_since = next((r.log_time for r in batch if durable(r.topic)), None)
         mcap = self._mcap
         try:
-            mcap.add_messages(
-                chans,
-                [r.log_time for r in batch],
-                [r.publish_time for r in batch],
-                [r.sequence for r in batch],
-                [r.data for r in batch],
-            )
+            mcap.add_messages(chans, log_times, publish_times, sequences, datas)
         except OSError as exc:
             self._count(chans[: mcap.added])
             self._fail(exc)
@@ -217,7 +211,7 @@ class LogWriter:
         return False
 
     def margin_ns(self) -> int:
-        """How long before ``flush_seconds`` a flush starts: the flush estimate + 50 ms, at most half of it."""
+        """How long before ``flush_seconds`` a flush starts: the flush estimate + 80 ms, at most half of it."""
         return min(int(self.flush_estimate * 1e9) + FLUSH_SLACK_NS, self.flush_ns // 2)
 
     def flush(self) -> None:

@@ -18,14 +18,13 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from itertools import repeat
 
 import numpy as np
 import numpy.typing as npt
 
 from sovkit.clock import ClockFit, ClockModel, Observation
 from sovkit.drivers.tire.adxl375 import CountScaler, TireCalibration
-from sovkit.record import Record, TopicSpec
+from sovkit.record import Record, TopicSpec, records_of
 from sovkit.schemas.imu import SCHEMA as IMU_SCHEMA
 from sovkit.schemas.imu import ImuCodec
 
@@ -177,5 +176,5 @@ class TireSampleStream:
             stamps = self.clock.stamp(dev, p.segment, p.fit) - self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
             seqs = (np.arange(p.first_index, p.first_index + n, dtype=np.int64) & 0xFFFFFFFF).tolist()
-            out.extend(map(Record, repeat(self.topic, n), repeat(p.host_ns, n), stamps.tolist(), datas, seqs))
+            out += records_of(self.topic, p.host_ns, stamps.tolist(), datas, seqs)
         return out
