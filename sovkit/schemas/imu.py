@@ -59,13 +59,17 @@ class ImuCodec:
         cov[[0, 4, 8]] = accel_variance
         template["linear_acceleration_covariance"] = cov
         self._template = template
+        self._tiled = np.repeat(template, 64)
 
     def encode(self, stamps_ns: npt.NDArray[np.int64], accel: npt.NDArray[np.float64]) -> list[bytes]:
         """One CDR message per row of ``accel`` [n, 3] (m/s²), stamped ``stamps_ns`` [n]."""
         n = len(stamps_ns)
-        arr = np.repeat(self._template, n)
-        arr["sec"] = stamps_ns // 1_000_000_000
-        arr["nanosec"] = stamps_ns % 1_000_000_000
+        if len(self._tiled) < n:
+            self._tiled = np.repeat(self._template, max(n, 2 * len(self._tiled)))
+        arr = self._tiled[:n].copy()  # a memcpy of ready messages; three fields are filled in
+        sec, nanosec = np.divmod(stamps_ns, 1_000_000_000)
+        arr["sec"] = sec
+        arr["nanosec"] = nanosec
         arr["linear_acceleration"] = accel
         buf = arr.tobytes()
         size = self.size
