@@ -28,20 +28,6 @@ class _Picker(_Reader):
         self.seen = 0
         self.picked: list[tuple[int, bytes]] = []
 
-    def chunk(self, records: bytes, index: dict[int, npt.NDArray[np.uint64]]) -> None:
-        """Where every channel of the chunk is known, only the topic's index entries are read.
-
-        The full walk (super) is needed only where the chunk may bring a channel record that
-        its own messages use; here that is a chunk with a channel not seen before.
-        """
-        if not index or any(ch not in self.channels for ch in index):
-            super().chunk(records, index)
-            return
-        buf = np.frombuffer(records, dtype=np.uint8)
-        for ch, off in index.items():
-            if ch in self.keep:
-                self._add(ch, records, buf, np.sort(off.astype(np.int64)))
-
     def _add(
         self,
         ch: int,

@@ -173,10 +173,21 @@ class _Reader:
             self.metadata[rec.name] = dict(rec.metadata)
 
     def chunk(self, records: bytes, index: dict[int, npt.NDArray[np.uint64]]) -> None:
+        """The messages of the wanted channels in decompressed chunk records, found by the chunk's index.
+
+        Where every channel of the chunk is known, only the wanted channels' index entries are read;
+        the full walk (indexed messages, then a scan of the gaps between them) is needed only where
+        the chunk may bring a channel or schema record that its own messages use, or has no index.
+        """
         if not index:
             self._scan(records, 0, len(records))
             return
         buf = np.frombuffer(records, dtype=np.uint8)
+        if all(ch in self.channels for ch in index):
+            for ch, off in index.items():
+                if ch in self.keep:
+                    self._add(ch, records, buf, np.sort(off.astype(np.int64)))
+            return
         offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
         lengths = {ch: _lengths(buf, off) for ch, off in offs.items()}  # read once, also for _add
         offsets = np.concatenate(list(offs.values()))
@@ -381,8 +392,29 @@ def read_topics(
     return reader.result(truncated)
 
 
+GROUP_BYTES = 8 << 20  # consecutive indexed chunks are given to the reader together, up to this many bytes
+ChunkData = tuple[bytes, dict[int, npt.NDArray[np.uint64]]]  # decompressed records, message offsets per channel
+
+
+def _merge(group: list[ChunkData]) -> ChunkData:
+    """Consecutive decompressed chunks as one: their records joined, their message offsets shifted.
+
+    A chunk holds whole records, so the join is a valid run of records; the reader's numpy work
+    is then done once per group instead of once per chunk (chunks are ~160 kB, a few hundred messages).
+    """
+    if len(group) == 1:
+        return group[0]
+    index: dict[int, list[npt.NDArray[np.uint64]]] = {}
+    base = 0
+    for records, idx in group:
+        for ch, off in idx.items():
+            index.setdefault(ch, []).append(off + np.uint64(base))
+        base += len(records)
+    return b"".join(r for r, _ in group), {ch: np.concatenate(v) for ch, v in index.items()}
+
+
 def walk(path: Path, reader: _Reader) -> Iterator[bool]:
-    """Feed the log's records to ``reader``; yields after each chunk, finally whether the log was cut."""
+    """Feed the log's records to ``reader``; yields after each group of chunks, finally whether the log was cut."""
     with path.open("rb") as f:
         try:
             data = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
@@ -393,7 +425,9 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
             raise LogFormatError(f"{path}: not an MCAP log (bad magic)")
         pos, size = 8, len(data)
         truncated = True
-        pending: tuple[bytes, dict[int, npt.NDArray[np.uint64]]] | None = None
+        pending: ChunkData | None = None
+        group: list[ChunkData] = []
+        grouped = 0
         while pos + 9 <= size:
             opcode = data[pos]
             (length,) = struct.unpack_from("<Q", data, pos + 1)
@@ -405,9 +439,19 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                 pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
                 pending[1][ch] = pairs[:, 1]
             else:
-                if pending is not None:
-                    reader.chunk(*pending)
+                if pending is not None:  # the open chunk is complete: into the group (or alone, without index)
+                    if pending[1]:
+                        group.append(pending)
+                        grouped += len(pending[0])
+                    else:
+                        if group:
+                            reader.chunk(*_merge(group))
+                            group, grouped = [], 0
+                        reader.chunk(*pending)
                     pending = None
+                if group and (opcode != Opcode.CHUNK or grouped >= GROUP_BYTES):
+                    reader.chunk(*_merge(group))  # before any record that follows it in the file
+                    group, grouped = [], 0
                     yield True
                 if opcode == Opcode.CHUNK:
                     usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
@@ -424,5 +468,13 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                     break
             pos = pos_next
         if pending is not None:
-            reader.chunk(*pending)
+            if pending[1]:
+                group.append(pending)
+            else:
+                if group:
+                    reader.chunk(*_merge(group))
+                    group = []
+                reader.chunk(*pending)
+        if group:
+            reader.chunk(*_merge(group))
     yield truncated

@@ -64,6 +64,11 @@ class Streams:
         """(frame number, JPEG bytes) of the given frames, read from the log (or its parts) chunk by chunk."""
         topic = f"/camera/{self.camera}/image/compressed"
         wanted = np.unique(np.fromiter(frames, dtype=np.int64))
+        if self.frames.blobs is not None or self.frames.fixed is not None:  # kept by the first pass
+            held = self.frames.payloads()
+            for k in wanted.tolist():
+                yield k, image_data(held[k])
+            return
         parts = self.parts or [self.path]
         counts = self.part_frames or [len(self.frame_t)]
         first = 0
@@ -175,8 +180,9 @@ def _concat(arrs: list[TopicArrays]) -> TopicArrays:
 
 def _read_session(parts: list[Path], wheel: str) -> tuple[FastLog, list[FastLog]]:
     """Every part of a session read and joined, topic by topic (a drive cut into files is one drive)."""
-    # fixed topics decoded per chunk, camera frames: headers only (JPEGs are read per keyframe)
-    payload = [t for t in STREAM_TOPICS if not t.startswith("/camera/")]
+    # fixed topics decoded per chunk; camera frames: headers only (the keyframes' JPEGs are read in a
+    # second pass), unless the session is small enough to hold every JPEG (one pass, no second walk)
+    payload = [t for t in STREAM_TOPICS if not t.startswith("/camera/") or inline_jpegs(parts)]
     logs = [read_topics(p, STREAM_TOPICS, fields=stream_fields(wheel), payload_topics=payload) for p in parts]
     if len(logs) == 1:
         return logs[0], logs
@@ -184,6 +190,14 @@ def _read_session(parts: list[Path], wheel: str) -> tuple[FastLog, list[FastLog]
     topics = {t: _concat([log.topics[t] for log in logs if t in log.topics]) for t in names}
     first = logs[0]
     return FastLog(topics, first.schemas, first.channels, first.metadata, logs[-1].truncated), logs
+
+
+INLINE_JPEG_BYTES = 128 << 20  # a session of at most this many bytes keeps its JPEGs from the first pass
+
+
+def inline_jpegs(parts: list[Path]) -> bool:
+    """Whether a session's camera payloads are kept by the first read (its files hold at most INLINE_JPEG_BYTES)."""
+    return sum(p.stat().st_size for p in parts) <= INLINE_JPEG_BYTES
 
 
 def load_streams(path: str | Path, *, wheel: str = "", camera: str = "") -> Streams:
