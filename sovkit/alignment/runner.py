@@ -21,7 +21,7 @@ from __future__ import annotations
 import atexit
 import os
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
 from pathlib import Path
@@ -196,11 +196,15 @@ def align_logs(
     with DatasetWriter(root, settings, params.length, splits) as writer:
         tasks: list[Task] = []
         seen: set[str] = set()
-        for log in logs:
-            p = Path(log)
+        paths = [Path(log) for log in logs]
+        for p in paths:
             if not p.is_file():
                 raise LogFormatError(f"{p}: no such log")
-            sha = sha256_file(p)
+        # hashlib and file reads release the GIL: threads hash several logs at once
+        threads = min(len(paths), max(workers, (os.cpu_count() or 1) if scheduler else 1))
+        with ThreadPoolExecutor(max_workers=max(threads, 1)) as hashing:
+            shas = list(hashing.map(sha256_file, paths))
+        for p, sha in zip(paths, shas, strict=True):
             if sha in seen or writer.up_to_date(sha):
                 skipped.append(str(p))
             else:
