@@ -168,3 +168,17 @@ def test_speed_at_exposure_holds_the_last_epoch_and_never_looks_ahead(log: Path)
     for r in offline.rows:  # the newest epoch at or before t0, held
         i = int(np.searchsorted(s.gnss_t, r["t0_ns"], side="right")) - 1
         assert r["speed_t0_mps"] == s.speed[i]
+
+
+def test_one_pass_and_two_pass_alignment_give_the_same_pairs(log: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A small log keeps its JPEGs from the first read; a large one reads the keyframes' JPEGs again: same pairs."""
+    from sovkit.alignment import streams
+
+    assert streams.inline_jpegs([log])  # this log is small: one pass
+    one = align_log(log, PARAMS)
+    monkeypatch.setattr(streams, "INLINE_JPEG_BYTES", 0)  # as if it were large: headers first, JPEGs after
+    assert not streams.inline_jpegs([log]) and load_streams(log).frames.blobs is None
+    two = align_log(log, PARAMS)
+    assert len(one.rows) > 20 and one.rows == two.rows and one.jpegs == two.jpegs
+    assert all(j[:2] == b"\xff\xd8" for j in one.jpegs)  # JPEG bytes, not CDR messages
+    np.testing.assert_array_equal(one.tactile, two.tactile)

@@ -138,3 +138,32 @@ def test_decoded_columns_equal_the_generic_decoder_and_sov_labels_are_read(tmp_p
             w.write(Record("/sov/labels", t, t, data))
     t, labels = label_series(read_topics(labelled))
     assert t.tolist() == [100, 200] and labels == [("asphalt", "day"), ("gravel", "night")]
+
+
+@pytest.mark.parametrize("group_bytes", [1, 64 << 20], ids=["chunk-by-chunk", "all-chunks-together"])
+def test_a_channel_first_seen_mid_log_reads_the_same_in_any_chunk_grouping(
+    tmp_path: Path, group_bytes: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Chunks are read in groups; a channel (and its schema) registered inside a later chunk is still found."""
+    from mcap.writer import Writer
+
+    from sovkit.alignment import mcap_fast
+
+    path = tmp_path / "late.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=4096)
+        w.start("ros2", "test")
+        s1 = w.register_schema("a/msg/A", "ros2msg", b"int32 x")
+        c1 = w.register_channel("/a", "cdr", s1)
+        for i in range(3000):
+            w.add_message(c1, i, i.to_bytes(4, "little") * 3, i, i)
+        s2 = w.register_schema("b/msg/B", "ros2msg", b"string s")
+        c2 = w.register_channel("/b", "cdr", s2)  # inside the open chunk, after 3000 messages
+        for i in range(3000, 6000):
+            w.add_message(c1, i, i.to_bytes(4, "little") * 3, i, i)
+            w.add_message(c2, i, b"x" * (i % 7 + 1), i, i)
+        w.finish()
+    monkeypatch.setattr(mcap_fast, "GROUP_BYTES", group_bytes)
+    got = ours(path)
+    assert got == reference(path) and len(got["/b"]) == 3000 and len(got["/a"]) == 6000
+    assert ours(path, ["/b"]) == {"/b": reference(path)["/b"]}

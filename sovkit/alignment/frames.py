@@ -3,7 +3,8 @@
 Alignment reads a log's streams once with only the message headers of the camera topic
 (times, sequence), picks its keyframes, then walks the log again and takes just the payloads
 of those frames: memory holds one chunk of the log and the frames picked from it, never
-every JPEG of a drive. Messages are counted in the same file order as
+every JPEG of a drive (a log of at most ``streams.INLINE_JPEG_BYTES`` keeps its JPEGs from
+the first pass and needs no second one). Messages are counted in the same file order as
 :func:`sovkit.alignment.mcap_fast.read_topics` lists them.
 """
 

@@ -1,6 +1,7 @@
 """Align one log, chunk by chunk: windows, rows and keyframe JPEGs of bounded memory.
 
-:class:`LogAligner` reads a log's streams (camera frames as headers only), computes s(t)
+:class:`LogAligner` reads a log's streams (camera frames as headers only, unless the log is
+small enough to keep every JPEG: :func:`sovkit.alignment.streams.inline_jpegs`), computes s(t)
 and the keyframes, then cuts ``CHUNK_FRAMES`` keyframes at a time and reads only their
 JPEGs. :func:`align_log` collects every chunk in memory (tests, small logs);
 :func:`stage_log` (the task a worker runs) writes them to a dataset's staging area, from

@@ -46,7 +46,7 @@ class Streams:
     quality: npt.NDArray[np.int64]
     camera: str
     frame_t: I64
-    frames: TopicArrays  # image message headers (payloads are read per keyframe: :meth:`jpegs`)
+    frames: TopicArrays  # image message headers (payloads too in a small log; else read per keyframe: :meth:`jpegs`)
     label_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     labels: list[tuple[str, str]] = field(default_factory=list)  # (road type, lighting)
     geometry: dict[str, Any] = field(default_factory=dict)
