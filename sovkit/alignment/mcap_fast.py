@@ -184,9 +184,9 @@ class _Reader:
             return
         buf = np.frombuffer(records, dtype=np.uint8)
         if all(ch in self.channels for ch in index):
-            for ch, off in index.items():
+            for ch, entries in index.items():
                 if ch in self.keep:
-                    self._add(ch, records, buf, np.sort(off.astype(np.int64)))
+                    self._add(ch, records, buf, np.sort(entries.astype(np.int64)))
             return
         offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
         lengths = {ch: _lengths(buf, off) for ch, off in offs.items()}  # read once, also for _add

@@ -182,7 +182,8 @@ def _read_session(parts: list[Path], wheel: str) -> tuple[FastLog, list[FastLog]
     """Every part of a session read and joined, topic by topic (a drive cut into files is one drive)."""
     # fixed topics decoded per chunk; camera frames: headers only (the keyframes' JPEGs are read in a
     # second pass), unless the session is small enough to hold every JPEG (one pass, no second walk)
-    payload = [t for t in STREAM_TOPICS if not t.startswith("/camera/") or inline_jpegs(parts)]
+    inline = inline_jpegs(parts)
+    payload = [t for t in STREAM_TOPICS if inline or not t.startswith("/camera/")]
     logs = [read_topics(p, STREAM_TOPICS, fields=stream_fields(wheel), payload_topics=payload) for p in parts]
     if len(logs) == 1:
         return logs[0], logs
