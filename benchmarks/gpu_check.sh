@@ -78,20 +78,15 @@ fig tests.result "$(tail -1 "$LOGS/tests.log")"
 
 # 3. a simulated drive (four roads at 8 m/s), aligned for tiny (256 points) and paper (1024); per road the
 #    first 55 % train, a 20 m gap, the rest test (tests/eval_data.py resplit: every road in both splits)
-cat > "$OUT/drive.yaml" <<'EOF'
-scenario: gpu-check
-seed: 3
-route:
-  - {road: asphalt, length: 110, lighting: day}
-  - {road: gravel, length: 110, lighting: day}
-  - {road: muddy, length: 110, lighting: day}
-  - {road: brick, length: 110, lighting: night}
-speed:
-  - {phase: stop, duration: 1}
-  - {phase: accelerate, to: 8.0, accel: 2.0}
-  - {phase: cruise, distance: 440}
-  - {phase: stop, duration: 1}
-camera: {width: 320, height: 180, fps: 30}
+"$PY" - "$OUT/drive.yaml" <<'EOF'  # tests/eval_data.py's four-road drive, with a 320x180 camera
+import sys
+from pathlib import Path
+import yaml
+from tests.eval_data import SCENARIO
+scenario = yaml.safe_load(SCENARIO)
+scenario["scenario"] = "gpu-check"
+scenario["camera"].update(width=320, height=180)
+Path(sys.argv[1]).write_text(yaml.safe_dump(scenario, sort_keys=False))
 EOF
 echo "split: {by: drive, val: 0.0, test: 0.0}" > "$OUT/align.yaml"
 resplit() { "$PY" -c "import sys; from pathlib import Path; from tests.eval_data import resplit; resplit(Path(sys.argv[1]))" "$1"; }
