@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import atexit
 import os
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict
@@ -51,6 +51,19 @@ def _failed(task: Task, why: str) -> Staged:
     return Staged(path.name, str(path.resolve()), sha, image_dir(path.name, sha), error=why)
 
 
+def _results(done: Iterable[Any], futures: Mapping[Any, Task]) -> list[Staged]:
+    """Finished futures (of a process pool or a Dask cluster) in task order; one that raised is a failed log."""
+    batch = []
+    for fut in sorted(done, key=lambda f: futures[f]):
+        try:
+            batch.append(fut.result())
+        except BrokenProcessPool:
+            batch.append(_failed(futures[fut], "a worker process died while aligning it"))
+        except Exception as exc:  # e.g. Dask's KilledWorker after repeated deaths
+            batch.append(_failed(futures[fut], f"{type(exc).__name__}: {exc}"))
+    return batch
+
+
 def _local(
     tasks: Sequence[Task], out: str, params: WindowParams, labels: list[LabelRow] | None, workers: int
 ) -> Iterator[list[Staged]]:
@@ -66,15 +79,7 @@ def _local(
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            batch = []
-            for fut in sorted(done, key=lambda f: futures[f]):
-                try:
-                    batch.append(fut.result())
-                except BrokenProcessPool:
-                    batch.append(_failed(futures[fut], "a worker process died while aligning it"))
-                except Exception as exc:
-                    batch.append(_failed(futures[fut], f"{type(exc).__name__}: {exc}"))
-            yield batch
+            yield _results(done, futures)
 
 
 _CLUSTERS: dict[str, Any] = {}  # local:N -> (LocalCluster, Client), kept for later calls of this process
@@ -146,13 +151,7 @@ def _dask(
             for p, sha in tasks
         }
         for done in dask_completed(futures).batches():  # type: ignore[no-untyped-call]
-            batch = []
-            for fut in sorted(done, key=lambda f: futures[f]):
-                try:
-                    batch.append(fut.result())
-                except Exception as exc:  # e.g. KilledWorker after repeated deaths
-                    batch.append(_failed(futures[fut], f"{type(exc).__name__}: {exc}"))
-            yield batch
+            yield _results(done, futures)
     finally:
         if owned:
             client.close()  # type: ignore[no-untyped-call]
