@@ -59,6 +59,7 @@ class Job:
         self.resume, self.stop_after, self.quiet = resume, stop_after, quiet
         self.shards = ShardIndex(str(dataset)) if is_shard_url(str(dataset)) else None
         self.dataset = Path(dataset)
+        self._shard_rows: list[dict[str, Any]] | None = None  # the train split's rows, from the first scan
         self.manifest_sha = self.shards.manifest_sha if self.shards else sha256_file(self.dataset / "manifest.json")
 
     def local_batch(self, opt: OptimConfig) -> int:
@@ -137,8 +138,11 @@ class Job:
     def train_rows(self, picks: Any = ()) -> tuple[list[dict[str, Any]], Any, Any]:
         """The train split's index rows, and the windows and road residuals at positions ``picks``."""
         split = self.cfg.data.train_split
-        if self.shards is not None:
+        if self.shards is not None and self._shard_rows is not None and not len(picks):
+            rows, win, road = self._shard_rows, np.zeros((0, 3, self.shards.length), np.float32), None
+        elif self.shards is not None:  # one pass over the shards; later stages reuse its rows
             rows, win, road = scan(self.shards, split, picks)
+            self._shard_rows = rows
         else:
             base = PairedDataset(self.dataset, split)
             idx = np.asarray(base.indices, dtype=np.int64)[np.asarray(picks, dtype=np.int64)]
