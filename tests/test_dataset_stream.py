@@ -269,3 +269,27 @@ def test_streamed_loader_under_ddp_sees_every_pair_once(dataset: Path, shards: P
             assert len(per_rank[0]) == len(per_rank[1]) and len(per_rank[0]) % 16 == 0
             assert 0 <= len(train_ids) - len(flat) < 2 * 16 and set(flat) <= set(train_ids)
     assert report["seen"]["0-all"] != report["seen"]["1-all"]
+
+
+def test_every_stage_trains_from_shards_as_from_the_directory(dataset: Path, shards: Path, tmp_path: Path) -> None:
+    """`sov train all` from shards: the VAE, condition and diffusion stages start at the directory's losses.
+
+    The condition stage's classes and the diffusion stage's speeds come from the rows of the one
+    pass over the train shards; with `data.shuffle: false` both loaders give the dataset's order.
+    """
+    import yaml
+
+    from sovkit.vtsyn.training.config import packaged_config
+
+    cfg = yaml.safe_load(packaged_config("tiny").read_text())
+    for stage in ("vae", "condition", "diffusion"):
+        cfg[stage]["train"]["epochs"] = 1
+    cfg["data"].update(shuffle=False, workers=0)
+    config = tmp_path / "tiny-1.yaml"
+    config.write_text(yaml.safe_dump(cfg))
+    local = train("all", dataset, str(config), tmp_path / "local", quiet=True)
+    streamed = train("all", shards, str(config), tmp_path / "streamed", quiet=True)
+    assert list(streamed) == ["vae", "condition", "diffusion"]
+    for stage, r in local.items():
+        assert streamed[stage]["first_loss"] == pytest.approx(r["first_loss"], rel=1e-6), stage
+        assert streamed[stage]["steps"] == r["steps"], stage
