@@ -6,6 +6,7 @@ import json
 import os
 import struct
 import subprocess
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -15,8 +16,10 @@ import yaml
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from sovkit.acquisition.live import FoxgloveLive
 from sovkit.alignment.mcap_fast import read_topics
-from sovkit.schemas.registry import decoder
+from sovkit.record import Record, TopicSpec
+from sovkit.schemas.registry import decoder, encoder
 from tests.camera_frames import camera_frames, write_folder
 from tests.conftest import sov_cmd, tire_rig
 
@@ -24,23 +27,30 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # foxglove-sdk >= 0
 TOPICS = {"/tire/fr/accel": 1, "/camera/front/image/compressed": 2}
 
 
-def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[str, list[bytes]]]:
-    """Subscribe to TOPICS, collect payloads until the server closes (the drive ended) or for at most
-    ``seconds``; returns the advertised channels and the payloads."""
+Got = tuple[dict[str, dict[str, Any]], dict[str, list[bytes]], list[str]]  # channels, payloads, errors
+
+
+def _client(url: str, seconds: float, until: threading.Event | None = None) -> Got:
+    """Subscribe to TOPICS as soon as each is advertised, collect payloads until the server closes (the
+    drive ended), ``until`` is set or for at most ``seconds``; returns the advertised channels, the payloads and the
+    server's error statuses (e.g. "Unknown channel ID: 1": a subscription the server refused)."""
     channels: dict[str, dict[str, Any]] = {}
+    errors: list[str] = []
     got: dict[str, list[bytes]] = {t: [] for t in TOPICS}
     by_sub = {sub: topic for topic, sub in TOPICS.items()}
     with connect(url, subprotocols=SUBPROTOCOLS, open_timeout=10, max_size=None) as ws:  # type: ignore[arg-type]
         end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (until is not None and until.is_set()):
             try:
-                msg = ws.recv(timeout=0.5)
+                msg = ws.recv(timeout=0.1)
             except TimeoutError:
                 continue
             except ConnectionClosed:  # the recording ended and stopped the server
                 break
             if isinstance(msg, str):
                 op = json.loads(msg)
+                if op["op"] == "status" and op["level"] == 2:
+                    errors.append(op["message"])
                 if op["op"] == "advertise":
                     new = [c for c in op["channels"] if c["topic"] in TOPICS and c["topic"] not in channels]
                     channels.update({c["topic"]: c for c in op["channels"]})
@@ -50,7 +60,7 @@ def _client(url: str, seconds: float) -> tuple[dict[str, dict[str, Any]], dict[s
             elif msg[0] == 1:  # MessageData: opcode, u32 subscription id, u64 time, payload
                 (sub,) = struct.unpack_from("<I", msg, 1)
                 got[by_sub[sub]].append(bytes(msg[13:]))
-    return channels, got
+    return channels, got, errors
 
 
 @pytest.mark.realtime
@@ -71,13 +81,16 @@ def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> 
         assert line.startswith("live view: ws://"), line
         # the whole drive (the line comes before the devices open: a fixed window after it saw only the
         # first 0.5 s of the recording once, under load, and no camera frame in it)
-        channels, got = _client(line.split()[2], 30.0)
+        channels, got, errors = _client(line.split()[2], 30.0)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, err
     assert "dropped 0 " in err  # the test's client keeps up: nothing dropped on the live side
+    # every channel exists before the client connects: foxglove-sdk advertises a channel created later
+    # before registering it with the client, and refused the camera's subscription (CI, under load)
+    assert errors == []
     imu = channels["/tire/fr/accel"]
     assert (imu["schemaName"], imu["encoding"], imu["schemaEncoding"]) == ("sensor_msgs/msg/Imu", "cdr", "ros2msg")
     assert "geometry_msgs/Vector3 linear_acceleration" in imu["schema"]
@@ -91,6 +104,37 @@ def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> 
     assert first.header.frame_id and abs(first.linear_acceleration.x) < 200 * 9.81
     jpeg = decoder("sensor_msgs/msg/CompressedImage")(got["/camera/front/image/compressed"][0])
     assert jpeg.format.startswith("jpeg") and bytes(jpeg.data[:2]) == b"\xff\xd8"
+
+
+def header_bytes(n: int) -> bytes:
+    return encoder("std_msgs/msg/Header")({"stamp": {"sec": n, "nanosec": 0}, "frame_id": "live"})
+
+
+def test_clients_that_subscribe_at_once_get_every_topic_given_to_start() -> None:
+    """The channels exist before a client can connect, so a subscription sent the moment a channel is
+    advertised is never refused (the order `sov record --live` uses; see FoxgloveLive.start)."""
+    specs = [TopicSpec(topic, "std_msgs/msg/Header") for topic in TOPICS]
+    live = FoxgloveLive(port=0)
+    live.start(specs)
+    try:
+        for n in range(5):  # each client connects, subscribes at once, then the recording's batches come
+            done = threading.Event()
+            result: list[Any] = []
+            client = threading.Thread(target=lambda r=result, d=done: r.append(_client(live.url, 10.0, until=d)))
+            client.start()
+            while client.is_alive() and not all(live.subscribed(topic) for topic in TOPICS):
+                time.sleep(0.01)
+            for topic in TOPICS:
+                live.on_records([Record(topic, 1000 + n, 1000 + n, header_bytes(n), n)])
+            while client.is_alive() and live._queue.qsize():
+                time.sleep(0.01)
+            time.sleep(0.2)
+            done.set()
+            client.join(15)
+            _, got, errors = result[0]
+            assert errors == [] and all(got[topic] == [header_bytes(n)] for topic in TOPICS), (n, got, errors)
+    finally:
+        live.stop()
 
 
 def test_layout_command_writes_the_packaged_layout_for_the_devices(tmp_path: Path) -> None:

@@ -60,13 +60,21 @@ class FoxgloveLive:
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
 
-    def start(self) -> None:
-        """Start the server (port 0: any free port, see :attr:`port`)."""
+    def start(self, specs: Sequence[TopicSpec] = ()) -> None:
+        """Create a channel for each of ``specs``, then start the server (port 0: any free port, see :attr:`port`).
+
+        Give every topic here, before a client can connect: foxglove-sdk (0.30) sends a channel's
+        advertisement before it registers the channel with the connected client, so a client that
+        subscribes at once to a channel created while it is connected can be told "Unknown channel
+        ID" and never get that topic (seen: no camera frame in a drive, under load). Channels that
+        exist when a client connects are registered before its messages are read.
+        """
         try:
             import foxglove
         except ImportError as exc:
             raise DependencyError(f"--live needs foxglove-sdk, not installed: {install_hint('live')}") from exc
         self._context = foxglove.Context()
+        self.on_specs(specs)
         try:
             self._server = foxglove.start_server(
                 name="sov record", host=self.host, port=self.port, context=self._context
@@ -83,7 +91,7 @@ class FoxgloveLive:
         return f"ws://{self.host}:{self.port}"
 
     def on_specs(self, specs: Sequence[TopicSpec]) -> None:
-        """Create one channel per topic with the log's schema."""
+        """Create one channel per topic with the log's schema (topics given to :meth:`start` are kept)."""
         import foxglove
 
         for spec in specs:
@@ -93,6 +101,11 @@ class FoxgloveLive:
             self._channels[spec.topic] = foxglove.Channel(
                 spec.topic, schema=schema, message_encoding=spec.message_encoding, context=self._context
             )
+
+    def subscribed(self, topic: str) -> bool:
+        """Whether a connected client subscribed to ``topic``."""
+        channel = self._channels.get(topic)
+        return channel is not None and bool(channel.has_sinks())
 
     def on_records(self, batch: Sequence[Record]) -> None:
         """Queue the batch, or drop and count it when the server side lags."""

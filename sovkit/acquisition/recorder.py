@@ -43,7 +43,7 @@ from sovkit.configtools import redact_yaml
 from sovkit.drivers.base import Driver
 from sovkit.drivers.registry import driver_class
 from sovkit.errors import DeviceError, SovError
-from sovkit.record import Record
+from sovkit.record import Record, TopicSpec
 from sovkit.timebase import now_ns
 
 if TYPE_CHECKING:
@@ -216,6 +216,10 @@ class Recorder:
             self.stopped_by = reason
         self._stop.set()
 
+    def topic_specs(self) -> list[TopicSpec]:
+        """Every topic the recording writes: the drivers', /diagnostics, /sov/labels, the online ones."""
+        return [*(sp for d in self.drivers for sp in d.describe()), DIAG_SPEC, LABEL_SPEC, *self._online_specs()]
+
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener(batch)`` with every written batch, from the writer thread; it must not block."""
         self.listeners.append(listener)
@@ -294,12 +298,7 @@ class Recorder:
                 durable=lambda topic: self.queue.class_of(topic) == KEEP,
                 on_open=self._write_session,
             )
-            for d in self.drivers:
-                for spec in d.describe():
-                    session.register(spec)
-            session.register(DIAG_SPEC)
-            session.register(LABEL_SPEC)
-            for spec in self._online_specs():
+            for spec in self.topic_specs():
                 session.register(spec)
         except Exception:
             for d in self.drivers:
@@ -313,8 +312,7 @@ class Recorder:
             self.set_label(text="start")
         if self.listener is not None:
             try:
-                specs = [*(sp for d in self.drivers for sp in d.describe()), DIAG_SPEC, LABEL_SPEC]
-                self.listener.on_specs([*specs, *self._online_specs()])
+                self.listener.on_specs(self.topic_specs())
             except Exception:  # a listener must never stop the recording
                 log.exception("live listener failed; recording continues without it")
                 self.listeners.remove(self.listener.on_records)

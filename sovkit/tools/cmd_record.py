@@ -122,9 +122,15 @@ def run(args: argparse.Namespace) -> int:
         from sovkit.acquisition.live import FoxgloveLive
 
         live = FoxgloveLive(host=args.live_host, port=args.live_port)
-        live.start()
-        print(f"live view: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
     recorder = Recorder(rig, out, rig_text=text, listener=live, online=online_predictor(args, rig))
+    if live is not None:
+        try:
+            live.start(recorder.topic_specs())  # every channel before a client can connect (see FoxgloveLive.start)
+        except BaseException:
+            if recorder.online is not None:
+                recorder.online.stop()  # the model process started above
+            raise
+        print(f"live view: {live.url} (Foxglove: Open connection -> Foxglove WebSocket)", file=sys.stderr, flush=True)
     view = StatusView(rig, live=False if args.quiet else None) if not args.quiet else None
     keys = None
     if view is not None:
