@@ -20,7 +20,8 @@ from sovkit.schemas.imu import ImuCodec
 from sovkit.schemas.registry import decoder, msgdef
 from sovkit.sim.rig import sim_rig
 from sovkit.sim.scenario import parse_scenario
-from sovkit.sim.simulate import DEFAULT_T0_NS
+from sovkit.sim.simulate import DEFAULT_T0_NS, Simulation
+from sovkit.sim.truth import PERIOD_NS as TRUTH_PERIOD_NS
 from sovkit.sim.truth import read_truth
 from sovkit.tools.cli import main
 from sovkit.tools.info import log_info
@@ -213,3 +214,21 @@ def test_a_scenario_simulated_again_gives_the_same_log_and_keeps_its_splits(
     assert main(["simulate", scenario, "--out", str(now), "--duration", "1", "--t0-ns", "now", "-q"]) == 0
     t0 = int(_metadata(now)["sov_sim"]["t0_ns"])
     assert before - 1_000_000 <= t0 <= time.time_ns()
+
+
+def test_truth_blocks_give_the_same_messages_as_single_intervals(tmp_path: Path) -> None:
+    """/sim/truth is computed a block of intervals at a time: the block size changes no byte, and every
+    measurement sits in the interval that holds its true time."""
+    sim = Simulation(parse_scenario(SCENARIO), tmp_path / "unused.mcap", duration=3.0, t0_ns=T0)
+    one_by_one = [r for k in range(250) for r in sim.truth.records(k, 1)]
+    blocks = [*sim.truth.records(0, 7), *sim.truth.records(7, 93), *sim.truth.records(100, 150)]
+    assert [tuple(r) for r in blocks] == [tuple(r) for r in one_by_one]
+    decode = decoder("sov_msgs/msg/SimTruth")
+    counts: dict[str, int] = {}
+    for rec in blocks:
+        for smp in decode(rec.data).samples:
+            assert all(rec.log_time <= t < rec.log_time + TRUTH_PERIOD_NS for t in smp.true_ns), smp.device
+            counts[smp.device] = counts.get(smp.device, 0) + len(smp.true_ns)
+    tire = SCENARIO.get("tires", [{}])[0]
+    assert counts["tire_fr"] == pytest.approx(2.5 * tire.get("rate", 500.0), abs=1)  # 2.5 s of samples, none twice
+    assert counts["gnss"] == 50 and counts["front"] == pytest.approx(2.5 * 30, abs=1)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Protocol
 
@@ -30,6 +31,7 @@ TOPIC = "/sim/truth"
 SCHEMA = "sov_msgs/msg/SimTruth"
 SPEC = TopicSpec(TOPIC, SCHEMA)
 PERIOD_NS = 10_000_000
+BLOCK = 100  # intervals computed together (1 s of truth)
 I64 = npt.NDArray[np.int64]
 F64 = npt.NDArray[np.float64]
 
@@ -61,59 +63,76 @@ class TruthStream:
         self.t0, self.end = t0_ns, end_ns
         self._encode = encoder(SCHEMA)
 
-    def record(self, k: int) -> Record:
-        """The message of interval k: [t0 + k * 10 ms, t0 + (k + 1) * 10 ms)."""
-        a = self.t0 + k * PERIOD_NS
-        t = k * PERIOD_NS / 1e9
-        s = float(self.profile.distance(t))
+    def records(self, k0: int, n: int) -> list[Record]:
+        """The messages of intervals k0 .. k0 + n - 1 (interval k: [t0 + k * 10 ms, t0 + (k + 1) * 10 ms)).
+
+        The state of all n intervals is computed at once (the profile, route and GNSS truth are
+        vectorised); each device is asked once for what it measured in the whole span and its
+        measurements are split by true time into the intervals.
+        """
+        ks = np.arange(k0, k0 + n, dtype=np.int64)
+        a = self.t0 + ks * PERIOD_NS
+        t = ks * PERIOD_NS / 1e9
+        s = self.profile.distance(t)
         seg_k, _, into = self.route.locate(s)
-        seg = self.route.segment(int(seg_k))
-        tr = self.gnss.truth(np.array([t]))
-        samples = []
-        for name, dev in self.devices.items():
-            m = dev.measured(a, a + PERIOD_NS)
-            true_ns = m.true_ns  # type: ignore[attr-defined]
-            if len(true_ns) == 0:
-                continue
-            dist = self.profile.distance((true_ns - self.t0) / 1e9)
-            samples.append(
-                {
-                    "device": name,
-                    "topic": dev.topic,
-                    "true_ns": true_ns.tolist(),
-                    "sequence": (m.sequence & 0xFFFFFFFF).tolist(),  # type: ignore[attr-defined]
-                    "distance_m": dist.tolist(),
-                }
-            )
-        msg = {
-            "header": header(a, "sim"),
-            "scenario_time_ns": k * PERIOD_NS,
-            "distance_m": s,
-            "speed_mps": float(self.profile.speed(t)),
-            "accel_mps2": float(self.profile.accel(t)),
-            "segment_index": int(seg_k) & 0xFFFFFFFF,
-            "segment_start_m": s - float(into),
-            "road_type": seg.road,
-            "lighting": seg.lighting,
-            "gnss_fix": self.gnss.fix_mode(t),
-            "east_m": float(tr.east[0]),
-            "north_m": float(tr.north[0]),
-            "up_m": float(tr.up[0]),
-            "latitude_deg": float(tr.lat[0]),
-            "longitude_deg": float(tr.lon[0]),
-            "altitude_m": float(tr.alt[0]),
-            "course_deg": float(tr.course_deg[0]),
-            "samples": samples,
+        tr = self.gnss.truth(t)
+        speed, accel = self.profile.speed(t), self.profile.accel(t)
+        per_device = [self._split(name, dev, int(a[0]), n) for name, dev in self.devices.items()]
+        out = []
+        for j in range(n):
+            seg = self.route.segment(int(seg_k[j]))
+            sj = float(s[j])
+            msg = {
+                "header": header(int(a[j]), "sim"),
+                "scenario_time_ns": int(ks[j]) * PERIOD_NS,
+                "distance_m": sj,
+                "speed_mps": float(speed[j]),
+                "accel_mps2": float(accel[j]),
+                "segment_index": int(seg_k[j]) & 0xFFFFFFFF,
+                "segment_start_m": sj - float(into[j]),
+                "road_type": seg.road,
+                "lighting": seg.lighting,
+                "gnss_fix": self.gnss.fix_mode(float(t[j])),
+                "east_m": float(tr.east[j]),
+                "north_m": float(tr.north[j]),
+                "up_m": float(tr.up[j]),
+                "latitude_deg": float(tr.lat[j]),
+                "longitude_deg": float(tr.lon[j]),
+                "altitude_m": float(tr.alt[j]),
+                "course_deg": float(tr.course_deg[j]),
+                "samples": [d[j] for d in per_device if j in d],
+            }
+            out.append(Record(TOPIC, int(a[j]), int(a[j]), self._encode(msg), int(ks[j]) & 0xFFFFFFFF))
+        return out
+
+    def _split(self, name: str, dev: MeasuringDevice, a0: int, n: int) -> dict[int, dict[str, object]]:
+        """What ``dev`` measured in [a0, a0 + n * 10 ms), as the ``samples`` entry of each interval that has any."""
+        m = dev.measured(a0, a0 + n * PERIOD_NS)
+        true_ns = m.true_ns  # type: ignore[attr-defined]
+        seq = m.sequence & 0xFFFFFFFF  # type: ignore[attr-defined]
+        dist = self.profile.distance((true_ns - self.t0) / 1e9)
+        where = (true_ns - a0) // PERIOD_NS
+        order = np.argsort(where, kind="stable")  # devices give their measurements in time order: a no-op
+        where, true_ns, seq, dist = where[order], true_ns[order], seq[order], dist[order]
+        bounds = np.searchsorted(where, np.arange(n + 1)).tolist()
+        return {
+            j: {
+                "device": name,
+                "topic": dev.topic,
+                "true_ns": true_ns[lo:hi].tolist(),
+                "sequence": seq[lo:hi].tolist(),
+                "distance_m": dist[lo:hi].tolist(),
+            }
+            for j, (lo, hi) in enumerate(pairwise(bounds))
+            if hi > lo
         }
-        return Record(TOPIC, a, a, self._encode(msg), k & 0xFFFFFFFF)
 
     def events(self) -> Iterator[tuple[int, Record]]:
-        """(log time, record) for every interval up to the end."""
-        k = 0
-        while self.t0 + k * PERIOD_NS <= self.end:
-            rec = self.record(k)
-            yield rec.log_time, rec
-            k += 1
+        """(log time, record) for every interval up to the end, computed a block of intervals at a time."""
+        total = (self.end - self.t0) // PERIOD_NS + 1 if self.end >= self.t0 else 0
+        for k0 in range(0, total, BLOCK):
+            for rec in self.records(k0, min(BLOCK, total - k0)):
+                yield rec.log_time, rec
 
 
 @dataclass
