@@ -232,3 +232,19 @@ print("OK", len(sub.choices))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.split()[0] == "OK"
+
+
+def test_the_command_line_starts_without_the_heavy_libraries() -> None:
+    """Every `sov` run builds the whole parser first: it must not import scipy, torch, Dask or
+    matplotlib, which only the commands that use them load (scipy alone added ~1 s to each start,
+    `sov record` on an in-car computer included, through `sov align`'s parameter classes)."""
+    code = """
+import sys
+from sovkit.tools.cli import build_parser
+build_parser()
+heavy = {"scipy", "torch", "dask", "distributed", "matplotlib", "pyarrow"}
+print(sorted({m.split(".")[0] for m in sys.modules} & heavy))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip() == "[]"

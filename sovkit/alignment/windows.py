@@ -25,7 +25,6 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy import signal as sps
 
 from sovkit.alignment.odometry import Odometry
 
@@ -229,6 +228,8 @@ def _fir_decimate(x: F64, q: int, length: int) -> F64:
     C; the taps are symmetric, so convolution is the correlation :func:`resample` computes,
     and output k (centred on fine point k q + 8 q) is upfirdn's output k + 16.
     """
+    from scipy import signal as sps  # here: `sov --help` and the commands that only read parameters skip scipy
+
     y = sps.upfirdn(_taps(q), x, 1, q, axis=-1)
     out: F64 = y[..., 16 : 16 + length]
     return out
@@ -237,6 +238,8 @@ def _fir_decimate(x: F64, q: int, length: int) -> F64:
 @functools.cache
 def _taps(q: int) -> F64:
     """Hamming-windowed sinc low-pass at 1/q of the fine grid's Nyquist, 16q+1 taps, unit DC gain."""
+    from scipy import signal as sps
+
     taps: F64 = sps.firwin(16 * q + 1, 1.0 / q, window="hamming")
     return taps
 

@@ -12,7 +12,6 @@ from tqdm import tqdm
 
 from sovkit.alignment.dataset import SplitParams
 from sovkit.alignment.labels import load_labels
-from sovkit.alignment.runner import align_logs
 from sovkit.alignment.windows import WindowParams
 from sovkit.configtools import build
 from sovkit.errors import ConfigError
@@ -52,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
             "channels": args.channels,
         },
     )
+    from sovkit.alignment.runner import align_logs  # here: scipy and the pipeline load only for `sov align`
+
     bar = tqdm(total=len(args.logs), unit="log", desc="align", disable=args.quiet or not sys.stderr.isatty())
     labels = load_labels(args.labels) if args.labels else None
     summary = align_logs(
