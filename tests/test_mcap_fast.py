@@ -166,4 +166,7 @@ def test_a_channel_first_seen_mid_log_reads_the_same_in_any_chunk_grouping(
     monkeypatch.setattr(mcap_fast, "GROUP_BYTES", group_bytes)
     got = ours(path)
     assert got == reference(path) and len(got["/b"]) == 3000 and len(got["/a"]) == 6000
+    # one topic asked: the other channel's index entries are skipped once it is known, also in the chunk
+    # that registers /b (that chunk's messages of /a are then found by the scan of its gaps)
     assert ours(path, ["/b"]) == {"/b": reference(path)["/b"]}
+    assert ours(path, ["/a"]) == {"/a": reference(path)["/a"]}

@@ -393,6 +393,7 @@ def read_topics(
 
 
 GROUP_BYTES = 8 << 20  # consecutive indexed chunks are given to the reader together, up to this many bytes
+NOT_WANTED = np.zeros(0, dtype=np.uint64)  # the index entry of a known channel the reader does not keep
 ChunkData = tuple[bytes, dict[int, npt.NDArray[np.uint64]]]  # decompressed records, message offsets per channel
 
 
@@ -408,9 +409,10 @@ def _merge(group: list[ChunkData]) -> ChunkData:
     base = 0
     for records, idx in group:
         for ch, off in idx.items():
-            index.setdefault(ch, []).append(off + np.uint64(base))
+            index.setdefault(ch, []).append(off if off is NOT_WANTED else off + np.uint64(base))
         base += len(records)
-    return b"".join(r for r, _ in group), {ch: np.concatenate(v) for ch, v in index.items()}
+    merged = {ch: v[0] if v[0] is NOT_WANTED else np.concatenate(v) for ch, v in index.items()}
+    return b"".join(r for r, _ in group), merged
 
 
 def walk(path: Path, reader: _Reader) -> Iterator[bool]:
@@ -436,8 +438,11 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                 break  # cut inside this record
             if opcode == Opcode.MESSAGE_INDEX and pending is not None:
                 (ch, n) = struct.unpack_from("<HI", data, body_at)
-                pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
-                pending[1][ch] = pairs[:, 1]
+                if ch in reader.channels and ch not in reader.keep:
+                    pending[1][ch] = NOT_WANTED  # a known channel the reader skips: its entries are not read
+                else:
+                    pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
+                    pending[1][ch] = pairs[:, 1]
             else:
                 if pending is not None:  # the open chunk is complete: into the group (or alone, without index)
                     if pending[1]:
