@@ -415,6 +415,30 @@ def _merge(group: list[ChunkData]) -> ChunkData:
     return b"".join(r for r, _ in group), merged
 
 
+class _Groups:
+    """Hands a reader its chunks in file order: consecutive indexed chunks merged, an unindexed chunk alone."""
+
+    def __init__(self, reader: _Reader) -> None:
+        self.reader = reader
+        self.chunks: list[ChunkData] = []
+        self.bytes = 0
+
+    def add(self, chunk: ChunkData) -> None:
+        """A complete chunk: into the group, or (without an index) to the reader after the group."""
+        if chunk[1]:
+            self.chunks.append(chunk)
+            self.bytes += len(chunk[0])
+        else:
+            self.flush()
+            self.reader.chunk(*chunk)
+
+    def flush(self) -> None:
+        """Give the group to the reader (nothing if it is empty)."""
+        if self.chunks:
+            self.reader.chunk(*_merge(self.chunks))
+            self.chunks, self.bytes = [], 0
+
+
 def walk(path: Path, reader: _Reader) -> Iterator[bool]:
     """Feed the log's records to ``reader``; yields after each group of chunks, finally whether the log was cut."""
     with path.open("rb") as f:
@@ -428,8 +452,7 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
         pos, size = 8, len(data)
         truncated = True
         pending: ChunkData | None = None
-        group: list[ChunkData] = []
-        grouped = 0
+        groups = _Groups(reader)
         while pos + 9 <= size:
             opcode = data[pos]
             (length,) = struct.unpack_from("<Q", data, pos + 1)
@@ -444,19 +467,11 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                     pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
                     pending[1][ch] = pairs[:, 1]
             else:
-                if pending is not None:  # the open chunk is complete: into the group (or alone, without index)
-                    if pending[1]:
-                        group.append(pending)
-                        grouped += len(pending[0])
-                    else:
-                        if group:
-                            reader.chunk(*_merge(group))
-                            group, grouped = [], 0
-                        reader.chunk(*pending)
+                if pending is not None:  # the open chunk is complete
+                    groups.add(pending)
                     pending = None
-                if group and (opcode != Opcode.CHUNK or grouped >= GROUP_BYTES):
-                    reader.chunk(*_merge(group))  # before any record that follows it in the file
-                    group, grouped = [], 0
+                if groups.chunks and (opcode != Opcode.CHUNK or groups.bytes >= GROUP_BYTES):
+                    groups.flush()  # before any record that follows it in the file
                     yield True
                 if opcode == Opcode.CHUNK:
                     usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
@@ -473,13 +488,6 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                     break
             pos = pos_next
         if pending is not None:
-            if pending[1]:
-                group.append(pending)
-            else:
-                if group:
-                    reader.chunk(*_merge(group))
-                    group = []
-                reader.chunk(*pending)
-        if group:
-            reader.chunk(*_merge(group))
+            groups.add(pending)
+        groups.flush()
     yield truncated
