@@ -19,9 +19,10 @@ from websockets.sync.client import connect
 from sovkit.acquisition.live import FoxgloveLive
 from sovkit.alignment.mcap_fast import read_topics
 from sovkit.record import Record, TopicSpec
-from sovkit.schemas.registry import decoder, encoder
+from sovkit.schemas.registry import decoder
 from tests.camera_frames import camera_frames, write_folder
 from tests.conftest import sov_cmd, tire_rig
+from tests.test_faults_recorder import SPEC, uint32
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # foxglove-sdk >= 0.30 speaks the former
 TOPICS = {"/tire/fr/accel": 1, "/camera/front/image/compressed": 2}
@@ -106,14 +107,10 @@ def test_live_view_serves_what_the_log_holds(fake_tire: Any, tmp_path: Path) -> 
     assert jpeg.format.startswith("jpeg") and bytes(jpeg.data[:2]) == b"\xff\xd8"
 
 
-def header_bytes(n: int) -> bytes:
-    return encoder("std_msgs/msg/Header")({"stamp": {"sec": n, "nanosec": 0}, "frame_id": "live"})
-
-
 def test_clients_that_subscribe_at_once_get_every_topic_given_to_start() -> None:
     """The channels exist before a client can connect, so a subscription sent the moment a channel is
     advertised is never refused (the order `sov record --live` uses; see FoxgloveLive.start)."""
-    specs = [TopicSpec(topic, "std_msgs/msg/Header") for topic in TOPICS]
+    specs = [TopicSpec(topic, SPEC.schema_name) for topic in TOPICS]  # std_msgs/msg/Header payloads
     live = FoxgloveLive(port=0)
     live.start(specs)
     try:
@@ -125,14 +122,14 @@ def test_clients_that_subscribe_at_once_get_every_topic_given_to_start() -> None
             while client.is_alive() and not all(live.subscribed(topic) for topic in TOPICS):
                 time.sleep(0.01)
             for topic in TOPICS:
-                live.on_records([Record(topic, 1000 + n, 1000 + n, header_bytes(n), n)])
+                live.on_records([Record(topic, 1000 + n, 1000 + n, uint32(n), n)])
             while client.is_alive() and live._queue.qsize():
                 time.sleep(0.01)
             time.sleep(0.2)
             done.set()
             client.join(15)
             _, got, errors = result[0]
-            assert errors == [] and all(got[topic] == [header_bytes(n)] for topic in TOPICS), (n, got, errors)
+            assert errors == [] and all(got[topic] == [uint32(n)] for topic in TOPICS), (n, got, errors)
     finally:
         live.stop()
 
