@@ -32,6 +32,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
+from sovkit.acquisition import heap
 from sovkit.acquisition.writer import LogWriter
 from sovkit.configtools import build
 from sovkit.drivers.tire.frame import FrameV1Parser, encode_frame_v1
@@ -203,6 +204,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="recorder CPU measurement length")
     args = ap.parse_args()
+    tuned = heap.tune()  # as the recorder does; for every writer measured here alike
     stream = make_stream()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -212,6 +214,7 @@ def main() -> None:
         fox = bench_foxglove(records, tmp)
         generic = bench_generic(records, tmp)
         cpu, samples = bench_recorder_cpu(args.seconds, tmp)
+    print(f"allocator: {'heap.tune() as in the recorder, for all writers' if tuned else 'default (not glibc)'}")
     print(f"frame-v1 decoder                       {dec:12,.0f} samples/s")
     print("whole tire path (decode+clock+encode+write, accel+raw topics)")
     print(f"                                       {path:12,.0f} samples/s")

@@ -68,9 +68,13 @@ class ClockFit:
 
     def to_host(self, device_ns: npt.ArrayLike) -> npt.NDArray[np.int64]:
         """Map unwrapped device ns to host ns (vectorised)."""
-        dev = np.asarray(device_ns, dtype=np.int64) - self.dev_ref
-        mapped = dev.astype(np.float64) * self.drift + self.offset_ns
-        return self.host_ref + dev + np.rint(mapped).astype(np.int64)
+        dev = np.asarray(device_ns, dtype=np.int64) - self.dev_ref  # floats: truncated
+        mapped = dev * self.drift
+        mapped += self.offset_ns
+        out: npt.NDArray[np.int64] = np.rint(mapped).astype(np.int64)
+        out += dev
+        out += self.host_ref
+        return out
 
     def to_host_one(self, device_ns: int) -> int:
         """:meth:`to_host` of one device time, without numpy (same float64 arithmetic and rounding)."""
@@ -248,7 +252,7 @@ class ClockModel:
             return out
         last = self._issued.get(segment)
         if last is not None:
-            out = np.maximum(out, last)
+            np.maximum(out, last, out=out)
         self._issued[segment] = int(out[-1])
         return out
 
@@ -362,17 +366,18 @@ def _envelope_slope(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> f
     Minimising sum(y - line) subject to y >= line puts the line on the edge of the lower
     convex hull that spans mean(x); points above the hull (late buckets) cannot move it.
     """
+    xs, ys = x.tolist(), y.tolist()  # Python floats: the same float64 arithmetic, 4x faster to index
     hull: list[int] = []
-    for i in range(len(x)):  # x is increasing: Andrew's monotone chain, lower half
+    for i, (xi, yi) in enumerate(zip(xs, ys, strict=True)):  # x is increasing: Andrew's monotone chain, lower half
         while len(hull) >= 2:
             a, b = hull[-2], hull[-1]
-            if (y[b] - y[a]) * (x[i] - x[a]) >= (y[i] - y[a]) * (x[b] - x[a]):
+            if (ys[b] - ys[a]) * (xi - xs[a]) >= (yi - ys[a]) * (xs[b] - xs[a]):
                 hull.pop()
             else:
                 break
         hull.append(i)
     xm = float(x.mean())
     for a, b in itertools.pairwise(hull):
-        if x[a] <= xm <= x[b]:
-            return float((y[b] - y[a]) / (x[b] - x[a]))
+        if xs[a] <= xm <= xs[b]:
+            return float((ys[b] - ys[a]) / (xs[b] - xs[a]))
     return 0.0

@@ -108,3 +108,41 @@ def test_counters_report_drift_and_how_late_the_newest_frame_came() -> None:
     assert 0.0 <= model.counters()["clock_offset_ms"] <= 1.1  # at most the jitter above the floor
     model.observe(1000 * 10_000 + 400, HOST0 + 1000 * 10_000_000 + 2_000_000 + 7_000_000)  # 7 ms late
     assert model.counters()["clock_offset_ms"] == pytest.approx(7.0, abs=0.6)
+
+
+def test_envelope_slope_is_the_lower_hull_edge_under_the_mean() -> None:
+    """Against a brute force: of the lines through two points with every point on or above, the one lowest on average."""
+    from sovkit.clock import _envelope_slope
+
+    rng = np.random.default_rng(7)
+    for _ in range(60):
+        n = int(rng.integers(4, 25))
+        x = np.sort(rng.choice(np.arange(0, 4000, dtype=np.float64) * 2.5e8, n, replace=False))
+        y = rng.uniform(0, 2e6, n) + x * rng.normal(0, 1e-4)
+        best, slope = np.inf, 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                s = (y[j] - y[i]) / (x[j] - x[i])
+                line = y[i] + s * (x - x[i])
+                if np.all(y >= line - 1e-6 * (1 + np.abs(line))) and np.sum(y - line) < best:
+                    best, slope = float(np.sum(y - line)), float(s)
+        assert _envelope_slope(x, y) == pytest.approx(slope, rel=1e-9, abs=1e-15)
+
+
+def test_to_host_maps_arrays_as_it_maps_one_time() -> None:
+    """The vectorised mapping and the scalar one agree to the nanosecond; float device times are truncated."""
+    from sovkit.clock import ClockFit
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        fit = ClockFit(
+            int(rng.integers(0, 10**9)), HOST0 + int(rng.integers(0, 10**12)), rng.normal(0, 1e6), rng.normal(0, 1e-4)
+        )
+        dev = (rng.uniform(-1e12, 1e13) + np.arange(32) * rng.uniform(1e3, 1e6)).astype(np.int64)
+        mapped = fit.to_host(dev)
+        assert mapped.dtype == np.int64
+        assert mapped.tolist() == [fit.to_host_one(int(d)) for d in dev]
+        assert np.array_equal(
+            fit.to_host(dev + 0.75),
+            fit.to_host(np.trunc(dev + 0.75).astype(np.int64)),  # toward zero, as a cast
+        )

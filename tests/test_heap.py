@@ -43,3 +43,42 @@ def test_heap_stats_in_this_process() -> None:
     assert s["rss_bytes"] > 0
     if heap.trim():  # glibc: the heap's figures are there too
         assert s["heap_in_use_bytes"] > 0 and s["heap_free_bytes"] >= 0
+
+
+CHURN = textwrap.dedent(
+    """
+    import json, resource, sys
+    from sovkit.acquisition import heap
+    if sys.argv[1] == "tuned":
+        assert heap.tune()
+    parts = [bytes([i % 251]) * 331 for i in range(3200)]  # a chunk's records, ~1 MB
+
+    def faults_per_chunk():
+        r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(40):  # join, then a copy of it (the compressed chunk), both freed: as the writer does
+            data = b"".join(parts)
+            copy = bytes(bytearray(data))
+            del data, copy
+        return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0) / 40
+
+    faults_per_chunk()  # glibc's dynamic threshold has moved once
+    faults = faults_per_chunk()
+    before = heap.heap_stats()["rss_bytes"]
+    heap.trim()
+    print(json.dumps({"faults": faults, "rss": before, "rss_trimmed": heap.heap_stats()["rss_bytes"]}))
+    """
+)
+
+
+@pytest.mark.skipif(not heap.trim(), reason="glibc only")
+def test_tune_keeps_megabyte_buffers_in_the_heap_and_trim_still_returns_them() -> None:
+    def run(mode: str) -> dict[str, float]:
+        out = subprocess.run(
+            [sys.executable, "-c", CHURN, mode], capture_output=True, text=True, timeout=120, check=True
+        )
+        return json.loads(out.stdout)  # type: ignore[no-any-return]
+
+    plain, tuned = run("plain"), run("tuned")
+    assert plain["faults"] > 200  # ~1 MB of fresh pages a buffer: what the writer paid each chunk
+    assert tuned["faults"] < 20  # the same pages again and again
+    assert tuned["rss_trimmed"] < tuned["rss"] - (1 << 20)  # the kept top goes back at the periodic trim

@@ -147,3 +147,12 @@ def test_ascii_format_decodes_and_counts_bad_lines() -> None:
     assert len(recs) == 100 and proto.stats()["rejected"] == 1
     _, values = ImuCodec("tire_fr").decode([r.data for r in recs])
     np.testing.assert_allclose(values[7], np.array([7, -7, 14]) * LSB_G * G0)
+
+
+def test_sample_sequences_wrap_at_32_bits_as_mcap_sequence_does() -> None:
+    from sovkit.drivers.tire.stream import _sequences
+
+    assert list(_sequences(7, 4)) == [7, 8, 9, 10]
+    assert list(_sequences((1 << 32) - 2, 4)) == [(1 << 32) - 2, (1 << 32) - 1, 0, 1]
+    assert list(_sequences((3 << 32) + 5, 3)) == [5, 6, 7]
+    assert list(_sequences((1 << 32) - 3, 3)) == [(1 << 32) - 3, (1 << 32) - 2, (1 << 32) - 1]

@@ -5,6 +5,11 @@ than they were made, from several threads; glibc keeps the freed pages inside it
 so over an hour the RSS of a recorder drifts above what it holds. :func:`trim` (glibc's
 ``malloc_trim(0)``, which returns every whole free page) is called by the recorder every
 :data:`TRIM_PERIOD_S`; elsewhere (musl, macOS) it does nothing and says so.
+
+:func:`tune` keeps the megabyte buffers of the write path (a chunk's records, its compressed
+copy) inside the heap: glibc's default serves them with ``mmap`` and gives them back on
+``free``, so every chunk faulted in ~600 fresh pages (~2.4 MB zeroed by the kernel, a
+quarter of the writer's CPU). With the periodic trim the RSS stays as flat as before.
 """
 
 from __future__ import annotations
@@ -15,6 +20,9 @@ import os
 from functools import cache
 
 TRIM_PERIOD_S = 30.0
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+MMAP_THRESHOLD = 32 << 20  # allocations below this come from the heap (glibc's largest setting on 64-bit)
+TRIM_THRESHOLD = 128 << 20  # free heap top kept between trims (trim() gives it back every TRIM_PERIOD_S)
 _PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
@@ -50,7 +58,17 @@ def _libc() -> ctypes.CDLL | None:
     libc.mallinfo2.restype = _MallInfo2
     libc.malloc_trim.argtypes = [ctypes.c_size_t]
     libc.malloc_trim.restype = ctypes.c_int
+    libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    libc.mallopt.restype = ctypes.c_int
     return libc
+
+
+def tune() -> bool:
+    """Serve buffers below 32 MB from the heap and keep its free top between trims; False where it cannot."""
+    libc = _libc()
+    if libc is None:
+        return False
+    return bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD) and libc.mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
 
 
 def trim() -> bool:

@@ -16,8 +16,11 @@ from __future__ import annotations
 import itertools
 import struct
 import zlib
+from bisect import bisect_right
 from collections import Counter
 from collections.abc import Iterator, Sequence
+from itertools import accumulate, chain, repeat
+from operator import add
 from typing import IO
 
 import lz4.frame
@@ -30,7 +33,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -48,6 +50,7 @@ from sovkit.schemas.mcap_layout import MAGIC, MSG_HEADER, MSG_HEADER_SIZE
 MSG_FIXED = MSG_HEADER_SIZE - 9  # message record length without its payload
 MSG_PACK = struct.Struct("<BQHIQQ")  # the same header, packed one at a time
 INDEX_HEAD = struct.Struct("<BQHI")  # MessageIndex: opcode, length, channel, entries length
+CHUNK_HEAD = struct.Struct("<BQQQQI")  # Chunk: opcode, length, start, end, uncompressed size, crc
 MIN_RUN = 8  # equal-size payloads laid out as a 2-D array from this many on
 VECTOR_FROM = 256  # batches this large take the numpy path
 COMPRESSIONS = ("zstd", "lz4", "")
@@ -244,35 +247,42 @@ class ChunkedWriter:
         sequences: Sequence[int],
         datas: Sequence[bytes],
     ) -> None:
-        pack = MSG_PACK.pack
-        limit = self._chunk_size
-        parts, ich, its, ios = self._parts, self._ich, self._it, self._io
-        count, start, end, m = self._count, self._start, self._end, self._n
-        for i, (ch, lt, pt, sq, d) in enumerate(
-            zip(channel_ids, log_times, publish_times, sequences, datas, strict=True)
-        ):
-            size = len(d)
-            parts.append(pack(Opcode.MESSAGE, size + MSG_FIXED, ch, sq, lt, pt))
-            parts.append(d)
-            ich.append(ch)
-            its.append(lt)
-            ios.append(count)
-            count += size + MSG_HEADER_SIZE
-            if m == 0:
-                start = end = lt
-            elif lt < start:
-                start = lt
-            elif lt > end:
-                end = lt
-            m += 1
-            if count > limit:
-                self._count, self._start, self._end, self._n = count, start, end, m
-                self.added = i
+        """A small batch with C-level passes (``map``, ``accumulate``): no Python code per message."""
+        n = len(datas)
+        sizes = list(map(len, datas))
+        a = 0
+        while a < n:
+            # offsets of the messages in the open chunk, then where it ends after each of them
+            ends = list(accumulate(map(add, sizes[a:] if a else sizes, repeat(MSG_HEADER_SIZE)), initial=self._count))
+            # the first message that takes the open chunk past chunk_size closes it (after it); a
+            # chunk already past it with schemas and channels alone closes after its first message
+            b = min(a + max(1, bisect_right(ends, self._chunk_size)), n)
+            whole = a == 0 and b == n  # the common case: no copies of the batch
+            chans = channel_ids if whole else channel_ids[a:b]
+            times = log_times if whole else log_times[a:b]
+            data = datas if whole else datas[a:b]
+            heads = map(
+                MSG_PACK.pack,
+                repeat(Opcode.MESSAGE),
+                map(add, sizes if whole else sizes[a:b], repeat(MSG_FIXED)),
+                chans,
+                sequences if whole else sequences[a:b],
+                times,
+                publish_times if whole else publish_times[a:b],
+            )
+            self._parts += chain.from_iterable(zip(heads, data, strict=True))
+            self._ich += chans
+            self._it += times
+            self._io += ends[: b - a]
+            t0, t1 = min(times), max(times)
+            self._start = t0 if self._n == 0 else min(self._start, t0)
+            self._end = t1 if self._n == 0 else max(self._end, t1)
+            self._count = ends[b - a]
+            self._n += b - a
+            if self._count > self._chunk_size:
+                self.added = b - 1
                 self._finalize()
-                parts, ich, its, ios = self._parts, self._ich, self._it, self._io
-                count, start, end, m = 0, 0, 0, 0
-        self._count, self._start, self._end, self._n = count, start, end, m
-        self.added = len(datas)
+            a = self.added = b
 
     def _add_vector(
         self,
@@ -347,23 +357,29 @@ class ChunkedWriter:
             compressed = lz4.frame.compress(data)
         else:
             compressed = data
-        chunk = Chunk(
-            compression=self._compression,
-            data=compressed,
-            message_start_time=self._start,
-            message_end_time=self._end,
-            uncompressed_crc=zlib.crc32(data),
-            uncompressed_size=len(data),
+        # the Chunk record as mcap's Chunk.write lays it out, its header packed here so that
+        # the compressed records are written as they are (no copy into a record buffer)
+        name = self._compression.encode()
+        head = CHUNK_HEAD.pack(
+            Opcode.CHUNK,
+            CHUNK_HEAD.size - 9 + 4 + len(name) + 8 + len(compressed),
+            self._start,
+            self._end,
+            len(data),
+            zlib.crc32(data),
         )
+        head += struct.pack(f"<I{len(name)}sQ", len(name), name, len(compressed))
         stream = self._stream
         chunk_start = stream.tell()
-        rec = record_bytes(chunk)
+        stream.write(head)
+        stream.write(compressed)
+        chunk_length = len(head) + len(compressed)
         channels = np.array(self._ich, dtype=np.uint16)
         times = np.array(self._it, dtype=np.uint64)
         offsets = np.array(self._io, dtype=np.uint64)
-        index_start = chunk_start + len(rec)
+        index_start = chunk_start + chunk_length
         index_offsets: dict[int, int] = {}
-        pieces = [rec]
+        pieces: list[bytes] = []
         at = index_start
         for ch, k in zip(*first_seen(channels), strict=True):
             mine = channels == ch
@@ -376,15 +392,15 @@ class ChunkedWriter:
         stream.write(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time,
+                message_start_time=self._start,
+                message_end_time=self._end,
                 chunk_start_offset=chunk_start,
-                chunk_length=len(rec),
+                chunk_length=chunk_length,
                 message_index_offsets=index_offsets,
                 message_index_length=at - index_start,
-                compression=chunk.compression,
+                compression=self._compression,
                 compressed_size=len(compressed),
-                uncompressed_size=chunk.uncompressed_size,
+                uncompressed_size=len(data),
             )
         )
         self._reset_chunk()

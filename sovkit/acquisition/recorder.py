@@ -30,7 +30,7 @@ from sovkit.acquisition.config import RigConfig, check_environment
 from sovkit.acquisition.diagnostics import SPEC as DIAG_SPEC
 from sovkit.acquisition.diagnostics import diagnostics_record
 from sovkit.acquisition.guard import RESERVE_BYTES, DiskGuard, DiskState, FreeSpace, Reserve, statvfs_free
-from sovkit.acquisition.heap import TRIM_PERIOD_S, heap_stats, trim
+from sovkit.acquisition.heap import TRIM_PERIOD_S, heap_stats, trim, tune
 from sovkit.acquisition.labels import SPEC as LABEL_SPEC
 from sovkit.acquisition.labels import label_record
 from sovkit.acquisition.live import RecordListener
@@ -283,6 +283,7 @@ class Recorder:
         self._open_all()
         o = self.rig.output
         self.start_ns = start = now_ns()
+        tune()  # chunk buffers from the heap, not fresh pages each chunk (trimmed every TRIM_PERIOD_S)
         try:
             self.session = session = SessionWriter(
                 self.out,

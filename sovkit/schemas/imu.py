@@ -59,14 +59,14 @@ class ImuCodec:
         cov[[0, 4, 8]] = accel_variance
         template["linear_acceleration_covariance"] = cov
         self._template = template
-        self._tiled = np.repeat(template, 64)
+        self._work = np.repeat(template, 64)  # ready messages; encode fills in three fields
 
     def encode(self, stamps_ns: npt.NDArray[np.int64], accel: npt.NDArray[np.float64]) -> list[bytes]:
         """One CDR message per row of ``accel`` [n, 3] (m/s²), stamped ``stamps_ns`` [n]."""
         n = len(stamps_ns)
-        if len(self._tiled) < n:
-            self._tiled = np.repeat(self._template, max(n, 2 * len(self._tiled)))
-        arr = self._tiled[:n].copy()  # a memcpy of ready messages; three fields are filled in
+        if len(self._work) < n:
+            self._work = np.repeat(self._template, max(n, 2 * len(self._work)))
+        arr = self._work[:n]  # only sec, nanosec and linear_acceleration ever change
         sec, nanosec = np.divmod(stamps_ns, 1_000_000_000)
         arr["sec"] = sec
         arr["nanosec"] = nanosec

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import select
 import threading
 from collections.abc import Callable
 from typing import Any
@@ -16,11 +18,17 @@ try:
     OPEN_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, ValueError, termios.error)
 except ImportError:  # not POSIX
     OPEN_ERRORS = (serial.SerialException, OSError, ValueError)
+try:
+    from serial.serialposix import Serial as _PosixSerial
+except ImportError:  # not POSIX
+    _PosixSerial = None
 from sovkit.drivers.links.health import LinkHealth
 from sovkit.errors import DeviceError
 from sovkit.timebase import now_ns
 
 log = logging.getLogger(__name__)
+
+READ_MAX = 1 << 16  # bytes taken from a tty in one read: more than a 921600 baud link brings in 0.5 s
 
 
 class SerialLink(LinkHealth):
@@ -28,7 +36,10 @@ class SerialLink(LinkHealth):
 
     ``loop://``, ``spy://``, ``socket://`` and plain device paths all work. Reads never wait
     for a fixed count: one blocking byte (up to ``read_timeout``) then whatever is
-    waiting, so the host receive time is taken as soon as data is there. A port that
+    waiting, so the host receive time is taken as soon as data is there. A POSIX tty
+    (a device or a pty) is read the same way with one ``select`` and one ``read`` of what
+    is waiting on its descriptor (pyserial's ``read(1)``, ``in_waiting`` and
+    ``read(n)`` are five system calls and ~40 µs of Python a wake). A port that
     fails within ``healthy_s`` of opening is reopened with backoff (see :mod:`.health`).
     """
 
@@ -78,11 +89,7 @@ class SerialLink(LinkHealth):
             if self.port is None and not self._reopen(stop):
                 return
             try:
-                data = self.port.read(1)
-                if data:
-                    waiting = self.port.in_waiting
-                    if waiting:
-                        data += self.port.read(waiting)
+                data = self._read_waiting()
             except (serial.SerialException, OSError) as exc:
                 self.disconnects += 1
                 self._event(f"disconnected from {self.url}: {exc}")
@@ -94,6 +101,34 @@ class SerialLink(LinkHealth):
                 self._delivered = True
                 self.bytes_read += len(data)
                 on_data(data, host)
+
+    def _read_waiting(self) -> bytes:
+        """What the port has, waiting up to ``read_timeout`` for its first byte (b"" if none came)."""
+        fd = self._fd
+        if fd is None:
+            data: bytes = self.port.read(1)
+            if data:
+                waiting = self.port.in_waiting
+                if waiting:
+                    data += self.port.read(waiting)
+            return data
+        if not select.select([fd], [], [], self.read_timeout)[0]:
+            return b""
+        try:
+            data = os.read(fd, READ_MAX)
+        except (BlockingIOError, InterruptedError):  # readiness taken back: nothing yet
+            return b""
+        if not data:  # pyserial's words for a tty that is readable and has nothing: unplugged
+            raise serial.SerialException("device reports readiness to read but returned no data")
+        return data
+
+    @property
+    def _fd(self) -> int | None:
+        """The descriptor of a POSIX tty port, read directly; None for URL handlers (loop://, socket://)."""
+        port = self.port
+        if _PosixSerial is None or type(port) is not _PosixSerial:
+            return None
+        return port.fd  # type: ignore[no-any-return]
 
     def _reopen(self, stop: threading.Event) -> bool:
         return self._reopen_with_backoff(self.open, stop, f"reconnected to {self.url}")

@@ -66,6 +66,7 @@ class TireSampleStream:
         self._last_dev_ns: int | None = None
         self._last_period_ns: float = 0
         self._index = 0  # sample counter incl. lost samples -> MCAP sequence
+        self._steps: npt.NDArray[np.float64] = np.arange(0, dtype=np.float64)  # 0..n-1 of the last frame
         self.samples = 0
         self.samples_lost = 0
         self.gaps = 0
@@ -172,9 +173,19 @@ class TireSampleStream:
         while pending and (everything or now_ns - pending[0].host_ns >= self.hold_ns):
             p = pending.popleft()
             n = len(p.accel)
-            dev = p.dev_first_ns + np.arange(n, dtype=np.int64) * p.period_ns
-            stamps = self.clock.stamp(dev, p.segment, p.fit) - self.link_latency_ns
+            steps = self._steps if len(self._steps) == n else np.arange(n, dtype=np.float64)
+            self._steps = steps
+            stamps = self.clock.stamp(p.dev_first_ns + steps * p.period_ns, p.segment, p.fit)
+            if self.link_latency_ns:
+                stamps -= self.link_latency_ns
             datas = self.codec.encode(stamps, p.accel)
-            seqs = (np.arange(p.first_index, p.first_index + n, dtype=np.int64) & 0xFFFFFFFF).tolist()
-            out += records_of(self.topic, p.host_ns, stamps.tolist(), datas, seqs)
+            out += records_of(self.topic, p.host_ns, stamps.tolist(), datas, _sequences(p.first_index, n))
         return out
+
+
+def _sequences(first: int, n: int) -> range | list[int]:
+    """MCAP sequences of ``n`` samples from sample index ``first``: the index modulo 2**32."""
+    base = first & 0xFFFFFFFF
+    if base + n <= 1 << 32:
+        return range(base, base + n)
+    return [(first + i) & 0xFFFFFFFF for i in range(n)]
