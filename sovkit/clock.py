@@ -350,7 +350,7 @@ class ClockModel:
             slope = _envelope_slope(x, y)
             excess = y - slope * x
             excess -= excess.min()
-            noise = max(NOISE_FLOOR_NS, float(np.median(excess)))
+            noise = max(NOISE_FLOOR_NS, _median(excess.tolist()))
             xm = x - x.mean()
             var_slope = noise**2 / float(np.dot(xm, xm))
             # shrink a short, noisy slope towards 0 (prior: crystals are within ~100 ppm)
@@ -358,6 +358,13 @@ class ClockModel:
             drift = max(-MAX_DRIFT, min(MAX_DRIFT, drift))
         offset = float(np.min(y - drift * x))
         self._fits[self.segment] = ClockFit(fit.dev_ref, fit.host_ref, offset, drift)
+
+
+def _median(values: list[float]) -> float:
+    """``np.median`` of a short list (the same float64 result, without numpy's per-call cost)."""
+    v = sorted(values)
+    mid = len(v) // 2
+    return v[mid] if len(v) % 2 else (v[mid - 1] + v[mid]) / 2
 
 
 def _envelope_slope(x: npt.NDArray[np.float64], y: npt.NDArray[np.float64]) -> float:

@@ -111,7 +111,7 @@ def test_counters_report_drift_and_how_late_the_newest_frame_came() -> None:
 
 
 def test_envelope_slope_is_the_lower_hull_edge_under_the_mean() -> None:
-    """Against a brute force: of the lines through two points with every point on or above, the one lowest on average."""
+    """Against brute force: of the lines through two points with all points on or above, the lowest on average."""
     from sovkit.clock import _envelope_slope
 
     rng = np.random.default_rng(7)
@@ -146,3 +146,13 @@ def test_to_host_maps_arrays_as_it_maps_one_time() -> None:
             fit.to_host(dev + 0.75),
             fit.to_host(np.trunc(dev + 0.75).astype(np.int64)),  # toward zero, as a cast
         )
+
+
+def test_median_of_the_fit_is_numpys() -> None:
+    from sovkit.clock import _median
+
+    rng = np.random.default_rng(11)
+    for n in [*range(1, 12), 119, 120]:
+        for scale in (1.0, 1e-9, 1e9):
+            a = rng.normal(0, 1e6, n) * scale
+            assert _median(a.tolist()) == float(np.median(a))

@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import struct
 import zlib
+from array import array
 from bisect import bisect_right
 from collections import Counter
 from collections.abc import Iterator, Sequence
@@ -109,6 +110,7 @@ class ChunkedWriter:
         self._stream = stream
         self._chunk_size = chunk_size
         self._compression = compression
+        self._zstd = zstandard.ZstdCompressor()  # zstandard.compress's level, its context kept between chunks
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes = PackedChunkIndexes()  # a long drive: thousands of chunks, kept encoded
@@ -126,6 +128,7 @@ class ChunkedWriter:
             schema_count=0,
         )
         self.added = 0  # messages of the last add_messages call taken before it returned or raised
+        self.batch_counts: Counter[int] = Counter()  # messages by channel of the last add_messages call
         self._reset_chunk()
 
     def _reset_chunk(self) -> None:
@@ -133,9 +136,10 @@ class ChunkedWriter:
         self._count = 0  # their bytes
         self._n = 0  # their messages
         self._start = self._end = 0
-        self._ich: list[int] = []  # per message: channel, log time, offset in the chunk (the MessageIndex)
-        self._it: list[int] = []
-        self._io: list[int] = []
+        # per message: channel, log time, offset in the chunk (the MessageIndex), as C arrays
+        self._ich = array("H")
+        self._it = array("Q")
+        self._io = array("Q")
 
     # records outside the message path -------------------------------------------------------
 
@@ -232,10 +236,11 @@ class ChunkedWriter:
         st.message_end_time = max(st.message_end_time, t1)
         st.message_count += n
         counts = st.channel_message_counts
-        for ch, k in Counter(channel_ids).items():  # in order of first appearance, as mcap counts
+        self.batch_counts = Counter(channel_ids)
+        for ch, k in self.batch_counts.items():  # in order of first appearance, as mcap counts
             counts[ch] = counts.get(ch, 0) + k
         if n < VECTOR_FROM:
-            self._add_each(channel_ids, log_times, publish_times, sequences, datas)
+            self._add_each(channel_ids, log_times, publish_times, sequences, datas, span=(t0, t1))
         else:
             self._add_vector(channel_ids, log_times, publish_times, sequences, datas)
 
@@ -246,8 +251,13 @@ class ChunkedWriter:
         publish_times: Sequence[int],
         sequences: Sequence[int],
         datas: Sequence[bytes],
+        *,
+        span: tuple[int, int],
     ) -> None:
-        """A small batch with C-level passes (``map``, ``accumulate``): no Python code per message."""
+        """A small batch with C-level passes (``map``, ``accumulate``): no Python code per message.
+
+        ``span`` is the batch's (earliest, latest) log time.
+        """
         n = len(datas)
         sizes = list(map(len, datas))
         a = 0
@@ -271,10 +281,10 @@ class ChunkedWriter:
                 publish_times if whole else publish_times[a:b],
             )
             self._parts += chain.from_iterable(zip(heads, data, strict=True))
-            self._ich += chans
-            self._it += times
-            self._io += ends[: b - a]
-            t0, t1 = min(times), max(times)
+            self._ich.extend(chans)
+            self._it.extend(times)
+            self._io.extend(ends[: b - a])
+            t0, t1 = span if whole else (min(times), max(times))
             self._start = t0 if self._n == 0 else min(self._start, t0)
             self._end = t1 if self._n == 0 else max(self._end, t1)
             self._count = ends[b - a]
@@ -352,7 +362,7 @@ class ChunkedWriter:
         self._stats.chunk_count += 1
         data = b"".join(self._parts)
         if self._compression == "zstd":
-            compressed = zstandard.compress(data)
+            compressed = self._zstd.compress(data)
         elif self._compression == "lz4":
             compressed = lz4.frame.compress(data)
         else:
@@ -374,9 +384,9 @@ class ChunkedWriter:
         stream.write(head)
         stream.write(compressed)
         chunk_length = len(head) + len(compressed)
-        channels = np.array(self._ich, dtype=np.uint16)
-        times = np.array(self._it, dtype=np.uint64)
-        offsets = np.array(self._io, dtype=np.uint64)
+        channels = np.frombuffer(self._ich, dtype=np.uint16)
+        times = np.frombuffer(self._it, dtype=np.uint64)
+        offsets = np.frombuffer(self._io, dtype=np.uint64)
         index_start = chunk_start + chunk_length
         index_offsets: dict[int, int] = {}
         pieces: list[bytes] = []

@@ -174,19 +174,19 @@ class LogWriter:
         try:
             mcap.add_messages(chans, log_times, publish_times, sequences, datas)
         except OSError as exc:
-            self._count(chans[: mcap.added])
+            self._count(Counter(chans[: mcap.added]))
             self._fail(exc)
-        self._count(chans)
+        self._count(mcap.batch_counts)
         if self.write_delay:
             time.sleep(self.write_delay * len(batch))
 
-    def _count(self, chans: list[int]) -> None:
-        """Add written messages (by channel id) to the per-topic counts."""
+    def _count(self, per_channel: Counter[int]) -> None:
+        """Add written messages (counts by channel id) to the per-topic counts."""
         counts, topics = self.topic_counts, self._topics
-        for ch, k in Counter(chans).items():
+        for ch, k in per_channel.items():
             topic = topics[ch]
             counts[topic] = counts.get(topic, 0) + k
-        self.messages += len(chans)
+        self.messages += sum(per_channel.values())
 
     def maybe_flush(self, now_ns: int) -> bool:
         """Close the open chunk and fsync when due; True when it flushed.

@@ -50,10 +50,14 @@ class CountScaler:
         sign = np.array([-1.0 if a.startswith("-") else 1.0 for a in cal.axes])
         self.gain = gain[self.index] * sign
         self.offset = self.offset[self.index]
+        self._in_order = self.index.tolist() == [0, 1, 2]
 
     def __call__(self, counts: npt.NDArray[np.int16] | npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Counts in sensor order -> m/s² in (radial, tangential, lateral) order."""
-        out: npt.NDArray[np.float64] = (counts[:, self.index] - self.offset) * self.gain
+        ordered = counts if self._in_order else counts.take(self.index, axis=1)  # take: 3x a fancy index
+        out: npt.NDArray[np.float64] = ordered.astype(np.float64)
+        out -= self.offset
+        out *= self.gain
         return out
 
     @staticmethod

@@ -20,6 +20,8 @@ HEADER = struct.Struct("<2sBBHIH")  # sync, version, n, seq, t_us, period_us
 HEADER_SIZE = HEADER.size  # 12
 MAX_SAMPLES = 64
 MAX_BUFFER = 1 << 16
+COUNTS = np.dtype("<i2")  # little-endian int16 on the wire
+NATIVE = np.dtype(np.int16) == COUNTS  # a view of the frame's bytes is already the counts
 
 
 def crc16_ccitt_false(data: bytes | bytearray | memoryview) -> int:
@@ -86,14 +88,14 @@ class FrameV1Parser:
                 break
             crc_at = pos + total - 2
             (crc,) = struct.unpack_from("<H", buf, crc_at)
-            frame = bytes(buf[pos:crc_at])
-            if crc != crc16_ccitt_false(frame[2:]):
+            frame = buf[pos:crc_at]  # a copy of its own: the counts below are a view of it
+            if crc != crc16_ccitt_false(memoryview(frame)[2:]):
                 self.crc_errors += 1
                 self.garbage_bytes += 1
                 pos += 1
                 continue
-            counts = np.frombuffer(frame, dtype="<i2", offset=HEADER_SIZE).reshape(n, 3)
-            out.append(TireFrame(seq, t_us, period, counts.astype(np.int16)))
+            counts = np.frombuffer(frame, dtype=COUNTS, offset=HEADER_SIZE).reshape(n, 3)
+            out.append(TireFrame(seq, t_us, period, counts if NATIVE else counts.astype(np.int16)))
             self.frames += 1
             pos += total
         del buf[:pos]
