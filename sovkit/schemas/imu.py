@@ -60,6 +60,7 @@ class ImuCodec:
         template["linear_acceleration_covariance"] = cov
         self._template = template
         self._work = np.repeat(template, 64)  # ready messages; encode fills in three fields
+        self._slices: list[slice] = []
 
     def encode(self, stamps_ns: npt.NDArray[np.int64], accel: npt.NDArray[np.float64]) -> list[bytes]:
         """One CDR message per row of ``accel`` [n, 3] (m/s²), stamped ``stamps_ns`` [n]."""
@@ -71,9 +72,14 @@ class ImuCodec:
         arr["sec"] = sec
         arr["nanosec"] = nanosec
         arr["linear_acceleration"] = accel
-        buf = arr.tobytes()
-        size = self.size
-        return [buf[i : i + size] for i in range(0, n * size, size)]
+        return list(map(arr.tobytes().__getitem__, self._cuts(n)))
+
+    def _cuts(self, n: int) -> list[slice]:
+        """Slices of ``n`` messages in one buffer (kept for the last ``n``)."""
+        if len(self._slices) != n:
+            size = self.size
+            self._slices = [slice(i, i + size) for i in range(0, n * size, size)]
+        return self._slices
 
     def decode(self, messages: Sequence[bytes] | bytes) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
         """Stamps [n] (ns) and linear accelerations [n, 3] of messages of this layout."""
