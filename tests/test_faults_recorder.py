@@ -98,7 +98,19 @@ def record(drivers: list[Any], path: Path, seconds: float) -> tuple[LogReader, l
 
 def test_a_driver_thread_that_dies_is_counted_shown_and_restarted(tmp_path: Path) -> None:
     d = Ticker("t", crash_times=2)
-    reader, msgs, _ = record([d], tmp_path / "a.mcap", 2.0)
+    recorder = Recorder(RIG, tmp_path / "a.mcap", drivers=[d], diagnostics_period=0.2)
+    went_on = 0
+
+    def until_it_went_on(_status: object) -> None:  # not a fixed time: a loaded machine starts slowly
+        nonlocal went_on
+        if d.restarts == 2 and d.sent > 100:
+            went_on += 1
+            if went_on > 2:  # two diagnostics periods more, so the last crash is reported
+                recorder.request_stop("test")
+
+    recorder.run(60.0, on_tick=until_it_went_on)
+    reader = LogReader(tmp_path / "a.mcap")
+    msgs = list(reader.messages())
     summary = json.loads(reader.contents.metadata[SUMMARY_METADATA]["devices"])["t"]
     assert summary["crashes"] == 2 and summary["restarts"] == 2
     assert "RuntimeError: driver bug" in summary["last_failure"]
