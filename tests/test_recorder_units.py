@@ -236,3 +236,13 @@ def test_a_mixed_batch_keeps_each_topics_order_and_takes_raw_first() -> None:
     assert [r.topic for r in taken] == ["/tire/fr/raw"] * 3 + ["/tire/fr/accel"] * 3
     assert [r.sequence for r in taken] == [1, 3, 5, 0, 2, 4]
     assert q.accepted == {"/tire/fr/raw": 3, "/tire/fr/accel": 3}
+
+
+def test_the_control_loop_sleeps_to_what_is_due_and_at_most_its_bound() -> None:
+    from sovkit.acquisition.recorder import CONTROL_WAKE_S, _idle_s
+
+    s = 1_000_000_000
+    assert _idle_s(0, 5 * s, None) == CONTROL_WAKE_S  # nothing due soon: the bound
+    assert _idle_s(0, s // 25, None) == pytest.approx(0.04)  # the next diagnostics
+    assert _idle_s(0, 5 * s, s // 50) == pytest.approx(0.02)  # the end of a timed drive
+    assert _idle_s(2 * s, s, None) == 0.0  # overdue: no sleep

@@ -65,6 +65,9 @@ TAKE_BYTES = 4 << 20  # the writer takes at most this much per turn, so a slow d
 # The writer takes at most every TAKE_INTERVAL_S (unless a backlog waits or the drive ends): a
 # batch of a few frames per turn, not one turn per frame. It is inside the flush margin's slack.
 TAKE_INTERVAL_S = 0.03
+# the control loop (diagnostics, disk guard, duration, writer watch) wakes at least this often; it
+# woke every 20 ms before, 50 wakes a second of the recorder's ~300
+CONTROL_WAKE_S = 0.1
 
 
 @dataclass
@@ -333,7 +336,7 @@ class Recorder:
                     on_start()
                 except Exception:  # like the status output: never ends the drive
                     log.warning("start callback failed; recording continues", exc_info=True)
-            while not self._stop.wait(0.02):
+            while not self._stop.wait(_idle_s(now_ns(), next_diag, end_at)):
                 t = now_ns()
                 if t >= next_diag:
                     stats = self._stats(t)
@@ -548,3 +551,13 @@ class Recorder:
             attachments = getattr(d, "attachments", None)
             for name, media_type, data in attachments() if attachments is not None else ():
                 writer.add_attachment(name, media_type, data, start)
+
+
+def _idle_s(now: int, next_diag: int, end_at: int | None) -> float:
+    """How long the control loop sleeps: to the next diagnostics or the end, at most CONTROL_WAKE_S.
+
+    A stop request wakes it at once; the bound is how soon a dead writer thread is seen.
+    """
+    due = next_diag if end_at is None else min(next_diag, end_at)
+    return min(CONTROL_WAKE_S, max(0.0, (due - now) / 1e9))
+
