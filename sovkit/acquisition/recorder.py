@@ -560,4 +560,3 @@ def _idle_s(now: int, next_diag: int, end_at: int | None) -> float:
     """
     due = next_diag if end_at is None else min(next_diag, end_at)
     return min(CONTROL_WAKE_S, max(0.0, (due - now) / 1e9))
-
