@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84, signed_speed
-from sovkit.alignment.windows import WindowParams, cut_windows, resample, resample_many
+from sovkit.alignment.windows import WindowCutter, WindowParams, cut_windows, resample, resample_many
 
 T0 = 1_700_000_000_000_000_000
 FS = 500.0
@@ -166,3 +166,61 @@ def test_batched_resampling_equals_one_window_at_a_time() -> None:
         k2 = int(np.searchsorted(t_tac, max(m2, win.t2_ns) if m2 >= 0 else win.t2_ns, side="right")) + 1
         ref = resample(odo.at(t_tac[k1:k2]) - a, values[k1:k2], 1024, span).astype(np.float32)
         assert np.abs(win.data - ref).max() <= 2 * np.spacing(np.abs(ref).max(), dtype=np.float32)
+
+
+def test_resample_many_reads_rows_as_a_gather_would() -> None:
+    """``rows=`` (the samples' rows in a bigger array) gives bit for bit what gathering them first gives,
+    over q = 1..4, windows whose samples stop short of the grid on either side, and a two-sample one."""
+    rng = np.random.default_rng(5)
+    span, length = 19.4, 128
+    values = rng.standard_normal((40_000, 3))
+    us, rows, bounds, start = [], [], [0], 0
+    for speed, lo, hi in ((9.0, -0.3, span + 0.3), (3.0, 0.5, span + 0.3), (1.2, -0.3, span - 1.0), (20.0, 2.0, 9.0)):
+        u = np.arange(lo, hi, speed / FS) + rng.uniform(0, 1e-3)
+        us.append(u)
+        rows.append(start + np.arange(len(u)))
+        start += len(u) // 2  # neighbouring windows share samples, as keyframes' windows do
+        bounds.append(bounds[-1] + len(u))
+    us.append(np.array([0.1, 5.0]))
+    rows.append(np.array([7, 8]))
+    bounds.append(bounds[-1] + 2)
+    u_all, take, b = np.concatenate(us), np.concatenate(rows), np.asarray(bounds)
+    many = resample_many(u_all, values, b, length, span, rows=take)
+    assert np.array_equal(many, resample_many(u_all, values[take], b, length, span))
+    assert np.array_equal(many, resample_many(u_all, np.asfortranarray(values), b, length, span, rows=take))
+    for w in range(len(us)):
+        ref = resample(us[w], values[rows[w]], length, span)
+        assert np.abs(many[w] - ref).max() <= 1e-9 * max(np.abs(ref).max(), 1.0), w
+
+
+def test_cutter_in_chunks_makes_what_one_cut_makes() -> None:
+    """A log cut chunk by chunk (the log-wide part computed once) against one cut of all keyframes:
+    a drive with a standstill, GNSS outages (one bridged), a tactile gap, a float fix, a label change
+    and keyframes up to its ends. Same reasons, rows and (to a float32 step) data."""
+    speed = np.concatenate([np.full(300, 9.0), np.linspace(9, 0, 40), np.zeros(40), np.linspace(0, 14, 60)])
+    odo, t_tac, vals, _ = drive(np.concatenate([speed, np.full(500, 14.0), np.linspace(14, 2, 200)]))
+    keep = ((odo.t_ns < T0 + 35e9) | (odo.t_ns > T0 + 35.6e9)) & ((odo.t_ns < T0 + 45e9) | (odo.t_ns > T0 + 45.6e9))
+    odo_gap = Odometry(odo.t_ns[keep], odo.s_m[keep], odo.v_mps[keep])
+    tk = (t_tac < T0 + 8e9) | (t_tac > T0 + 8.1e9)
+    qt = odo.t_ns
+    q = np.where((qt > T0 + 30e9) & (qt < T0 + 30.5e9), 5, 4)
+    labels = lambda ts: [("asphalt", "day") if t < T0 + 40e9 else ("gravel", "day") for t in ts]  # noqa: E731
+    frames = T0 + (np.arange(0, 67, 1 / 30) * 1e9).astype(np.int64)
+    kw = {"quality_t_ns": qt, "quality": q, "labels_at": labels, "bridged": [(int(T0 + 34.9e9), int(T0 + 35.7e9))]}
+    params = WindowParams(keyframe_every_m=2.0)
+    whole = cut_windows(odo_gap, t_tac[tk], vals[tk], frames, params, label="fused", **kw)
+    assert {"not_forward", "gnss_gap", "tactile_gap", "fix_quality", "label_change", "past_end"} <= set(whole.rejected)
+    assert {w.odometry for w in whole.windows} == {"fused", "wheel"}
+    cutter = WindowCutter(odo_gap, t_tac[tk], vals[tk], frames, params, label="fused", **kw)
+    keys = np.flatnonzero(np.isin(np.arange(len(frames)), list(whole.reasons) + whole.keyframes))
+    parts = [cutter.cut(keys[i : i + 7]) for i in range(0, len(keys), 7)]
+    assert [r for p in parts for r in p.reasons.items()] == sorted(whole.reasons.items())
+    assert [k for p in parts for k in p.keyframes] == whole.keyframes
+    mine = [w for p in parts for w in p.windows]
+    assert [(w.t0_ns, w.t1_ns, w.t2_ns, w.samples, w.odometry) for w in mine] == [
+        (w.t0_ns, w.t1_ns, w.t2_ns, w.samples, w.odometry) for w in whole.windows
+    ]
+    data = np.concatenate([p.data for p in parts if p.data is not None])
+    assert whole.data is not None and data.shape == whole.data.shape
+    assert all(np.shares_memory(w.data, whole.data) for w in whole.windows)
+    assert np.abs(data - whole.data).max() <= 2 * np.spacing(np.abs(whole.data).max(), dtype=np.float32)

@@ -28,7 +28,7 @@ from sovkit.alignment.road import road_channel
 from sovkit.alignment.store import Staged, image_dir
 from sovkit.alignment.streams import Streams, load_streams
 from sovkit.alignment.wheel import WheelResult, wheel_odometry
-from sovkit.alignment.windows import WindowParams, cut_windows, lever_arm_of, select_keyframes
+from sovkit.alignment.windows import WindowCutter, WindowParams, lever_arm_of, select_keyframes
 from sovkit.errors import SovError
 
 CHUNK_FRAMES = 256  # keyframes cut (and JPEGs held) at a time
@@ -91,8 +91,12 @@ def align_streams(
     """Windows of one drive (or of the keyframes ``keys``) and its odometry."""
     if odo is None:
         odo = log_odometry(streams, params)
-    has_labels = bool(streams.labels)
-    res = cut_windows(
+    return window_cutter(streams, params, odo).cut(keys), odo
+
+
+def window_cutter(streams: Streams, params: WindowParams, odo: LogOdometry) -> WindowCutter:
+    """What cuts this drive's windows (:func:`sovkit.alignment.windows.cut_windows`), chunk after chunk."""
+    return WindowCutter(
         odo.odo,
         streams.tactile_t,
         streams.tactile,
@@ -101,13 +105,11 @@ def align_streams(
         lever_m=lever_arm(streams, params),
         quality_t_ns=streams.quality_t if len(streams.quality_t) else None,
         quality=streams.quality if len(streams.quality) else None,
-        labels_at=streams.label_at if has_labels else None,
-        keys=keys,
+        labels_at=streams.label_at if streams.labels else None,
         gnss_t_ns=streams.gnss_t,
         bridged=odo.bridged,
         label=odo.label,
     )
-    return res, odo
 
 
 class LogAligner:
@@ -133,21 +135,24 @@ class LogAligner:
                 road = road_channel(s.tactile_t, s.tactile, np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64))
                 self.odometry["road"] = "no wheel phase: moving mean over 0.2 s removed"
             s.tactile = np.hstack([s.tactile, road]) if params.channels == "both" else road
+        self.cutter = window_cutter(s, params, self.odo)
         self.rejected: Counter[str] = Counter()
         self.pairs = 0
 
-    def _quality_at(self, t: int) -> int:
+    def _quality_at(self, t: list[int]) -> list[int]:
+        """The fix quality in force at each time (-1 without a quality stream)."""
         s = self.streams
         if not len(s.quality):
-            return -1
-        return int(s.quality[max(int(np.searchsorted(s.quality_t, t, side="right")) - 1, 0)])
+            return [-1] * len(t)
+        i = np.maximum(np.searchsorted(s.quality_t, np.asarray(t, dtype=np.int64), side="right") - 1, 0)
+        return [int(x) for x in s.quality[i].tolist()]
 
     def chunks(self, images: str = "", size: int = CHUNK_FRAMES) -> Iterator[Chunk]:
         """(rows, tactile [n, 3, L], road [n, 3, L] or None, JPEGs) per chunk; rows name ``images``/<t0>.jpg."""
         s, sha = self.streams, ""
         jpegs = s.jpegs(self.keys.tolist())  # one walk through the log for all chunks
         for a in range(0, len(self.keys), size):
-            res, _ = align_streams(s, self.params, keys=self.keys[a : a + size], odo=self.odo)
+            res = self.cutter.cut(self.keys[a : a + size])
             self.rejected.update(res.rejected)
             wanted = set(res.keyframes)
             last = int(self.keys[min(a + size, len(self.keys)) - 1])
@@ -160,9 +165,10 @@ class LogAligner:
                         break
             rows = []
             rtk = self.odo.rtk if self.odo.rtk is not None else self.odo.odo
-            v_t0 = speed_at_exposure(rtk.t_ns, rtk.v_mps, [w.t0_ns for w in res.windows]).tolist()
-            for w, speed_t0 in zip(res.windows, v_t0, strict=True):
-                road_type, light = s.label_at([w.t0_ns])[0]
+            t0s = [w.t0_ns for w in res.windows]
+            v_t0 = speed_at_exposure(rtk.t_ns, rtk.v_mps, t0s).tolist()
+            row_labels, fixes = s.label_at(t0s), self._quality_at(t0s)
+            for w, speed_t0, (road_type, light), fix in zip(res.windows, v_t0, row_labels, fixes, strict=True):
                 rows.append(
                     {
                         "source": self.path.name,
@@ -176,15 +182,15 @@ class LogAligner:
                         "samples": w.samples,
                         "road_type": road_type,
                         "lighting": light,
-                        "fix_quality": self._quality_at(w.t0_ns),
+                        "fix_quality": fix,
                         "odometry": w.odometry,
                         "image": f"{images}/{w.t0_ns}.jpg",
                         "segment": 0,
                     }
                 )
             c = 6 if self.params.channels == "both" else 3
-            data = np.stack([w.data for w in res.windows]) if res.windows else np.zeros((0, c, self.params.length))
-            tactile, road = data[:, :3].astype(np.float32), data[:, 3:].astype(np.float32) if c == 6 else None
+            data = res.data if res.data is not None else np.zeros((0, c, self.params.length), np.float32)
+            tactile, road = (data[:, :3].copy(), data[:, 3:].copy()) if c == 6 else (data, None)
             self.pairs += len(rows)
             yield rows, tactile, road, [picked[k] for k in res.keyframes]
 

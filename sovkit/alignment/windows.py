@@ -100,6 +100,7 @@ class WindowResult:
     keyframes: list[int] = field(default_factory=list)  # index of the keyframe of each window
     rejected: Counter[str] = field(default_factory=Counter)
     reasons: dict[int, str] = field(default_factory=dict)  # keyframe index -> why it was rejected
+    data: npt.NDArray[np.float32] | None = None  # [n, c, L]: every window's data (theirs are views of it)
 
 
 def lever_arm_of(g: dict[str, Any], wheel: str, camera: str, reference: str) -> float:
@@ -166,11 +167,20 @@ def resample(u: F64, values: F64, length: int, span: float) -> F64:
     return out
 
 
-def resample_many(u: F64, values: F64, bounds: npt.NDArray[np.intp], length: int, span: float) -> F64:
+def resample_many(
+    u: F64,
+    values: F64,
+    bounds: npt.NDArray[np.intp],
+    length: int,
+    span: float,
+    *,
+    rows: npt.NDArray[np.intp] | None = None,
+) -> F64:
     """:func:`resample` of many windows at once: window w is ``u[bounds[w]:bounds[w + 1]]`` -> [W, c, length].
 
+    Sample i's values are ``values[i]``, or ``values[rows[i]]`` (so a caller need not gather them).
     Windows that need the same oversampling q share one fine grid, so each group costs a few
-    array operations: one ``np.interp`` per channel over all its windows (each window's
+    array operations: one ``np.interp`` per channel over the group's windows (each window's
     distances shifted by its own offset, so the concatenation increases and no window reads
     another's samples: queries are clipped to the window first, which is what ``np.interp``'s
     clamping does) and one FIR product. Equal to :func:`resample` per window up to float64
@@ -190,34 +200,50 @@ def resample_many(u: F64, values: F64, bounds: npt.NDArray[np.intp], length: int
     q[pos] = np.ceil(step / du[pos]).astype(np.int64)  # as math.ceil in resample
     q = np.maximum(q, 1)
     width = float(np.max(u1 - u0)) + 1.0  # each window's distances, shifted to its own stretch
-    window_of = np.repeat(np.arange(n_w), np.diff(bounds))
     shift = np.arange(n_w) * width - u0  # window w's samples start at w * width
-    us = u + shift[window_of]
+    sizes = np.diff(bounds)
+    ends_at = (first, last) if rows is None else (rows[first], rows[last])
     for qq in np.unique(q).tolist():
         sel = np.flatnonzero(q == qq)
+        take = _ranges(first[sel], sizes[sel])  # the group's samples only: np.interp's slopes cover no others
+        us = np.take(u, take) + np.repeat(shift[sel], sizes[sel])
+        src = take if rows is None else np.take(rows, take)
+        vals = np.empty((n_c, len(src)))  # each channel contiguous (np.take: far faster than fancy indexing)
+        for c in range(n_c):
+            np.take(values[:, c], src, out=vals[c], mode="clip")  # "raise" would buffer the output
         if qq <= 1:
             fine = np.arange(length) * step
         else:
             half = len(_taps(qq)) // 2
             fine = np.arange(-half, length * qq + half) * (step / qq)
-        a, b = u0[sel, None], u1[sel, None]
-        lo, hi = fine[None, :] < a, fine[None, :] > b
-        query = fine[None, :] if qq <= 1 else np.where(lo, 2 * a - fine, np.where(hi, 2 * b - fine, fine))
-        query = np.clip(query, a, b) + shift[sel, None]
-        x = np.empty((len(sel), n_c, len(fine)))
-        for c in range(n_c):
-            x[:, c] = np.interp(query, us, values[:, c])
-        if qq <= 1:
-            out[sel] = x
-            continue
-        # beyond the samples: odd extension (as filtfilt pads), so the ends keep their level and slope
-        ends = np.flatnonzero(lo.any(axis=1) | hi.any(axis=1))  # rare: the samples usually reach past the grid
+        a, b = u0[sel], u1[sel]
+        query = fine[None, :] + shift[sel, None]  # inside the window's samples: clipping changes nothing
+        ends = np.flatnonzero((fine[0] < a) | (fine[-1] > b))  # rare: the samples usually reach past the grid
+        lo, hi = fine[None, :] < a[ends, None], fine[None, :] > b[ends, None]
         if len(ends):
-            v0 = values[first[sel[ends]]][:, :, None]
-            v1 = values[last[sel[ends]]][:, :, None]
-            lo_e, hi_e = lo[ends][:, None, :], hi[ends][:, None, :]
-            x[ends] = np.where(lo_e, 2 * v0 - x[ends], np.where(hi_e, 2 * v1 - x[ends], x[ends]))
-        out[sel] = _fir_decimate(x, qq, length)
+            ae, be = a[ends, None], b[ends, None]
+            qe = fine[None, :] if qq <= 1 else np.where(lo, 2 * ae - fine, np.where(hi, 2 * be - fine, fine))
+            query[ends] = np.clip(qe, ae, be) + shift[sel[ends], None]
+        x = np.empty((n_c, len(sel), len(fine)))
+        for c in range(n_c):
+            x[c] = np.interp(query, us, vals[c])
+        if qq <= 1:
+            out[sel] = x.transpose(1, 0, 2)
+            continue
+        if len(ends):  # beyond the samples: odd extension (as filtfilt pads), so the ends keep their level and slope
+            v0 = values[ends_at[0][sel[ends]]].T[:, :, None]
+            v1 = values[ends_at[1][sel[ends]]].T[:, :, None]
+            xe = x[:, ends]
+            x[:, ends] = np.where(lo[None], 2 * v0 - xe, np.where(hi[None], 2 * v1 - xe, xe))
+        out[sel] = _fir_decimate(x, qq, length).transpose(1, 0, 2)
+    return out
+
+
+def _ranges(starts: npt.NDArray[np.intp], sizes: npt.NDArray[np.intp]) -> npt.NDArray[np.intp]:
+    """The indices ``start .. start + size - 1`` of every (start, size), concatenated."""
+    ends = np.cumsum(sizes)
+    total = int(ends[-1]) if len(ends) else 0
+    out: npt.NDArray[np.intp] = np.arange(total, dtype=np.intp) + np.repeat(starts - (ends - sizes), sizes)
     return out
 
 
@@ -289,109 +315,199 @@ def cut_windows(
     at t0 differs from the label at any of 16 times up to t2. The checks run for all
     keyframes at once, and the accepted windows are resampled in batches (:func:`resample_many`). ``keys`` (indices
     into ``frame_t_ns``) restricts the work to those keyframes (a chunk of
-    :func:`select_keyframes`), so a long log is cut in pieces of bounded memory. ``gnss_t_ns``
+    :func:`select_keyframes`), so a long log is cut in pieces of bounded memory (:class:`WindowCutter`
+    cuts the pieces of one log without redoing its log-wide part). ``gnss_t_ns``
     are the speed epochs (default: the odometry's samples) for the gap check; GNSS gaps and
     unaccepted fixes inside ``bridged`` intervals (spanned by wheel odometry) are forgiven and
     such windows are marked ``odometry: wheel``; the others get ``label``.
     """
-    res = WindowResult()
-    span = params.d_far - params.d_near
-    if keys is None:
-        keys = select_keyframes(frame_t_ns, odo, params.keyframe_every_m)
-    n_odo = len(odo.t_ns)
-    if len(keys) == 0 or n_odo < 2 or len(tactile_t_ns) < 2:
-        res.rejected["past_end"] += len(keys)
-        res.reasons = dict.fromkeys(keys.tolist(), "past_end")
-        return res
-    t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1]))
-    t0 = frame_t_ns[keys].astype(np.int64)
-    s0 = odo.at(t0)
-    a = s0 + lever_m + params.d_near
-    t1 = odo.times_at(a, t0)
-    t2 = odo.times_at(a + span, np.where(t1 >= 0, t1, t0))
-    reason = np.full(len(keys), "", dtype=object)
-    reason[(t1 < 0) | (t2 < 0) | (t2 > t_end) | (t0 < odo.t_ns[0])] = "past_end"
+    cutter = WindowCutter(
+        odo,
+        tactile_t_ns,
+        tactile,
+        frame_t_ns,
+        params,
+        lever_m=lever_m,
+        quality_t_ns=quality_t_ns,
+        quality=quality,
+        labels_at=labels_at,
+        gnss_t_ns=gnss_t_ns,
+        bridged=bridged,
+        label=label,
+    )
+    return cutter.cut(keys)
 
-    def reject(mask: npt.NDArray[np.bool_], why: str) -> None:
-        reason[(reason == "") & mask] = why
 
-    alive = reason == ""
-    i0 = np.searchsorted(odo.t_ns, t0, side="left")
-    i2 = np.searchsorted(odo.t_ns, np.where(alive, t2, t0), side="right")
-    lo = np.maximum(i0 - 1, 0)
-    hi = np.minimum(i2 + 1, n_odo)
-    vmin = _RangeQuery(odo.v_mps, np.minimum)(lo, np.maximum(hi, lo + 1))
-    reject(vmin <= 0.05, "not_forward")
-    reject(vmin < params.min_speed, "slow")
-    g_t = odo.t_ns if gnss_t_ns is None else gnss_t_ns
-    spans = sorted(bridged or [])
-    gnss_dt = np.diff(g_t).astype(np.float64)
-    if spans and len(gnss_dt):
-        gnss_dt[_within(g_t[:-1], g_t[1:], spans)] = 0.0  # gaps the wheel spans
-    g_lo = np.maximum(np.searchsorted(g_t, t0, side="left") - 1, 0)
-    g_hi = np.minimum(np.searchsorted(g_t, np.where(alive, t2, t0), side="right"), len(g_t) - 1)
-    has_gaps = g_hi > g_lo
-    gmax = np.zeros(len(keys))
-    if has_gaps.any():
-        gmax[has_gaps] = _RangeQuery(gnss_dt, np.maximum)(g_lo[has_gaps], g_hi[has_gaps])
-    reject(gmax > params.max_gnss_gap_s * 1e9, "gnss_gap")
-    if quality_t_ns is not None and quality is not None and len(quality_t_ns):
+class WindowCutter:
+    """:func:`cut_windows` of one log, keyframes chunk by chunk: what depends only on the log is computed once.
+
+    ``cut(keys)`` gives exactly what ``cut_windows(..., keys=keys)`` gives.
+    """
+
+    def __init__(
+        self,
+        odo: Odometry,
+        tactile_t_ns: I64,
+        tactile: F64,
+        frame_t_ns: I64,
+        params: WindowParams,
+        *,
+        lever_m: float = 0.0,
+        quality_t_ns: I64 | None = None,
+        quality: npt.NDArray[np.integer] | None = None,
+        labels_at: object = None,
+        gnss_t_ns: I64 | None = None,
+        bridged: list[tuple[int, int]] | None = None,
+        label: str = "rtk",
+    ) -> None:
+        self.odo, self.tactile_t_ns, self.tactile, self.frame_t_ns = odo, tactile_t_ns, tactile, frame_t_ns
+        self.params, self.lever_m, self.labels_at, self.label = params, lever_m, labels_at, label
+        self.quality_t_ns, self.quality = quality_t_ns, quality
+        self.g_t = odo.t_ns if gnss_t_ns is None else gnss_t_ns
+        self.spans = sorted(bridged or [])
+
+    @functools.cached_property
+    def _v_min(self) -> _RangeQuery:
+        return _RangeQuery(self.odo.v_mps, np.minimum)
+
+    @functools.cached_property
+    def _gnss_gaps(self) -> tuple[F64, _RangeQuery]:
+        """Gaps between speed epochs (0 where the wheel spans them) and their range maximum."""
+        gnss_dt = np.diff(self.g_t).astype(np.float64)
+        if self.spans and len(gnss_dt):
+            gnss_dt[_within(self.g_t[:-1], self.g_t[1:], self.spans)] = 0.0  # gaps the wheel spans
+        return gnss_dt, _RangeQuery(gnss_dt, np.maximum)
+
+    @functools.cached_property
+    def _bad_fixes(self) -> I64:
+        """Running count of unaccepted fixes (0 first) over ``quality_t_ns``."""
+        assert self.quality_t_ns is not None and self.quality is not None
         accepted = np.zeros(256, dtype=bool)
-        accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[params.fix]] = True
-        unaccepted = ~accepted[np.clip(quality, 0, 255)]
-        if spans:
-            nxt = np.append(quality_t_ns[1:], quality_t_ns[-1])
-            unaccepted &= ~_within(quality_t_ns, nxt, spans)
-        bad = np.concatenate(([0], np.cumsum(unaccepted)))
-        qa = np.maximum(np.searchsorted(quality_t_ns, t0, side="right") - 1, 0)
-        qb = np.searchsorted(quality_t_ns, t2, side="right")
-        reject((qb <= qa) | (bad[np.maximum(qb, qa)] - bad[qa] > 0), "fix_quality")
-    if labels_at is not None:
-        live = np.flatnonzero(reason == "")
+        accepted[{"rtk-fixed": [4], "rtk-float": [4, 5], "any": list(range(1, 10))}[self.params.fix]] = True
+        unaccepted = ~accepted[np.clip(self.quality, 0, 255)]
+        if self.spans:
+            nxt = np.append(self.quality_t_ns[1:], self.quality_t_ns[-1])
+            unaccepted &= ~_within(self.quality_t_ns, nxt, self.spans)
+        return np.concatenate(([0], np.cumsum(unaccepted)))
+
+    @functools.cached_property
+    def _tactile_gaps(self) -> npt.NDArray[np.intp]:
+        """Samples g followed by a gap (to g + 1) longer than the accepted one."""
+        dt = np.diff(self.tactile_t_ns)
+        period = float(np.median(dt))
+        max_gap = max(self.params.max_tactile_gap_s * 1e9, 2.5 * period)
+        return np.flatnonzero(dt > max_gap)
+
+    @functools.cached_property
+    def _columns(self) -> F64:
+        """The tactile samples column by column (each channel contiguous, for fast gathers)."""
+        return np.asfortranarray(self.tactile)
+
+    def cut(self, keys: npt.NDArray[np.intp] | None = None) -> WindowResult:
+        """Windows of the keyframes ``keys`` (default: :func:`select_keyframes` of the whole log)."""
+        odo, tactile_t_ns, params = self.odo, self.tactile_t_ns, self.params
+        res = WindowResult()
+        span = params.d_far - params.d_near
+        if keys is None:
+            keys = select_keyframes(self.frame_t_ns, odo, params.keyframe_every_m)
+        n_odo = len(odo.t_ns)
+        if len(keys) == 0 or n_odo < 2 or len(tactile_t_ns) < 2:
+            res.rejected["past_end"] += len(keys)
+            res.reasons = dict.fromkeys(keys.tolist(), "past_end")
+            return res
+        t_end = min(int(odo.t_ns[-1]), int(tactile_t_ns[-1]))
+        t0 = self.frame_t_ns[keys].astype(np.int64)
+        s0 = odo.at(t0)
+        a = s0 + self.lever_m + params.d_near
+        t1 = odo.times_at(a, t0)
+        t2 = odo.times_at(a + span, np.where(t1 >= 0, t1, t0))
+        reason = np.full(len(keys), "", dtype=object)
+        reason[(t1 < 0) | (t2 < 0) | (t2 > t_end) | (t0 < odo.t_ns[0])] = "past_end"
+
+        def reject(mask: npt.NDArray[np.bool_], why: str) -> None:
+            reason[(reason == "") & mask] = why
+
+        alive = reason == ""
+        i0 = np.searchsorted(odo.t_ns, t0, side="left")
+        i2 = np.searchsorted(odo.t_ns, np.where(alive, t2, t0), side="right")
+        lo = np.maximum(i0 - 1, 0)
+        hi = np.minimum(i2 + 1, n_odo)
+        vmin = self._v_min(lo, np.maximum(hi, lo + 1))
+        reject(vmin <= 0.05, "not_forward")
+        reject(vmin < params.min_speed, "slow")
+        g_t = self.g_t
+        g_lo = np.maximum(np.searchsorted(g_t, t0, side="left") - 1, 0)
+        g_hi = np.minimum(np.searchsorted(g_t, np.where(alive, t2, t0), side="right"), len(g_t) - 1)
+        has_gaps = g_hi > g_lo
+        gmax = np.zeros(len(keys))
+        if has_gaps.any():
+            gmax[has_gaps] = self._gnss_gaps[1](g_lo[has_gaps], g_hi[has_gaps])
+        reject(gmax > params.max_gnss_gap_s * 1e9, "gnss_gap")
+        quality_t_ns = self.quality_t_ns
+        if quality_t_ns is not None and self.quality is not None and len(quality_t_ns):
+            bad = self._bad_fixes
+            qa = np.maximum(np.searchsorted(quality_t_ns, t0, side="right") - 1, 0)
+            qb = np.searchsorted(quality_t_ns, t2, side="right")
+            reject((qb <= qa) | (bad[np.maximum(qb, qa)] - bad[qa] > 0), "fix_quality")
+        if self.labels_at is not None:
+            reject(self._label_changes(t0, t2, reason == ""), "label_change")
+        j1 = np.searchsorted(tactile_t_ns, t1, side="left")
+        j2 = np.searchsorted(tactile_t_ns, t2, side="right")
+        tlo = np.maximum(j1 - 1, 0)
+        thi = np.minimum(j2 + 1, len(tactile_t_ns))
+        gap_at = self._tactile_gaps  # gap between sample g and g + 1
+        gaps_inside = np.searchsorted(gap_at, thi - 1, side="left") - np.searchsorted(gap_at, tlo, side="left")
+        reject((thi - tlo < 4) | (gaps_inside > 0), "tactile_gap")
+        for i in np.flatnonzero(reason != "").tolist():
+            res.rejected[reason[i]] += 1
+            res.reasons[int(keys[i])] = str(reason[i])
+        ok = np.flatnonzero(reason == "")
+        if not len(ok):
+            return res
+        data = res.data = self._resample(a[ok], t0[ok], t1[ok], t2[ok])
+        t0s, s0s, t1s, t2s = t0[ok].tolist(), s0[ok].tolist(), t1[ok].tolist(), t2[ok].tolist()
+        samples = (j2[ok] - j1[ok]).tolist()
+        spans = self.spans
+        for n, i in enumerate(ok.tolist()):
+            w1, w2 = t1s[n], t2s[n]
+            how = "wheel" if spans and _overlaps(t0s[n], w2, spans) else self.label
+            res.windows.append(Window(t0s[n], s0s[n], w1, w2, span / ((w2 - w1) / 1e9), samples[n], data[n], how))
+            res.keyframes.append(int(keys[i]))
+        return res
+
+    def _label_changes(self, t0: I64, t2: I64, live_mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.bool_]:
+        """Whether the label at t0 differs from the label at any of 16 times up to t2 (only where ``live_mask``)."""
+        changed = np.zeros(len(t0), dtype=bool)
+        live = np.flatnonzero(live_mask)
         if len(live):
             ts = np.linspace(t0[live], t2[live], 16, axis=1).astype(np.int64)  # [n, 16]
-            labels = labels_at(ts.ravel())  # type: ignore[operator]
-            changed = np.zeros(len(keys), dtype=bool)
-            for row, idx in enumerate(live.tolist()):
-                first = labels[16 * row]
-                changed[idx] = any(lab != first for lab in labels[16 * row + 1 : 16 * row + 16])
-            reject(changed, "label_change")
-    period = float(np.median(np.diff(tactile_t_ns)))
-    max_gap = max(params.max_tactile_gap_s * 1e9, 2.5 * period)
-    j1 = np.searchsorted(tactile_t_ns, t1, side="left")
-    j2 = np.searchsorted(tactile_t_ns, t2, side="right")
-    tlo = np.maximum(j1 - 1, 0)
-    thi = np.minimum(j2 + 1, len(tactile_t_ns))
-    gap_at = np.flatnonzero(np.diff(tactile_t_ns) > max_gap)  # gap between sample g and g + 1
-    gaps_inside = np.searchsorted(gap_at, thi - 1, side="left") - np.searchsorted(gap_at, tlo, side="left")
-    reject((thi - tlo < 4) | (gaps_inside > 0), "tactile_gap")
-    for i in np.flatnonzero(reason != "").tolist():
-        res.rejected[reason[i]] += 1
-        res.reasons[int(keys[i])] = str(reason[i])
-    ok = np.flatnonzero(reason == "")
-    if not len(ok):
-        return res
-    # samples a little beyond the window feed the anti-aliasing filter at its ends
-    m1 = odo.times_at(a[ok] - FILTER_MARGIN_M, t0[ok])
-    m2 = odo.times_at(a[ok] + span + FILTER_MARGIN_M, t1[ok])
-    m1 = np.where(m1 >= 0, np.minimum(m1, t1[ok]), t1[ok])
-    m2 = np.where(m2 >= 0, np.maximum(m2, t2[ok]), t2[ok])
-    k1 = np.maximum(np.searchsorted(tactile_t_ns, m1, side="left") - 1, 0)
-    k2 = np.minimum(np.searchsorted(tactile_t_ns, m2, side="right") + 1, len(tactile_t_ns))
-    # every window's samples at once: their indices, road distances and the resampling in batches
-    sizes = k2 - k1
-    bounds = np.concatenate(([0], np.cumsum(sizes))).astype(np.intp)
-    take = np.arange(bounds[-1]) - np.repeat(bounds[:-1] - k1, sizes)
-    dist = odo.at(tactile_t_ns[take]) - np.repeat(a[ok], sizes)
-    data = resample_many(dist, tactile[take], bounds, params.length, span).astype(np.float32)
-    t0s, s0s, t1s, t2s = t0[ok].tolist(), s0[ok].tolist(), t1[ok].tolist(), t2[ok].tolist()
-    samples = (j2[ok] - j1[ok]).tolist()
-    for n, i in enumerate(ok.tolist()):
-        w1, w2 = t1s[n], t2s[n]
-        how = "wheel" if spans and _overlaps(t0s[n], w2, spans) else label
-        res.windows.append(Window(t0s[n], s0s[n], w1, w2, span / ((w2 - w1) / 1e9), samples[n], data[n], how))
-        res.keyframes.append(int(keys[i]))
-    return res
+            labels = self.labels_at(ts.ravel())  # type: ignore[operator]
+            codes: dict[Any, int] = {}
+            ids = np.array([codes.setdefault(lab, len(codes)) for lab in labels], dtype=np.int64).reshape(-1, 16)
+            changed[live] = (ids[:, 1:] != ids[:, :1]).any(axis=1)
+        return changed
+
+    def _resample(self, a: F64, t0: I64, t1: I64, t2: I64) -> npt.NDArray[np.float32]:
+        """The accepted windows (road ahead from distance ``a``) on the distance grid, [n, c, L] float32."""
+        odo, tactile_t_ns, span = self.odo, self.tactile_t_ns, self.params.d_far - self.params.d_near
+        # samples a little beyond the window feed the anti-aliasing filter at its ends
+        m1 = odo.times_at(a - FILTER_MARGIN_M, t0)
+        m2 = odo.times_at(a + span + FILTER_MARGIN_M, t1)
+        m1 = np.where(m1 >= 0, np.minimum(m1, t1), t1)
+        m2 = np.where(m2 >= 0, np.maximum(m2, t2), t2)
+        k1 = np.maximum(np.searchsorted(tactile_t_ns, m1, side="left") - 1, 0)
+        k2 = np.minimum(np.searchsorted(tactile_t_ns, m2, side="right") + 1, len(tactile_t_ns))
+        # every window's samples at once: their indices, road distances and the resampling in batches
+        sizes = k2 - k1
+        bounds = np.concatenate(([0], np.cumsum(sizes))).astype(np.intp)
+        take = _ranges(k1, sizes)
+        first = int(k1.min())
+        s_tac = odo.at(tactile_t_ns[first : int(k2.max())])  # s once per sample, however many windows hold it
+        dist = np.take(s_tac, take - first) - np.repeat(a, sizes)
+        out: npt.NDArray[np.float32] = resample_many(
+            dist, self._columns, bounds, self.params.length, span, rows=take
+        ).astype(np.float32)
+        return out
 
 
 def _within(a: I64, b: I64, spans: list[tuple[int, int]]) -> npt.NDArray[np.bool_]:
