@@ -11,7 +11,7 @@ import pytest
 from sovkit.alignment.dataset import PairedDataset, SplitParams
 from sovkit.alignment.pipeline import LogAligner, align_log
 from sovkit.alignment.runner import align_logs
-from sovkit.alignment.wheel import revolutions
+from sovkit.alignment.wheel import _highpass, revolutions
 from sovkit.alignment.windows import WindowParams
 from sovkit.sim.accuracy import evaluate
 from tests.conftest import simulate_text, sov_cmd
@@ -110,6 +110,29 @@ def test_revolution_counting_spans_a_missed_pulse_and_breaks_on_nonsense() -> No
 
 
 ISO_GD = {"asphalt": 16, "cement": 32, "brick": 64, "dirt": 256, "gravel": 1024, "muddy": 2048}  # 1e-6 m³
+
+
+def test_highpass_band_by_band_is_the_full_filter_per_band() -> None:
+    """Each band's moving mean over a prefix of the signal (reaching its last sample) and written to
+    its samples only: bit for bit what filtering the whole signal per band and masking gives."""
+    rng = np.random.default_rng(8)
+    n = 20_000
+    t = 1_700_000_000_000_000_000 + np.arange(n, dtype=np.int64) * 2_000_000
+    x = np.cumsum(rng.standard_normal(n)) + 9.81 * np.sin(np.arange(n) / 50)
+    v = np.clip(np.concatenate([np.linspace(0.5, 30, n // 2), rng.uniform(2, 12, n - n // 2)]), 0.8, 60)
+    v[: n // 10] = 0.8  # the widest band used only near the start
+    from scipy.ndimage import uniform_filter1d
+
+    w = np.clip(np.round(1.9 / v / 0.002 / 6.0), 3, 301).astype(np.int64)
+    bands = np.unique(np.round(np.geomspace(3, 301, 40)).astype(np.int64))
+    idx = np.clip(np.searchsorted(bands, w), 0, len(bands) - 1)
+    ref = np.empty(n)
+    for i in np.unique(idx).tolist():
+        ref[idx == i] = (x - uniform_filter1d(x, int(bands[i]), mode="nearest"))[idx == i]
+    assert len(np.unique(idx)) > 20
+    assert np.array_equal(_highpass(x, t, v), ref)
+    strided = np.stack([x, x], axis=1)[:, 1]
+    assert np.array_equal(_highpass(strided, t, v), ref)
 
 
 def test_the_road_channel_ranks_roads_by_iso_class_on_the_default_drive(tmp_path: Path) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sovkit.alignment.odometry import Odometry, drift_report, enu_from_wgs84, signed_speed
+from sovkit.alignment.odometry import Odometry, SpeedSign, drift_report, enu_from_wgs84, signed_speed
 from sovkit.alignment.windows import WindowCutter, WindowParams, cut_windows, resample, resample_many
 
 T0 = 1_700_000_000_000_000_000
@@ -224,3 +224,39 @@ def test_cutter_in_chunks_makes_what_one_cut_makes() -> None:
     assert whole.data is not None and data.shape == whole.data.shape
     assert all(np.shares_memory(w.data, whole.data) for w in whole.windows)
     assert np.abs(data - whole.data).max() <= 2 * np.spacing(np.abs(whole.data).max(), dtype=np.float32)
+
+
+def _signs_one_by_one(walk: SpeedSign, speed: np.ndarray, course: np.ndarray) -> np.ndarray:
+    """The direction walk sample by sample (the reference :meth:`SpeedSign.signs` is checked against)."""
+    sign = np.ones_like(speed)
+    for i, (v, c) in enumerate(zip(speed.tolist(), course.tolist(), strict=True)):
+        if v < walk.moving or not np.isfinite(c):
+            walk.stopped = True
+            sign[i] = -1.0 if walk.reversing else 1.0
+            continue
+        if walk.heading is None:
+            walk.heading = c
+        diff = abs((c - (walk.heading + (180.0 if walk.reversing else 0.0)) + 180.0) % 360.0 - 180.0)
+        if walk.stopped and diff > walk.reverse_angle_deg:
+            walk.reversing = not walk.reversing
+        walk.stopped = False
+        walk.heading = (c + 180.0) % 360.0 if walk.reversing else c
+        sign[i] = -1.0 if walk.reversing else 1.0
+    return sign
+
+
+def test_speed_sign_run_by_run_is_the_sample_by_sample_walk() -> None:
+    """Stops, missing courses, reversals and turns, fed whole and in pieces (a live stream)."""
+    rng = np.random.default_rng(11)
+    flips = 0
+    for _ in range(400):
+        n = int(rng.integers(0, 50))
+        speed = rng.choice([0.0, 0.1, 0.299, 0.3, 1.0, 6.0], n)
+        course = rng.choice([0.0, 15.0, 90.0, 179.0, 181.0, 270.0, 345.0, np.nan], n)
+        mine, ref = SpeedSign(), SpeedSign()
+        for piece in np.array_split(np.arange(n), int(rng.integers(1, 5))):
+            got, want = mine.signs(speed[piece], course[piece]), _signs_one_by_one(ref, speed[piece], course[piece])
+            assert np.array_equal(got, want)
+            assert (mine.heading, mine.reversing, mine.stopped) == (ref.heading, ref.reversing, ref.stopped)
+        flips += int(ref.reversing)
+    assert flips > 50

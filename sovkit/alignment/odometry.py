@@ -58,21 +58,31 @@ class SpeedSign:
         self.stopped = True
 
     def signs(self, speed: F64, course_deg: F64) -> F64:
-        """+1 / -1 for each of the next samples."""
-        sign = np.ones_like(speed)
-        for i, (v, c) in enumerate(zip(speed.tolist(), course_deg.tolist(), strict=True)):
-            if v < self.moving or not np.isfinite(c):
-                self.stopped = True
-                sign[i] = -1.0 if self.reversing else 1.0
-                continue
+        """+1 / -1 for each of the next samples.
+
+        The direction can only flip at the first moving sample after a stop, so the walk goes
+        from one such run of moving samples to the next; each run and the stop after it keep one sign.
+        """
+        sign = np.empty_like(speed)
+        if not len(speed):
+            return sign
+        still = (speed < self.moving) | ~np.isfinite(course_deg)
+        moving = ~still
+        starts = np.flatnonzero(moving & np.concatenate(([True], still[:-1])))  # first moving samples of runs
+        ends = np.flatnonzero(moving & np.concatenate((still[1:], [True])))  # last moving samples of runs
+        sign[: starts[0] if len(starts) else len(speed)] = -1.0 if self.reversing else 1.0
+        bounds = [*starts.tolist(), len(speed)]
+        for r, (a, e) in enumerate(zip(starts.tolist(), ends.tolist(), strict=True)):
+            c = float(course_deg[a])
             if self.heading is None:
                 self.heading = c
             diff = abs((c - (self.heading + (180.0 if self.reversing else 0.0)) + 180.0) % 360.0 - 180.0)
-            if self.stopped and diff > self.reverse_angle_deg:
+            if (self.stopped or a > 0) and diff > self.reverse_angle_deg:  # a > 0: a still sample came before
                 self.reversing = not self.reversing
-            self.stopped = False
-            self.heading = (c + 180.0) % 360.0 if self.reversing else c
-            sign[i] = -1.0 if self.reversing else 1.0
+            last = float(course_deg[e])
+            self.heading = (last + 180.0) % 360.0 if self.reversing else last
+            sign[a : bounds[r + 1]] = -1.0 if self.reversing else 1.0
+        self.stopped = bool(still[-1])
         return sign
 
 

@@ -75,17 +75,23 @@ def _highpass(x: F64, t_ns: I64, v: F64) -> F64:
     period = float(np.median(np.diff(t_ns))) / 1e9
     w = np.clip(np.round(C_GUESS / v / period / 6.0), 3, 301).astype(np.int64)
     bands = np.unique(np.round(np.geomspace(3, 301, 40)).astype(np.int64))
-    idx = np.clip(np.searchsorted(bands, w), 0, len(bands) - 1)
+    idx = np.clip(np.searchsorted(bands, w), 0, len(bands) - 1).astype(np.uint8)
+    x = np.ascontiguousarray(x)
     out = np.empty_like(x)
-    for i in np.unique(idx).tolist():
-        sel = idx == i
-        out[sel] = (x - uniform_filter1d(x, int(bands[i]), mode="nearest"))[sel]
+    order = np.argsort(idx, kind="stable")  # the samples of each band, in time order
+    cut = np.searchsorted(idx[order], np.arange(len(bands) + 1)).tolist()
+    for i in range(len(bands)):
+        at = order[cut[i] : cut[i + 1]]
+        if len(at):
+            size = int(bands[i])
+            # the filter is a running sum from the first sample: a prefix reaching size past the last use is exact
+            mean = uniform_filter1d(x[: int(at[-1]) + size + 1], size, mode="nearest")
+            out[at] = x[at] - mean[at]
     return out
 
 
-def _pairs(y: F64, span: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """Each positive peak (above 35 % of the local maximum) and the first negative one after it."""
-    thr = 0.35 * maximum_filter1d(np.abs(y), span, mode="nearest")
+def _pairs(y: F64, thr: F64) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """Each positive peak (above ``thr``: 35 % of the local maximum) and the first negative one after it."""
     mid = y[1:-1]
     lead = np.flatnonzero((mid > thr[1:-1]) & (mid >= y[:-2]) & (mid > y[2:])) + 1
     trail = np.flatnonzero((-mid > thr[1:-1]) & (mid <= y[:-2]) & (mid < y[2:])) + 1
@@ -104,10 +110,11 @@ def patch_times(t_ns: I64, tactile: F64, rtk: Odometry) -> F64:
         return np.zeros(0)
     x = _highpass(tactile[:, 1], t_ns, speed_hint(t_ns, tactile[:, 0], rtk))
     span = max(round(2e9 / float(np.median(np.diff(t_ns)))), 8)
+    thr = 0.35 * maximum_filter1d(np.abs(x), span, mode="nearest")  # |y| is |x| for either polarity
     best: tuple[float, F64, npt.NDArray[np.intp], npt.NDArray[np.intp]] | None = None
     for sign in (1.0, -1.0):  # polarity: entry then exit within the patch is the short lead -> trail gap
         y = sign * x
-        lead, trail = _pairs(y, span)
+        lead, trail = _pairs(y, thr)
         if len(lead) and (best is None or float(np.median(trail - lead)) < best[0]):
             best = (float(np.median(trail - lead)), y, lead, trail)
     return _crossings(t_ns, best[1], best[2], best[3]) if best is not None else np.zeros(0)
