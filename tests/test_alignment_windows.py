@@ -168,11 +168,13 @@ def test_batched_resampling_equals_one_window_at_a_time() -> None:
         assert np.abs(win.data - ref).max() <= 2 * np.spacing(np.abs(ref).max(), dtype=np.float32)
 
 
-def test_resample_many_reads_rows_as_a_gather_would() -> None:
+@pytest.mark.parametrize("length", [128, 100])  # 100: no multiple of the FIR's block (padded)
+def test_resample_many_reads_rows_as_a_gather_would(length: int) -> None:
     """``rows=`` (the samples' rows in a bigger array) gives bit for bit what gathering them first gives,
-    over q = 1..4, windows whose samples stop short of the grid on either side, and a two-sample one."""
+    over q = 1..4, windows whose samples stop short of the grid on either side, and a two-sample one;
+    each window as :func:`resample` alone makes it (the direct FIR sums) up to float64 rounding."""
     rng = np.random.default_rng(5)
-    span, length = 19.4, 128
+    span = 19.4
     values = rng.standard_normal((40_000, 3))
     us, rows, bounds, start = [], [], [0], 0
     for speed, lo, hi in ((9.0, -0.3, span + 0.3), (3.0, 0.5, span + 0.3), (1.2, -0.3, span - 1.0), (20.0, 2.0, 9.0)):

@@ -247,18 +247,47 @@ def _ranges(starts: npt.NDArray[np.intp], sizes: npt.NDArray[np.intp]) -> npt.ND
     return out
 
 
+FIR_BLOCK = 32  # outputs per block of the FIR's matrix product
+BLAS_ONE_THREAD = 1 << 18  # OpenBLAS multiplies m n k up to this on one thread (beyond: all cores, spinning)
+
+
 def _fir_decimate(x: F64, q: int, length: int) -> F64:
     """Zero-phase FIR (:func:`_taps`, 16q+1 taps) of x [..., (length + 16) q] at every q-th point -> [..., length].
 
-    ``scipy.signal.upfirdn`` computes only the kept (decimated) outputs of the convolution, in
-    C; the taps are symmetric, so convolution is the correlation :func:`resample` computes,
-    and output k (centred on fine point k q + 8 q) is upfirdn's output k + 16.
+    Output k is ``taps @ x[..., k q : k q + 16 q + 1]`` (centred on fine point k q + 8 q; the
+    taps are symmetric, so this is the convolution). Outputs go ``FIR_BLOCK`` at a time: the
+    fine points a block reads, (B + 16) q of them, times a banded [(B + 16) q, B] matrix of
+    the taps (BLAS: ~3x the multiplications of a direct FIR, yet ~2x faster than
+    ``scipy.signal.upfirdn``'s scalar loop). Equal to the direct sums up to float64 rounding
+    (their order: < 1e-15 of the peak on the bench drive, whose float32 windows are unchanged).
     """
-    from scipy import signal as sps  # here: `sov --help` and the commands that only read parameters skip scipy
-
-    y = sps.upfirdn(_taps(q), x, 1, q, axis=-1)
-    out: F64 = y[..., 16 : 16 + length]
+    b = FIR_BLOCK
+    blocks = -(-length // b)
+    need = (blocks * b + 16) * q
+    if x.shape[-1] < need:  # a length that is no multiple of the block: zeros read only by dropped outputs
+        x = np.concatenate([x, np.zeros((*x.shape[:-1], need - x.shape[-1]))], axis=-1)
+    x = np.ascontiguousarray(x)
+    k = (b + 16) * q
+    view = np.lib.stride_tricks.as_strided(
+        x, shape=(*x.shape[:-1], blocks, k), strides=(*x.strides[:-1], b * q * x.itemsize, x.itemsize)
+    )
+    # one BLAS product per stack of `per` blocks of one signal: on one core (CPU time, not wall, is the
+    # cost), and a signal's outputs do not depend on the others in the batch (the rows each product holds)
+    per = max((d for d in range(1, blocks + 1) if blocks % d == 0 and d * k * b <= BLAS_ONE_THREAD), default=1)
+    y = np.matmul(np.ascontiguousarray(view).reshape(-1, per, k), _fir_matrix(q, b))
+    out: F64 = y.reshape(*x.shape[:-1], blocks * b)[..., :length]
     return out
+
+
+@functools.cache
+def _fir_matrix(q: int, b: int) -> F64:
+    """[(b + 16) q, b]: column k holds the taps at rows k q .. k q + 16 q."""
+    taps = _taps(q)
+    m = np.zeros(((b + 16) * q, b))
+    for k in range(b):
+        m[k * q : k * q + len(taps), k] = taps
+    m.flags.writeable = False
+    return m
 
 
 @functools.cache
