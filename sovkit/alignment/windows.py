@@ -450,13 +450,14 @@ class WindowCutter:
         a = s0 + self.lever_m + params.d_near
         t1 = odo.times_at(a, t0)
         t2 = odo.times_at(a + span, np.where(t1 >= 0, t1, t0))
-        reason = np.full(len(keys), "", dtype=object)
-        reason[(t1 < 0) | (t2 < 0) | (t2 > t_end) | (t0 < odo.t_ns[0])] = "past_end"
+        why_not = ("", *REASONS)
+        reason = np.zeros(len(keys), dtype=np.int8)  # 0: accepted so far, else 1 + index in REASONS
+        reason[(t1 < 0) | (t2 < 0) | (t2 > t_end) | (t0 < odo.t_ns[0])] = why_not.index("past_end")
 
         def reject(mask: npt.NDArray[np.bool_], why: str) -> None:
-            reason[(reason == "") & mask] = why
+            reason[(reason == 0) & mask] = why_not.index(why)
 
-        alive = reason == ""
+        alive = reason == 0
         i0 = np.searchsorted(odo.t_ns, t0, side="left")
         i2 = np.searchsorted(odo.t_ns, np.where(alive, t2, t0), side="right")
         lo = np.maximum(i0 - 1, 0)
@@ -479,7 +480,7 @@ class WindowCutter:
             qb = np.searchsorted(quality_t_ns, t2, side="right")
             reject((qb <= qa) | (bad[np.maximum(qb, qa)] - bad[qa] > 0), "fix_quality")
         if self.labels_at is not None:
-            reject(self._label_changes(t0, t2, reason == ""), "label_change")
+            reject(self._label_changes(t0, t2, reason == 0), "label_change")
         j1 = np.searchsorted(tactile_t_ns, t1, side="left")
         j2 = np.searchsorted(tactile_t_ns, t2, side="right")
         tlo = np.maximum(j1 - 1, 0)
@@ -487,10 +488,10 @@ class WindowCutter:
         gap_at = self._tactile_gaps  # gap between sample g and g + 1
         gaps_inside = np.searchsorted(gap_at, thi - 1, side="left") - np.searchsorted(gap_at, tlo, side="left")
         reject((thi - tlo < 4) | (gaps_inside > 0), "tactile_gap")
-        for i in np.flatnonzero(reason != "").tolist():
-            res.rejected[reason[i]] += 1
-            res.reasons[int(keys[i])] = str(reason[i])
-        ok = np.flatnonzero(reason == "")
+        for i, k in zip(np.flatnonzero(reason).tolist(), keys[reason != 0].tolist(), strict=True):
+            res.rejected[why_not[reason[i]]] += 1
+            res.reasons[int(k)] = why_not[reason[i]]
+        ok = np.flatnonzero(reason == 0)
         if not len(ok):
             return res
         data = res.data = self._resample(a[ok], t0[ok], t1[ok], t2[ok])
