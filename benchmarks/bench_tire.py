@@ -12,7 +12,8 @@ Prints:
      records the fake tire at 3200 Hz through a real pty, after its start-up.
 
 All throughputs are CPU time of this process (time.process_time), so a busy machine slows
-them less than wall time would; compare the ratios of one run.
+them less than wall time would; the path and the writers are each the best of ``--repeat``
+runs (default 3), in the same process; compare the ratios of one run.
 
 Run: python benchmarks/bench_tire.py [--seconds 10]
 """
@@ -75,13 +76,13 @@ def bench_decoder(stream: list[tuple[bytes, int]]) -> float:
     return N_FRAMES * N / timed(run)
 
 
-def bench_path(stream: list[tuple[bytes, int]], tmp: Path) -> tuple[float, list]:
+def bench_path(stream: list[tuple[bytes, int]], tmp: Path, name: str = "path") -> tuple[float, list]:
     cfg = build(TireSerialConfig, {"kind": "tire-serial", "port": "loop://", "wheel": "fr", "rate": 3200})
     records: list = []
 
     def run() -> None:
         proto = TireSerialProtocol(cfg)
-        with LogWriter(tmp / "path.mcap") as w:
+        with LogWriter(tmp / f"{name}.mcap") as w:
             for spec in proto.describe():
                 w.register(spec)
             batch: list = []
@@ -103,7 +104,7 @@ def bench_path(stream: list[tuple[bytes, int]], tmp: Path) -> tuple[float, list]
 
 def bench_bare_mcap(records: list, tmp: Path) -> float:
     def run() -> None:
-        with (tmp / "bare.mcap").open("wb") as f:
+        with (tmp / "bare.mcap").open("wb") as f:  # (overwritten by each run)
             w = McapWriter(f)
             w.start("ros2", "bench")
             sid = w.register_schema("sensor_msgs/msg/Imu", "ros2msg", msgdef("sensor_msgs/msg/Imu").encode())
@@ -154,7 +155,8 @@ def bench_foxglove(records: list, tmp: Path) -> float | None:
         schema = foxglove.Schema(
             name="sensor_msgs/msg/Imu", encoding="ros2msg", data=msgdef("sensor_msgs/msg/Imu").encode()
         )
-        w = foxglove.open_mcap(tmp / "fox.mcap", context=ctx, writer_options=MCAPWriteOptions(profile="ros2"))
+        path = tmp / f"fox{len(list(tmp.glob('fox*.mcap')))}.mcap"  # one file a run
+        w = foxglove.open_mcap(path, context=ctx, writer_options=MCAPWriteOptions(profile="ros2"))
         ch = foxglove.Channel("/tire/fr/accel", message_encoding="cdr", schema=schema, context=ctx)
         for r in records:
             ch.log(r.data, log_time=r.log_time)
@@ -203,15 +205,19 @@ def bench_recorder_cpu(seconds: float, tmp: Path) -> tuple[float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="recorder CPU measurement length")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of the path and of each writer; the best is shown")
     args = ap.parse_args()
     tuned = heap.tune()  # as the recorder does; for every writer measured here alike
     stream = make_stream()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        dec = bench_decoder(stream)
-        path, records = bench_path(stream, tmp)
-        bare = bench_bare_mcap(records, tmp)
-        fox = bench_foxglove(records, tmp)
+        k = max(1, args.repeat)
+        dec = max(bench_decoder(stream) for _ in range(k))
+        runs = [bench_path(stream, tmp, f"path{i}") for i in range(k)]
+        path, records = max(r for r, _ in runs), runs[0][1]
+        bare = max(bench_bare_mcap(records, tmp) for _ in range(k))
+        foxes = [bench_foxglove(records, tmp) for _ in range(k)]
+        fox = None if foxes[0] is None else max(f for f in foxes if f is not None)
         generic = bench_generic(records, tmp)
         cpu, samples = bench_recorder_cpu(args.seconds, tmp)
     print(f"allocator: {'heap.tune() as in the recorder, for all writers' if tuned else 'default (not glibc)'}")
