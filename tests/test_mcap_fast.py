@@ -170,3 +170,73 @@ def test_a_channel_first_seen_mid_log_reads_the_same_in_any_chunk_grouping(
     # that registers /b (that chunk's messages of /a are then found by the scan of its gaps)
     assert ours(path, ["/b"]) == {"/b": reference(path)["/b"]}
     assert ours(path, ["/a"]) == {"/a": reference(path)["/a"]}
+
+
+def _imu_log(path: Path, compression: str, indexed: bool) -> None:
+    """Two Imu topics (one registered inside a later chunk, of another size) between variable-size messages."""
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    from sovkit.schemas.imu import ImuCodec
+
+    rng = np.random.default_rng(1)
+    stamps = 1_700_000_000_000_000_000 + np.arange(4000, dtype=np.int64) * 2_000_000
+    fr = ImuCodec("tire_fr").encode(stamps, rng.normal(size=(4000, 3)))
+    rl = ImuCodec("tire_rear_left").encode(stamps, rng.normal(size=(4000, 3)))
+    with path.open("wb") as f:
+        w = Writer(
+            f,
+            chunk_size=8192,
+            compression=CompressionType[compression.upper()],
+            index_types=IndexType.ALL if indexed else IndexType.ALL & ~IndexType.MESSAGE,
+        )
+        w.start("ros2", "test")
+        imu = w.register_schema("sensor_msgs/msg/Imu", "ros2msg", b"")
+        other = w.register_schema("x/msg/X", "ros2msg", b"")
+        c_fr, c_x = w.register_channel("/tire/fr/accel", "cdr", imu), w.register_channel("/x", "cdr", other)
+        c_rl = -1
+        for i, t in enumerate(stamps.tolist()):
+            if i == 1500:
+                c_rl = w.register_channel("/tire/rl/accel", "cdr", imu)  # inside the open chunk
+            w.add_message(c_fr, t + 7, fr[i], t, i)
+            if i % 3 == 0:
+                w.add_message(c_x, t, b"x" * (i % 11 + 1), t, i)
+            if c_rl >= 0 and i % 2:
+                w.add_message(c_rl, t, rl[i], t + 1, i)
+        w.finish()
+
+
+@pytest.mark.parametrize("group_bytes", [1, 2 << 20], ids=["chunk-by-chunk", "grouped"])
+@pytest.mark.parametrize("indexed", [True, False], ids=["indexed", "no-message-index"])
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_decoded_columns_equal_mcap_reader_in_every_chunk_layout(
+    tmp_path: Path, compression: str, indexed: bool, group_bytes: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Fields gathered from the decompressed chunks (reused buffer, groups) equal mcap's messages decoded whole."""
+    from sovkit.alignment import mcap_fast
+
+    monkeypatch.setattr(mcap_fast, "GROUP_BYTES", group_bytes)
+    full = tmp_path / "imu.mcap"
+    _imu_log(full, compression, indexed)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.6)])
+    tire = ["header.stamp.sec", "header.stamp.nanosec", "linear_acceleration.x", "linear_acceleration.z"]
+    fields = {
+        "/tire/fr/accel": [*tire, "linear_acceleration_covariance", "header.frame_id"],
+        "/tire/rl/accel": tire,
+    }
+    for path in (full, cut):
+        log = read_topics(path, ["/tire/*/accel", "/x"], fields=fields)
+        ref = reference(path)
+        assert set(log.topics) == {"/tire/fr/accel", "/tire/rl/accel", "/x"} and len(ref["/tire/rl/accel"]) > 100
+        for topic, names in fields.items():
+            got, rows = log.topics[topic], ref[topic]
+            assert got.log_time.tolist() == [r[0] for r in rows] and got.log_time.dtype == np.int64
+            assert got.publish_time.tolist() == [r[1] for r in rows] and got.publish_time.dtype == np.int64
+            assert got.sequence.tolist() == [r[2] for r in rows] and got.sequence.dtype == np.uint32
+            arr = np.concatenate([np.frombuffer(r[3], dtype=cdr_dtype("sensor_msgs/msg/Imu", r[3])) for r in rows])
+            for name in names:
+                col = got.columns[name]
+                assert col.dtype == arr[name].dtype and col.shape == arr[name].shape
+                assert np.array_equal(col, arr[name]), (topic, name)
+        assert log.topics["/x"].payloads() == [r[3] for r in ref["/x"]]
+        assert log.truncated == (path == cut)

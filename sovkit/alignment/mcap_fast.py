@@ -39,12 +39,17 @@ def _bytewise(buf: npt.NDArray[np.uint8], dtype: npt.DTypeLike) -> np.ndarray:
 
     Gathering a field of many records at their byte offsets is then one fancy index (the
     reads are unaligned, which numpy handles), instead of gathering bytes and viewing them.
+    A sub-array dtype (``(3,)f8``) gives a view of shape [n, 3] of its base type, as numpy gives such a field.
     """
     dt = np.dtype(dtype)
     n = len(buf) - dt.itemsize + 1
     if n <= 0:
         return np.zeros(0, dtype=dt)
-    return np.ndarray((n,), dtype=dt, buffer=buf, strides=(1,))
+    if dt.subdtype is None:
+        return np.ndarray((n,), dtype=dt, buffer=buf, strides=(1,))
+    base, shape = dt.subdtype
+    inner = np.zeros(shape, dtype=base).strides
+    return np.ndarray((n, *shape), dtype=base, buffer=buf, strides=(1, *inner))
 
 
 def _lengths(buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
@@ -172,37 +177,78 @@ class _Reader:
         elif isinstance(rec, Metadata):
             self.metadata[rec.name] = dict(rec.metadata)
 
-    def chunk(self, records: bytes, index: dict[int, npt.NDArray[np.uint64]]) -> None:
+    def chunk(self, data: npt.NDArray[np.uint8], index: dict[int, npt.NDArray[np.uint64]]) -> None:
         """The messages of the wanted channels in decompressed chunk records, found by the chunk's index.
 
+        ``data`` may be a buffer the walker reuses: what is kept is copied out of it (fields by numpy
+        gathers, payloads from one ``bytes`` copy of it, made only when a channel needs one).
         Where every channel of the chunk is known, only the wanted channels' index entries are read;
         the full walk (indexed messages, then a scan of the gaps between them) is needed only where
         the chunk may bring a channel or schema record that its own messages use, or has no index.
         """
+        held: list[bytes] = []
+
+        def records() -> bytes:
+            if not held:
+                held.append(data.tobytes())
+            return held[0]
+
         if not index:
-            self._scan(records, 0, len(records))
+            self._scan(records(), 0, len(data))
             return
-        buf = np.frombuffer(records, dtype=np.uint8)
         if all(ch in self.channels for ch in index):
             for ch, entries in index.items():
                 if ch in self.keep:
-                    self._add(ch, records, buf, np.sort(entries.astype(np.int64)))
+                    off = np.sort(entries.astype(np.int64))
+                    sizes = _lengths(data, off)
+                    if not self._gather(ch, data, off, sizes):
+                        self._add(ch, records(), data, off, sizes)
             return
         offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
-        lengths = {ch: _lengths(buf, off) for ch, off in offs.items()}  # read once, also for _add
+        lengths = {ch: _lengths(data, off) for ch, off in offs.items()}  # read once, also for _add
         offsets = np.concatenate(list(offs.values()))
         order = np.argsort(offsets, kind="stable")
         offsets = offsets[order]
         ends = offsets + 9 + np.concatenate(list(lengths.values()))[order]
         # non-message records (schemas, channels) sit in the gaps between indexed messages
         starts = np.concatenate(([0], ends))
-        stops = np.concatenate((offsets, [len(records)]))
+        stops = np.concatenate((offsets, [len(data)]))
         gap = stops > starts
         for a, b in zip(starts[gap].tolist(), stops[gap].tolist(), strict=True):
-            self._scan(records, a, b)
+            self._scan(records(), a, b)
         for ch, off in offs.items():
-            if ch in self.keep:
-                self._add(ch, records, buf, off, lengths[ch])
+            if ch in self.keep and not self._gather(ch, data, off, lengths[ch]):
+                self._add(ch, records(), data, off, lengths[ch])
+
+    def _gather(
+        self, ch: int, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64], lengths: npt.NDArray[np.int64]
+    ) -> bool:
+        """Decode the asked fields of channel ``ch``'s messages at ``off`` straight from ``buf``.
+
+        One fancy index per field (at the message offsets plus the field's offset in the record), so
+        no message bytes are joined. False (nothing taken) where :meth:`_add` must do it: the channel
+        has no asked fields, keeps only headers, or its messages are not all of the one size seen.
+        """
+        names = self.fields.get(self.keep.get(ch, ""))
+        p = self.parts[ch]
+        if names is None or ch in self.headers_only or p.blobs or not len(off):
+            return False
+        length = int(lengths[0])
+        size = length - (MSG_HEADER_SIZE - 9)
+        if not np.all(lengths == length) or (p.sizes and size not in p.sizes):
+            return False
+        p.sizes.add(size)
+        if p.dtype is None:
+            schema = self.schemas.get(self.channels[ch].schema_id)
+            sample = buf[off[0] + MSG_HEADER_SIZE : off[0] + 9 + length].tobytes()
+            p.dtype = _columns_dtype(cdr_dtype(schema.name if schema else "", sample), names, 9 + length)
+        fields: Mapping[str, Any] = p.dtype.fields or {}
+        for name, out, kind in (("log_time", p.log, np.int64), ("publish_time", p.pub, np.int64)):
+            out.append(_bytewise(buf, fields[name][0])[off + fields[name][1]].astype(kind))
+        p.seq.append(_bytewise(buf, fields["sequence"][0])[off + fields["sequence"][1]].astype(np.uint32))
+        for name in names:
+            p.columns.setdefault(name, []).append(_bytewise(buf, fields[name][0])[off + fields[name][1]])
+        return True
 
     def _add(
         self,
@@ -392,51 +438,106 @@ def read_topics(
     return reader.result(truncated)
 
 
-GROUP_BYTES = 8 << 20  # consecutive indexed chunks are given to the reader together, up to this many bytes
-NOT_WANTED = np.zeros(0, dtype=np.uint64)  # the index entry of a known channel the reader does not keep
-ChunkData = tuple[bytes, dict[int, npt.NDArray[np.uint64]]]  # decompressed records, message offsets per channel
+GROUP_BYTES = 2 << 20  # consecutive indexed chunks are given to the reader together, up to this many bytes
+Index = dict[int, npt.NDArray[np.uint64]]  # message offsets per channel, in one chunk's records
+_RECORD = struct.Struct("<BQ")  # a record's opcode and length
+_INDEX = struct.Struct("<BQHI")  # a MessageIndex record's opcode, length, channel, byte length of its entries
 
 
-def _merge(group: list[ChunkData]) -> ChunkData:
-    """Consecutive decompressed chunks as one: their records joined, their message offsets shifted.
-
-    A chunk holds whole records, so the join is a valid run of records; the reader's numpy work
-    is then done once per group instead of once per chunk (chunks are ~160 kB, a few hundred messages).
-    """
-    if len(group) == 1:
-        return group[0]
-    index: dict[int, list[npt.NDArray[np.uint64]]] = {}
-    base = 0
-    for records, idx in group:
-        for ch, off in idx.items():
-            index.setdefault(ch, []).append(off if off is NOT_WANTED else off + np.uint64(base))
-        base += len(records)
-    merged = {ch: v[0] if v[0] is NOT_WANTED else np.concatenate(v) for ch, v in index.items()}
-    return b"".join(r for r, _ in group), merged
+_MESSAGE_INDEX, _CHUNK = int(Opcode.MESSAGE_INDEX), int(Opcode.CHUNK)  # plain ints: the walk compares ~15 k records
 
 
 class _Groups:
-    """Hands a reader its chunks in file order: consecutive indexed chunks merged, an unindexed chunk alone."""
+    """Decompresses chunks into one reused buffer and hands the reader consecutive indexed chunks together.
+
+    A chunk holds whole records, so consecutive chunks side by side are a valid run of records; the
+    reader's numpy work is then done once per group instead of once per chunk (chunks are ~160 kB, a
+    few hundred messages), and no group is ever joined: each chunk is decompressed at its place.
+    An unindexed chunk (a cut-off tail) is handed alone, after the group before it.
+    """
 
     def __init__(self, reader: _Reader) -> None:
         self.reader = reader
-        self.chunks: list[ChunkData] = []
-        self.bytes = 0
+        self.buf = np.empty(max(GROUP_BYTES, 1), dtype=np.uint8)
+        self.fill = 0  # bytes of the group's chunks at the start of buf
+        self.chunks = 0
+        self.index: dict[int, list[tuple[int, npt.NDArray[np.uint64]]]] = {}  # per channel: (chunk start, offsets)
+        self.dctx = zstandard.ZstdDecompressor()
 
-    def add(self, chunk: ChunkData) -> None:
-        """A complete chunk: into the group, or (without an index) to the reader after the group."""
-        if chunk[1]:
-            self.chunks.append(chunk)
-            self.bytes += len(chunk[0])
+    def full(self, size: int) -> bool:
+        """Whether the group is not empty and a chunk of ``size`` bytes more would pass GROUP_BYTES."""
+        return self.chunks > 0 and self.fill + size > GROUP_BYTES
+
+    def open(self, compression: str, data: memoryview, size: int) -> int:
+        """Decompress a chunk after the group's chunks; returns its length (its records are not in the group yet)."""
+        if compression == "zstd" and zstandard.frame_content_size(data) == size:
+            out = self._room(size)
+            reader = self.dctx.stream_reader(data, read_size=len(data))
+            got = 0
+            while got < size and (n := reader.readinto(out[got:])):
+                got += n
+            if got != size:
+                raise LogFormatError(f"zstd chunk of {got} bytes, its record says {size}")
+            return size
+        records = _decompress(compression, data, size)
+        self._room(len(records))[:] = np.frombuffer(records, dtype=np.uint8)
+        return len(records)
+
+    def _room(self, size: int) -> npt.NDArray[np.uint8]:
+        """``size`` bytes of buf after the group (grown, the group kept, where it has no room)."""
+        if self.fill + size > len(self.buf):
+            grown = np.empty(self.fill + size, dtype=np.uint8)
+            grown[: self.fill] = self.buf[: self.fill]
+            self.buf = grown
+        return self.buf[self.fill : self.fill + size]
+
+    def add(self, size: int, index: Index | None) -> None:
+        """The opened chunk is complete: into the group with its ``index`` (None: it has none: to the reader alone)."""
+        if index is not None:
+            for ch, off in index.items():
+                self.index.setdefault(ch, []).append((self.fill, off))
+            self.fill += size
+            self.chunks += 1
         else:
+            at = self.fill
             self.flush()
-            self.reader.chunk(*chunk)
+            self.reader.chunk(self.buf[at : at + size], {})
 
     def flush(self) -> None:
         """Give the group to the reader (nothing if it is empty)."""
-        if self.chunks:
-            self.reader.chunk(*_merge(self.chunks))
-            self.chunks, self.bytes = [], 0
+        if self.index:  # else the group has no message of a channel the reader keeps or does not know
+            self.reader.chunk(self.buf[: self.fill], {ch: _shifted(v) for ch, v in self.index.items()})
+        self.fill, self.index, self.chunks = 0, {}, 0
+
+
+def _shifted(parts: list[tuple[int, npt.NDArray[np.uint64]]]) -> npt.NDArray[np.uint64]:
+    """One channel's message offsets in a group: each chunk's offsets plus the chunk's start."""
+    if len(parts) == 1:
+        return parts[0][1] + np.uint64(parts[0][0])
+    offsets = np.concatenate([off for _, off in parts])
+    starts = np.repeat(np.array([at for at, _ in parts], dtype=np.uint64), [len(off) for _, off in parts])
+    out: npt.NDArray[np.uint64] = offsets + starts
+    return out
+
+
+def _indexes(data: mmap.mmap, pos: int, reader: _Reader) -> tuple[int, Index | None]:
+    """The MessageIndex records at ``pos`` (those after a chunk): where they end, and the offsets they give.
+
+    Only the entries of channels the reader keeps or does not know yet are read (None: no index at all).
+    """
+    index: Index = {}
+    end = len(data)
+    unpack, known, keep = _INDEX.unpack_from, reader.channels, reader.keep
+    found = False
+    while pos + 15 <= end:
+        opcode, length, ch, n = unpack(data, pos)
+        if opcode != _MESSAGE_INDEX or pos + 9 + length > end:
+            break
+        found = True
+        if ch in keep or ch not in known:
+            index[ch] = np.frombuffer(data[pos + 15 : pos + 15 + n], dtype="<u8")[1::2]
+        pos += 9 + length
+    return pos, index if found else None
 
 
 def walk(path: Path, reader: _Reader) -> Iterator[bool]:
@@ -451,43 +552,34 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
             raise LogFormatError(f"{path}: not an MCAP log (bad magic)")
         pos, size = 8, len(data)
         truncated = True
-        pending: ChunkData | None = None
         groups = _Groups(reader)
         while pos + 9 <= size:
-            opcode = data[pos]
-            (length,) = struct.unpack_from("<Q", data, pos + 1)
+            opcode, length = _RECORD.unpack_from(data, pos)
             body_at, pos_next = pos + 9, pos + 9 + length
             if pos_next > size:
                 break  # cut inside this record
-            if opcode == Opcode.MESSAGE_INDEX and pending is not None:
-                (ch, n) = struct.unpack_from("<HI", data, body_at)
-                if ch in reader.channels and ch not in reader.keep:
-                    pending[1][ch] = NOT_WANTED  # a known channel the reader skips: its entries are not read
-                else:
-                    pairs = np.frombuffer(data[body_at + 6 : body_at + 6 + n], dtype="<u8").reshape(-1, 2)
-                    pending[1][ch] = pairs[:, 1]
-            else:
-                if pending is not None:  # the open chunk is complete
-                    groups.add(pending)
-                    pending = None
-                if groups.chunks and (opcode != Opcode.CHUNK or groups.bytes >= GROUP_BYTES):
-                    groups.flush()  # before any record that follows it in the file
+            if opcode == _CHUNK:
+                usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
+                if groups.full(usize):
+                    groups.flush()
                     yield True
-                if opcode == Opcode.CHUNK:
-                    usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
-                    compression = bytes(data[body_at + 32 : body_at + 32 + clen]).decode()
-                    (dlen,) = struct.unpack_from("<Q", data, body_at + 32 + clen)
-                    start = body_at + 40 + clen
-                    pending = (_decompress(compression, view[start : start + dlen], usize), {})
-                elif opcode == Opcode.MESSAGE:
-                    reader._scan(bytes(data[pos:pos_next]), 0, pos_next - pos)
-                elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
-                    reader.record(_parse(opcode, data[body_at:pos_next]))
-                elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
-                    truncated = False
-                    break
+                compression = bytes(data[body_at + 32 : body_at + 32 + clen]).decode()
+                (dlen,) = struct.unpack_from("<Q", data, body_at + 32 + clen)
+                start = body_at + 40 + clen
+                records = groups.open(compression, view[start : start + dlen], usize)
+                pos, index = _indexes(data, pos_next, reader)
+                groups.add(records, index)
+                continue
+            if groups.chunks:
+                groups.flush()  # before any record that follows it in the file
+                yield True
+            if opcode == Opcode.MESSAGE:
+                reader._scan(bytes(data[pos:pos_next]), 0, pos_next - pos)
+            elif opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.METADATA):
+                reader.record(_parse(opcode, data[body_at:pos_next]))
+            elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
+                truncated = False
+                break
             pos = pos_next
-        if pending is not None:
-            groups.add(pending)
         groups.flush()
     yield truncated
