@@ -111,6 +111,7 @@ class _Parts:
     runs: list[bytes] = field(default_factory=list)  # fixed topics: contiguous message records
     columns: dict[str, list[np.ndarray]] = field(default_factory=dict)
     dtype: np.dtype[np.void] | None = None  # header + the asked payload fields, per record
+    spans: list[tuple[int, np.dtype[np.void]]] = field(default_factory=list)  # of dtype's fields, for _gather
     count: int = 0
     blobs: list[bytes] = field(default_factory=list)
     sizes: set[int] = field(default_factory=set)
@@ -200,9 +201,8 @@ class _Reader:
             for ch, entries in index.items():
                 if ch in self.keep:
                     off = np.sort(entries.astype(np.int64))
-                    sizes = _lengths(data, off)
-                    if not self._gather(ch, data, off, sizes):
-                        self._add(ch, records(), data, off, sizes)
+                    if not self._gather(ch, data, off):
+                        self._add(ch, records(), data, off)
             return
         offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
         lengths = {ch: _lengths(data, off) for ch, off in offs.items()}  # read once, also for _add
@@ -217,37 +217,41 @@ class _Reader:
         for a, b in zip(starts[gap].tolist(), stops[gap].tolist(), strict=True):
             self._scan(records(), a, b)
         for ch, off in offs.items():
-            if ch in self.keep and not self._gather(ch, data, off, lengths[ch]):
+            if ch in self.keep and not self._gather(ch, data, off):
                 self._add(ch, records(), data, off, lengths[ch])
 
-    def _gather(
-        self, ch: int, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64], lengths: npt.NDArray[np.int64]
-    ) -> bool:
+    def _gather(self, ch: int, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> bool:
         """Decode the asked fields of channel ``ch``'s messages at ``off`` straight from ``buf``.
 
-        One fancy index per field (at the message offsets plus the field's offset in the record), so
-        no message bytes are joined. False (nothing taken) where :meth:`_add` must do it: the channel
-        has no asked fields, keeps only headers, or its messages are not all of the one size seen.
+        One fancy index per span of nearby fields (at the message offsets plus the span's offset in the
+        record; the first span holds the record length), so no message bytes are joined; each field is
+        then a view of its span's copy (the result joins them). False (nothing taken) where :meth:`_add`
+        must do it: the channel has no asked fields, keeps only headers, or its messages are not all of
+        the one size seen.
         """
         names = self.fields.get(self.keep.get(ch, ""))
         p = self.parts[ch]
         if names is None or ch in self.headers_only or p.blobs or not len(off):
             return False
-        length = int(lengths[0])
-        size = length - (MSG_HEADER_SIZE - 9)
-        if not np.all(lengths == length) or (p.sizes and size not in p.sizes):
-            return False
-        p.sizes.add(size)
-        if p.dtype is None:
+        if p.dtype is None:  # the layout, from the first message
+            length = int(_lengths(buf, off[:1])[0])
             schema = self.schemas.get(self.channels[ch].schema_id)
             sample = buf[off[0] + MSG_HEADER_SIZE : off[0] + 9 + length].tobytes()
             p.dtype = _columns_dtype(cdr_dtype(schema.name if schema else "", sample), names, 9 + length)
-        fields: Mapping[str, Any] = p.dtype.fields or {}
-        for name, out, kind in (("log_time", p.log, np.int64), ("publish_time", p.pub, np.int64)):
-            out.append(_bytewise(buf, fields[name][0])[off + fields[name][1]].astype(kind))
-        p.seq.append(_bytewise(buf, fields["sequence"][0])[off + fields["sequence"][1]].astype(np.uint32))
+        if not p.spans:
+            p.spans = _spans(p.dtype, ["length", "sequence", "log_time", "publish_time", *names])
+        got: dict[str, np.ndarray] = {}
+        for start, span in p.spans:
+            arr = _bytewise(buf, f"V{span.itemsize}")[off + start].view(span)
+            got.update((name, arr[name]) for name in span.names or ())
+        if not np.all(got["length"] == p.dtype.itemsize - 9):
+            return False
+        p.sizes.add(p.dtype.itemsize - MSG_HEADER_SIZE)
+        p.log.append(got["log_time"].astype(np.int64))
+        p.pub.append(got["publish_time"].astype(np.int64))
+        p.seq.append(got["sequence"].astype(np.uint32))
         for name in names:
-            p.columns.setdefault(name, []).append(_bytewise(buf, fields[name][0])[off + fields[name][1]])
+            p.columns.setdefault(name, []).append(got[name])
         return True
 
     def _add(
@@ -407,6 +411,36 @@ def _columns_dtype(payload: np.dtype[np.void], names: Sequence[str], record_size
             "itemsize": record_size,
         }
     )
+
+
+SPAN_GAP = 32  # fields at most this many bytes apart are gathered as one span
+
+
+def _spans(record: np.dtype[np.void], names: Sequence[str]) -> list[tuple[int, np.dtype[np.void]]]:
+    """The named fields of a record dtype as runs of nearby fields: (offset in the record, dtype of the run)."""
+    fields: Mapping[str, Any] = record.fields or {}
+    runs: list[list[tuple[str, np.dtype[Any], int]]] = []
+    end = -SPAN_GAP - 1
+    for name in sorted(names, key=lambda n: fields[n][1]):
+        fmt, at = fields[name][0], fields[name][1]
+        if at > end + SPAN_GAP:
+            runs.append([])
+        runs[-1].append((name, fmt, at))
+        end = max(end, at + fmt.itemsize)
+    spans = []
+    for run in runs:
+        start = run[0][2]
+        stop = max(at + fmt.itemsize for _, fmt, at in run)
+        dtype = np.dtype(
+            {
+                "names": [n for n, _, _ in run],
+                "formats": [f for _, f, _ in run],
+                "offsets": [at - start for _, _, at in run],
+                "itemsize": stop - start,
+            }
+        )
+        spans.append((start, dtype))
+    return spans
 
 
 def _record_dtype(size: int) -> np.dtype[np.void]:
