@@ -240,3 +240,19 @@ def test_decoded_columns_equal_mcap_reader_in_every_chunk_layout(
                 assert np.array_equal(col, arr[name]), (topic, name)
         assert log.topics["/x"].payloads() == [r[3] for r in ref["/x"]]
         assert log.truncated == (path == cut)
+
+
+@pytest.mark.parametrize("expect", [0, 5000, 10**6], ids=["no-guess", "guess-too-low", "guess-too-high"])
+def test_a_column_built_by_appends_equals_the_parts_joined(expect: int) -> None:
+    from sovkit.alignment.mcap_fast import _Column
+
+    rng = np.random.default_rng(2)
+    parts = [rng.normal(size=(int(k), 9)) for k in rng.integers(0, 3000, size=12)]
+    col = _Column()
+    for part in parts:
+        col.append(part[:, ::2], expect)  # strided views, as the reader appends
+    got = col.array(np.float64)
+    want = np.concatenate([p[:, ::2] for p in parts])
+    assert got.dtype == want.dtype and got.shape == want.shape and np.array_equal(got, want)
+    assert got.flags.c_contiguous and got.flags.owndata
+    assert _Column().array(np.int64).dtype == np.int64 and len(_Column().array(np.int64)) == 0

@@ -103,13 +103,44 @@ class TopicArrays:
         return [row.tobytes() for row in self.fixed]
 
 
+class _Column:
+    """An array built by appends, each copied into spare room at its end.
+
+    The parts are not kept and joined at the end: their memory is reused at once, and the copy is
+    made while a part is still in the cache. Room is taken for the rows ``expect``ed (untouched room
+    costs no memory), else grown in place by half.
+    """
+
+    def __init__(self) -> None:
+        self.data: np.ndarray | None = None
+        self.n = 0
+
+    def append(self, values: np.ndarray, expect: int = 0) -> None:
+        """Copy ``values`` (rows of one dtype and shape, the first's) after the rows so far."""
+        k = len(values)
+        if self.data is None:
+            self.data = np.empty((max(k, expect, 1024), *values.shape[1:]), dtype=values.dtype)
+        elif self.n + k > len(self.data):  # no view of data is handed out before array(): resize is safe
+            self.data.resize((max(self.n + k, expect, len(self.data) * 3 // 2), *self.data.shape[1:]), refcheck=False)
+        self.data[self.n : self.n + k] = values
+        self.n += k
+
+    def array(self, dtype: npt.DTypeLike = np.uint8) -> np.ndarray:
+        """The rows appended (``dtype``, empty, if none); the column is done."""
+        if self.data is None:
+            return np.zeros(0, dtype=dtype)
+        self.data.resize((self.n, *self.data.shape[1:]), refcheck=False)
+        data, self.data = self.data, None
+        return data
+
+
 @dataclass
 class _Parts:
-    log: list[npt.NDArray[np.int64]] = field(default_factory=list)
-    pub: list[npt.NDArray[np.int64]] = field(default_factory=list)
-    seq: list[npt.NDArray[np.uint32]] = field(default_factory=list)
+    log: _Column = field(default_factory=_Column)  # int64
+    pub: _Column = field(default_factory=_Column)  # int64
+    seq: _Column = field(default_factory=_Column)  # uint32
     runs: list[bytes] = field(default_factory=list)  # fixed topics: contiguous message records
-    columns: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    columns: dict[str, _Column] = field(default_factory=dict)
     dtype: np.dtype[np.void] | None = None  # header + the asked payload fields, per record
     spans: list[tuple[int, np.dtype[np.void]]] = field(default_factory=list)  # of dtype's fields, for _gather
     count: int = 0
@@ -126,10 +157,6 @@ class FastLog:
     channels: dict[int, Channel]
     metadata: dict[str, dict[str, str]]
     truncated: bool
-
-
-def _cat(parts: list[Any], dtype: Any) -> Any:
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
 
 
 def _decompress(compression: str, data: bytes | memoryview, size: int) -> bytes:
@@ -163,6 +190,7 @@ class _Reader:
         self.metadata: dict[str, dict[str, str]] = {}
         self.keep: dict[int, str] = {}
         self.parts: dict[int, _Parts] = {}
+        self.done = 0.0  # share of the log's bytes walked (set by walk)
 
     def record(self, rec: Schema | Channel | Metadata | None) -> None:
         if isinstance(rec, Schema):
@@ -247,11 +275,12 @@ class _Reader:
         if not np.all(got["length"] == p.dtype.itemsize - 9):
             return False
         p.sizes.add(p.dtype.itemsize - MSG_HEADER_SIZE)
-        p.log.append(got["log_time"].astype(np.int64))
-        p.pub.append(got["publish_time"].astype(np.int64))
-        p.seq.append(got["sequence"].astype(np.uint32))
+        expect = _expected(p.log.n + len(off), self.done)
+        p.log.append(got["log_time"].view(np.int64), expect)  # u8 -> i64 as astype would: the same bits
+        p.pub.append(got["publish_time"].view(np.int64), expect)
+        p.seq.append(got["sequence"].view(np.uint32), expect)
         for name in names:
-            p.columns.setdefault(name, []).append(got[name])
+            p.columns.setdefault(name, _Column()).append(got[name], expect)
         return True
 
     def _add(
@@ -302,7 +331,7 @@ class _Reader:
         p.pub.append(arr["publish_time"].astype(np.int64))
         p.seq.append(arr["sequence"].astype(np.uint32))
         for name in names:
-            p.columns.setdefault(name, []).append(arr[name].copy())
+            p.columns.setdefault(name, _Column()).append(arr[name])
 
     @staticmethod
     def _headers(p: _Parts, buf: npt.NDArray[np.uint8], off: npt.NDArray[np.int64]) -> None:
@@ -356,12 +385,12 @@ class _Reader:
                 topics[topic] = TopicArrays(
                     topic,
                     name,
-                    _cat(p.log, np.int64),
-                    _cat(p.pub, np.int64),
-                    _cat(p.seq, np.uint32),
+                    p.log.array(np.int64),
+                    p.pub.array(np.int64),
+                    p.seq.array(np.uint32),
                     None,
                     None,
-                    columns={k: np.concatenate(v) for k, v in p.columns.items()},
+                    columns={k: v.array() for k, v in p.columns.items()},
                 )
             elif p.runs:
                 size = next(iter(p.sizes))
@@ -387,13 +416,21 @@ class _Reader:
                 topics[topic] = TopicArrays(
                     topic,
                     name,
-                    _cat(p.log, np.int64),
-                    _cat(p.pub, np.int64),
-                    _cat(p.seq, np.uint32),
+                    p.log.array(np.int64),
+                    p.pub.array(np.int64),
+                    p.seq.array(np.uint32),
                     empty,
                     p.blobs if p.blobs else None,
                 )
         return FastLog(topics, self.schemas, self.channels, self.metadata, truncated)
+
+
+def _expected(rows: int, done: float) -> int:
+    """A topic's rows at the end of the log, guessed from its ``rows`` in the ``done`` share of it (room for columns).
+
+    A third over the even rate, at most 64 times the rows so far (a topic that starts late grows its room).
+    """
+    return min(int(rows / max(done, 1e-6) * 1.3), 64 * rows + 1024)
 
 
 def _columns_dtype(payload: np.dtype[np.void], names: Sequence[str], record_size: int) -> np.dtype[np.void]:
@@ -593,6 +630,7 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
             if pos_next > size:
                 break  # cut inside this record
             if opcode == _CHUNK:
+                reader.done = pos_next / size
                 usize, clen = struct.unpack_from("<QxxxxI", data, body_at + 16)
                 if groups.full(usize):
                     groups.flush()
