@@ -58,6 +58,13 @@ def _lengths(buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]) -> npt.
     return out
 
 
+def _sorted(offsets: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """``offsets`` in increasing order (an index lists them by log time: mostly they are already)."""
+    if len(offsets) < 2 or bool((offsets[1:] >= offsets[:-1]).all()):
+        return offsets
+    return np.sort(offsets)
+
+
 @dataclass
 class TopicArrays:
     """Every message of one topic, in file order."""
@@ -103,12 +110,16 @@ class TopicArrays:
         return [row.tobytes() for row in self.fixed]
 
 
+HUGE_BYTES = 4 << 20  # numpy asks the kernel for huge pages for arrays of this size or more
+
+
 class _Column:
     """An array built by appends, each copied into spare room at its end.
 
     The parts are not kept and joined at the end: their memory is reused at once, and the copy is
     made while a part is still in the cache. Room is taken for the rows ``expect``ed (untouched room
-    costs no memory), else grown in place by half.
+    costs no memory), else grown in place by half. Room of at least HUGE_BYTES is backed by huge pages
+    (numpy advises them from 4 MiB), which saves the kernel hundreds of page faults per column.
     """
 
     def __init__(self) -> None:
@@ -119,7 +130,9 @@ class _Column:
         """Copy ``values`` (rows of one dtype and shape, the first's) after the rows so far."""
         k = len(values)
         if self.data is None:
-            self.data = np.empty((max(k, expect, 1024), *values.shape[1:]), dtype=values.dtype)
+            row = values.dtype.itemsize * int(np.prod(values.shape[1:]))
+            rows = max(k, expect, HUGE_BYTES // max(row, 1) + 1)  # room of 4 MiB or more: numpy asks for huge pages
+            self.data = np.empty((rows, *values.shape[1:]), dtype=values.dtype)
         elif self.n + k > len(self.data):  # no view of data is handed out before array(): resize is safe
             self.data.resize((max(self.n + k, expect, len(self.data) * 3 // 2), *self.data.shape[1:]), refcheck=False)
         self.data[self.n : self.n + k] = values
@@ -206,7 +219,7 @@ class _Reader:
         elif isinstance(rec, Metadata):
             self.metadata[rec.name] = dict(rec.metadata)
 
-    def chunk(self, data: npt.NDArray[np.uint8], index: dict[int, npt.NDArray[np.uint64]]) -> None:
+    def chunk(self, data: npt.NDArray[np.uint8], index: dict[int, npt.NDArray[np.int64]]) -> None:
         """The messages of the wanted channels in decompressed chunk records, found by the chunk's index.
 
         ``data`` may be a buffer the walker reuses: what is kept is copied out of it (fields by numpy
@@ -228,11 +241,11 @@ class _Reader:
         if all(ch in self.channels for ch in index):
             for ch, entries in index.items():
                 if ch in self.keep:
-                    off = np.sort(entries.astype(np.int64))
+                    off = _sorted(entries)
                     if not self._gather(ch, data, off):
                         self._add(ch, records(), data, off)
             return
-        offs = {ch: np.sort(off.astype(np.int64)) for ch, off in index.items()}
+        offs = {ch: _sorted(off) for ch, off in index.items()}
         lengths = {ch: _lengths(data, off) for ch, off in offs.items()}  # read once, also for _add
         offsets = np.concatenate(list(offs.values()))
         order = np.argsort(offsets, kind="stable")
@@ -510,7 +523,7 @@ def read_topics(
 
 
 GROUP_BYTES = 2 << 20  # consecutive indexed chunks are given to the reader together, up to this many bytes
-Index = dict[int, npt.NDArray[np.uint64]]  # message offsets per channel, in one chunk's records
+Index = dict[int, npt.NDArray[np.int64]]  # message offsets per channel, in the records given to the reader
 _RECORD = struct.Struct("<BQ")  # a record's opcode and length
 _INDEX = struct.Struct("<BQHI")  # a MessageIndex record's opcode, length, channel, byte length of its entries
 
@@ -529,10 +542,10 @@ class _Groups:
 
     def __init__(self, reader: _Reader) -> None:
         self.reader = reader
-        self.buf = np.empty(max(GROUP_BYTES, 1), dtype=np.uint8)
+        self.buf = np.empty(max(GROUP_BYTES, HUGE_BYTES), dtype=np.uint8)  # huge pages, as _Column
         self.fill = 0  # bytes of the group's chunks at the start of buf
         self.chunks = 0
-        self.index: dict[int, list[tuple[int, npt.NDArray[np.uint64]]]] = {}  # per channel: (chunk start, offsets)
+        self.index: dict[int, list[npt.NDArray[np.int64]]] = {}  # per channel: its offsets in buf, chunk by chunk
         self.dctx = zstandard.ZstdDecompressor()
 
     def full(self, size: int) -> bool:
@@ -566,7 +579,7 @@ class _Groups:
         """The opened chunk is complete: into the group with its ``index`` (None: it has none: to the reader alone)."""
         if index is not None:
             for ch, off in index.items():
-                self.index.setdefault(ch, []).append((self.fill, off))
+                self.index.setdefault(ch, []).append(off)
             self.fill += size
             self.chunks += 1
         else:
@@ -577,24 +590,16 @@ class _Groups:
     def flush(self) -> None:
         """Give the group to the reader (nothing if it is empty)."""
         if self.index:  # else the group has no message of a channel the reader keeps or does not know
-            self.reader.chunk(self.buf[: self.fill], {ch: _shifted(v) for ch, v in self.index.items()})
+            merged = {ch: v[0] if len(v) == 1 else np.concatenate(v) for ch, v in self.index.items()}
+            self.reader.chunk(self.buf[: self.fill], merged)
         self.fill, self.index, self.chunks = 0, {}, 0
 
 
-def _shifted(parts: list[tuple[int, npt.NDArray[np.uint64]]]) -> npt.NDArray[np.uint64]:
-    """One channel's message offsets in a group: each chunk's offsets plus the chunk's start."""
-    if len(parts) == 1:
-        return parts[0][1] + np.uint64(parts[0][0])
-    offsets = np.concatenate([off for _, off in parts])
-    starts = np.repeat(np.array([at for at, _ in parts], dtype=np.uint64), [len(off) for _, off in parts])
-    out: npt.NDArray[np.uint64] = offsets + starts
-    return out
-
-
-def _indexes(data: mmap.mmap, pos: int, reader: _Reader) -> tuple[int, Index | None]:
+def _indexes(data: mmap.mmap, pos: int, reader: _Reader, base: int) -> tuple[int, Index | None]:
     """The MessageIndex records at ``pos`` (those after a chunk): where they end, and the offsets they give.
 
-    Only the entries of channels the reader keeps or does not know yet are read (None: no index at all).
+    Only the entries of channels the reader keeps or does not know yet are read, as offsets plus ``base``
+    (the chunk's place in the group); None: no index at all.
     """
     index: Index = {}
     end = len(data)
@@ -606,7 +611,7 @@ def _indexes(data: mmap.mmap, pos: int, reader: _Reader) -> tuple[int, Index | N
             break
         found = True
         if ch in keep or ch not in known:
-            index[ch] = np.frombuffer(data[pos + 15 : pos + 15 + n], dtype="<u8")[1::2]
+            index[ch] = np.frombuffer(data[pos + 15 : pos + 15 + n], dtype="<i8")[1::2] + base
         pos += 9 + length
     return pos, index if found else None
 
@@ -639,7 +644,7 @@ def walk(path: Path, reader: _Reader) -> Iterator[bool]:
                 (dlen,) = struct.unpack_from("<Q", data, body_at + 32 + clen)
                 start = body_at + 40 + clen
                 records = groups.open(compression, view[start : start + dlen], usize)
-                pos, index = _indexes(data, pos_next, reader)
+                pos, index = _indexes(data, pos_next, reader, groups.fill)
                 groups.add(records, index)
                 continue
             if groups.chunks:
