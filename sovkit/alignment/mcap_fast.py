@@ -256,7 +256,7 @@ class _Reader:
         stops = np.concatenate((offsets, [len(data)]))
         gap = stops > starts
         for a, b in zip(starts[gap].tolist(), stops[gap].tolist(), strict=True):
-            self._scan(records(), a, b)
+            self._scan(data[a:b].tobytes(), 0, b - a)  # a copy of the gap only (the records there are few)
         for ch, off in offs.items():
             if ch in self.keep and not self._gather(ch, data, off):
                 self._add(ch, records(), data, off, lengths[ch])
