@@ -207,7 +207,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="recorder CPU measurement length")
     ap.add_argument("--repeat", type=int, default=3, help="runs of the path and of each writer; the best is shown")
     args = ap.parse_args()
-    tuned = heap.tune()  # as the recorder does; for every writer measured here alike
+    tune = getattr(heap, "tune", None)  # (absent in the code before issue 33, which it can also measure)
+    tuned = tune is not None and tune()  # as the recorder does; for every writer measured here alike
     stream = make_stream()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -220,7 +221,7 @@ def main() -> None:
         fox = None if foxes[0] is None else max(f for f in foxes if f is not None)
         generic = bench_generic(records, tmp)
         cpu, samples = bench_recorder_cpu(args.seconds, tmp)
-    print(f"allocator: {'heap.tune() as in the recorder, for all writers' if tuned else 'default (not glibc)'}")
+    print(f"allocator: {'heap.tune() as in the recorder, for all writers' if tuned else 'default'}")
     print(f"frame-v1 decoder                       {dec:12,.0f} samples/s")
     print("whole tire path (decode+clock+encode+write, accel+raw topics)")
     print(f"                                       {path:12,.0f} samples/s")
