@@ -33,7 +33,10 @@ from mcap.reader import make_reader
 from mcap.writer import Writer as McapWriter
 from mcap_ros2.writer import Writer as Ros2Writer
 
-from sovkit.acquisition import heap
+try:
+    from sovkit.acquisition import heap
+except ImportError:  # the code before issue 30 (it can be measured too)
+    heap = None  # type: ignore[assignment]
 from sovkit.acquisition.writer import LogWriter
 from sovkit.configtools import build
 from sovkit.drivers.tire.frame import FrameV1Parser, encode_frame_v1
@@ -207,7 +210,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="recorder CPU measurement length")
     ap.add_argument("--repeat", type=int, default=3, help="runs of the path and of each writer; the best is shown")
     args = ap.parse_args()
-    tune = getattr(heap, "tune", None)  # (absent in the code before issue 33, which it can also measure)
+    tune = getattr(heap, "tune", None)  # (absent in the code before issue 33)
     tuned = tune is not None and tune()  # as the recorder does; for every writer measured here alike
     stream = make_stream()
     with tempfile.TemporaryDirectory() as d:
