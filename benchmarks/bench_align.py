@@ -150,15 +150,19 @@ def distinct(log: Path, i: int) -> Path:
 
 
 def peak_rss(logs: list[Path]) -> float:
-    """Peak RSS (MB) of a fresh process aligning ``logs`` into a new dataset."""
+    """Peak RSS (MB) of a fresh process aligning ``logs`` into a new dataset.
+
+    ``VmHWM`` of the process's own memory: ``ru_maxrss`` keeps the peak of the process image
+    before ``exec``, a fork of this benchmark (hundreds of MB after its in-process runs).
+    """
     code = (
-        "import json, resource, sys, tempfile\n"
+        "import json, sys, tempfile\n"
         "from sovkit.alignment.runner import align_logs\n"
         "from sovkit.alignment.dataset import SplitParams\n"
         "from sovkit.alignment.windows import WindowParams\n"
         "with tempfile.TemporaryDirectory() as d:\n"
         "    align_logs(json.loads(sys.argv[1]), d + '/ds', WindowParams(), SplitParams())\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "print(next(int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM:')))\n"
     )
     proc = subprocess.run(
         [sys.executable, "-c", code, json.dumps([str(p) for p in logs])], capture_output=True, text=True, check=True
