@@ -342,3 +342,28 @@ def test_a_local_cluster_starts_once_per_process_and_its_workers_keep_malloc_dyn
         assert list(env.values()) == [(None, "1")]
     finally:
         runner._close_clusters()
+
+
+def test_split_column_hashes_once_a_log_or_segment_and_equals_the_row_by_row_rule() -> None:
+    import hashlib
+
+    from sovkit.alignment.dataset import SplitParams, _bucket, split_column
+
+    rng = np.random.default_rng(0)
+    shas = np.array([hashlib.sha256(bytes([int(i)])).hexdigest() for i in rng.integers(0, 20, 3000)], dtype=object)
+    s0 = rng.uniform(0, 5000, 3000)
+    for by in ("drive", "segment"):
+        sp = SplitParams(by=by, val=0.2, test=0.2)
+        got, segment = split_column(shas, s0, sp, 19.4)
+        first = np.floor_divide(s0, sp.segment_m).astype(np.int64)
+        last = np.floor_divide(s0 + 19.4, sp.segment_m).astype(np.int64)
+        if by == "drive":
+            ref = [_bucket(h, sp) for h in shas]
+        else:
+            ref = []
+            for h, a, b in zip(shas, first, last, strict=True):
+                names = {_bucket(f"{h}:{g}", sp) for g in range(a, b + 1)}
+                ref.append(names.pop() if len(names) == 1 else "excluded")
+            assert segment.tolist() == first.tolist()
+        assert got == ref
+        assert {"train", "val", "test"} <= set(got)

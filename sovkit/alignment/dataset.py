@@ -138,13 +138,20 @@ def split_column(
     s0 = np.asarray(s0_m, dtype=np.float64)
     first = np.floor_divide(s0, sp.segment_m).astype(np.int64)
     if sp.by == "drive":
-        cache: dict[str, str] = {}
-        return [cache.setdefault(h, _bucket(h, sp)) for h in sha.tolist()], np.zeros(len(s0), np.int64)
+        cache: dict[str, str] = {}  # one hash a log, not a row (setdefault's default is always computed)
+        for h in set(sha.tolist()):
+            cache[h] = _bucket(h, sp)
+        return list(map(cache.__getitem__, sha.tolist())), np.zeros(len(s0), np.int64)
     last = np.floor_divide(s0 + window_m, sp.segment_m).astype(np.int64)
     seg_cache: dict[tuple[str, int], str] = {}
     out = []
     for h, a, b in zip(sha.tolist(), first.tolist(), last.tolist(), strict=True):
-        names = {seg_cache.setdefault((h, g), _bucket(f"{h}:{g}", sp)) for g in range(a, b + 1)}
+        names = set()
+        for g in range(a, b + 1):
+            name = seg_cache.get((h, g))
+            if name is None:
+                name = seg_cache[(h, g)] = _bucket(f"{h}:{g}", sp)
+            names.add(name)
         out.append(names.pop() if len(names) == 1 else "excluded")
     return out, first
 
